@@ -1,0 +1,43 @@
+# facevis: the two commands of the README are `make demo` and `make test`.
+# Set-up is idempotent: the venv is rebuilt only when the package metadata changes.
+
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.facevis-installed
+SYSTEM_STAMP := $(VENV)/.system-checked
+export VTK_DEFAULT_OPENGL_WINDOW ?= vtkEGLRenderWindow
+
+.PHONY: setup demo test lint pytest docs bench clean
+
+setup: $(SYSTEM_STAMP) $(STAMP)
+
+$(SYSTEM_STAMP): tools/check-system.sh
+	@tools/check-system.sh
+	@mkdir -p $(VENV) && touch $@
+
+$(STAMP): setup.cfg pyproject.toml constraints.txt
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -c constraints.txt -e ".[dev]"
+	@touch $@
+
+demo: setup
+	$(BIN)/facevis run sample_data/digital_speaker --out out/demo
+
+test: setup lint pytest docs
+
+lint: setup
+	$(BIN)/ruff check facevis apps tests benchmarks docs
+
+pytest: setup
+	$(BIN)/python -m pytest
+
+docs: setup
+	$(BIN)/python -m sphinx -W --keep-going -q -b html docs out/docs
+
+bench: setup
+	$(BIN)/python benchmarks/run.py
+
+clean:
+	rm -rf out build *.egg-info .pytest_cache
