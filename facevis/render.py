@@ -1,0 +1,91 @@
+"""Off-screen rendering of scan meshes (imports PyVista's plotting only when called).
+
+Headless machines need ``VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow`` in
+the environment before the first render.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ._atomic import atomic_path
+from .errors import InputError
+
+__all__ = ["render_front"]
+
+log = logging.getLogger(__name__)
+
+
+def render_front(mesh, *, texture: np.ndarray | None = None, window_size: tuple[int, int] = (480, 600),
+                 background="white", zoom: float = 1.0, path: str | os.PathLike | None = None) -> np.ndarray:
+    """Render a scan mesh from the front, off screen.
+
+    The camera sits on the +z axis looking along -z at the centre of the
+    mesh's bounds, up +y (the face of :mod:`facevis.conventions` looks
+    toward it), with a perspective view of 20 degrees.
+
+    Parameters
+    ----------
+    mesh : pyvista.PolyData
+        A mesh of :func:`facevis.scanio.scan_to_mesh`.
+    texture : ndarray, shape (nlg, nlt, 3), uint8, optional
+        A grid texture (``texture[lg, lt]``) mapped through the mesh's
+        texture coordinates.  Without it the mesh's ``rgb`` point data
+        colours it when present, else it is plain grey.
+    window_size : tuple of int
+        ``(width, height)`` in pixels.
+    background : color
+        Any PyVista colour.
+    zoom : float
+        Camera zoom after fitting the mesh in the view.
+    path : str or os.PathLike, optional
+        Also save the picture here as PNG (atomically).
+
+    Returns
+    -------
+    ndarray, shape (height, width, 3), uint8
+        The picture, top row first.
+    """
+    import pyvista as pv
+
+    from .texture import texture_to_image
+
+    if mesh.n_points == 0:
+        raise InputError("render_front: the mesh has no points")
+    plotter = pv.Plotter(off_screen=True, window_size=list(window_size))
+    try:
+        plotter.set_background(background)
+        kwargs = {"smooth_shading": True, "ambient": 0.25, "diffuse": 0.8, "specular": 0.05}
+        if texture is not None:
+            tex = pv.Texture(texture_to_image(np.asarray(texture, dtype=np.uint8)))
+            tex.interpolate = True
+            plotter.add_mesh(mesh, texture=tex, **kwargs)
+        elif "rgb" in mesh.point_data:
+            plotter.add_mesh(mesh, scalars="rgb", rgb=True, **kwargs)
+        else:
+            plotter.add_mesh(mesh, color="lightgrey", **kwargs)
+        xmin, xmax, ymin, ymax, zmin, zmax = mesh.bounds
+        centre = np.array([(xmin + xmax) / 2, (ymin + ymax) / 2, (zmin + zmax) / 2])
+        plotter.camera.view_angle = 20.0
+        half = max(xmax - xmin, (ymax - ymin) * window_size[0] / window_size[1]) / 2
+        distance = 1.1 * half / np.tan(np.radians(10.0)) + (zmax - zmin) / 2
+        plotter.camera_position = [tuple(centre + [0.0, 0.0, distance]), tuple(centre), (0.0, 1.0, 0.0)]
+        plotter.camera.zoom(zoom)
+        image = np.asarray(plotter.screenshot(return_img=True))[:, :, :3].copy()
+    finally:
+        plotter.close()
+    if path is not None:
+        import OpenImageIO as oiio
+
+        path = Path(path)
+        with atomic_path(path) as tmp:
+            out = oiio.ImageOutput.create(str(tmp))
+            out.open(str(tmp), oiio.ImageSpec(image.shape[1], image.shape[0], 3, "uint8"))
+            out.write_image(image)
+            out.close()
+        log.debug("wrote %s", path)
+    return image
