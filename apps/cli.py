@@ -17,7 +17,7 @@ import sys
 from facevis import FacevisError, __version__
 
 #: Verb modules, in the order ``facevis --help`` lists them.
-VERB_MODULES: tuple[str, ...] = ()
+VERB_MODULES: tuple[str, ...] = ("cmd_scan",)
 
 log = logging.getLogger("facevis")
 
