@@ -1,0 +1,129 @@
+"""Where things are on the digital speaker's face: markers and feature contours, in material coordinates.
+
+Marker names (18 face markers, as in the paper: lips, cheeks, jaw; and 5 head
+markers).  ``R``/``L`` are the speaker's right and left (the viewer's left
+and right in a frontal view; speaker's right is material ``s > 0``, head
+frame ``x < 0``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .head import EYE, MOUTH_HALF_WIDTH, brow_height, slit_height, vermilion_borders
+
+__all__ = ["CONTOURS", "FACE_MARKERS", "HEAD_MARKERS", "MARKERS", "contour_points", "marker_points"]
+
+
+def _lr(name, s, h):
+    return {f"{name}R": (s, h), f"{name}L": (-s, h)}
+
+
+#: Face markers: material (s, h) in mm.
+FACE_MARKERS: dict[str, tuple[float, float]] = {
+    "ULC": (0.0, -27.6),   # upper lip, centre (vermilion)
+    **_lr("UL", 11.0, -28.0),
+    "LLC": (0.0, -37.2),   # lower lip, centre
+    **_lr("LL", 11.0, -36.6),
+    **_lr("LC", 27.0, -30.2),  # mouth corners (on the skin just outside the commissure)
+    **_lr("CU", 44.0, 8.0),    # upper cheek
+    **_lr("CM", 38.0, -14.0),  # mid cheek
+    **_lr("CL", 40.0, -38.0),  # lower cheek
+    **_lr("JW", 46.0, -58.0),  # jaw line
+    "MNT": (0.0, -48.0),   # mentolabial sulcus
+    "CHN": (0.0, -63.0),   # chin
+}
+#: Head markers, on rigid parts of the head (forehead and temples).
+HEAD_MARKERS: dict[str, tuple[float, float]] = {
+    "HFC": (0.0, 60.0),
+    **_lr("HF", 32.0, 56.0),
+    **_lr("HT", 66.0, 28.0),
+}
+MARKERS = {**FACE_MARKERS, **HEAD_MARKERS}
+
+
+def _eye(sign):
+    t = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+    s = EYE["s"] + EYE["half_width"] * np.cos(t)
+    h = EYE["h"] + 0.04 * (s - EYE["s"]) + EYE["half_height"] * np.sin(t)
+    return np.stack([sign * s, h], axis=1)
+
+
+def _brow(sign):
+    a = np.linspace(18.0, 45.0, 5)
+    return np.stack([sign * a, brow_height(a)], axis=1)
+
+
+def _lips_outer():
+    """The vermilion border, from the speaker's right corner over the upper lip and back under the lower."""
+    s_up = np.linspace(MOUTH_HALF_WIDTH, -MOUTH_HALF_WIDTH, 9)
+    h_up = vermilion_borders(s_up)[0]
+    h_up[[0, -1]] = slit_height(s_up[[0, -1]])  # the corners are where the lips meet
+    s_lo = s_up[::-1][1:-1]
+    h_lo = vermilion_borders(s_lo)[1]
+    return np.concatenate([np.stack([s_up, h_up], 1), np.stack([s_lo, h_lo], 1)])
+
+
+def _inner(n_interior=5):
+    s = np.linspace(MOUTH_HALF_WIDTH, -MOUTH_HALF_WIDTH, n_interior + 2)[1:-1]
+    return np.stack([s, slit_height(s)], axis=1)
+
+
+def _jaw():
+    """The lower edge of the face seen from the front: chin bottom to the jaw angles."""
+    s = np.linspace(68.0, -68.0, 11)
+    a = np.abs(s)
+    h = np.where(a < 25.0, -74.0 + 6.0 * (a / 25.0) ** 2, -68.0 + 0.55 * (a - 25.0) + 0.004 * (a - 25.0) ** 2)
+    return np.stack([s, h], axis=1)
+
+
+def _nasolabial(sign):
+    t = np.linspace(0.15, 0.9, 4)
+    return np.stack([sign * (18.0 + 11.0 * t), -6.0 - 28.0 * t], axis=1)
+
+
+#: Feature contours: name -> (points (k, 2) material (s, h), closed?).  The
+#: corners of the mouth are the first point of ``lips_outer`` (speaker's
+#: right corner) and its point 8 (left corner); the inner-lip chains run
+#: between them, exclusive.
+CONTOURS: dict[str, tuple[np.ndarray, bool]] = {
+    "eye_right": (_eye(+1), True),
+    "eye_left": (_eye(-1), True),
+    "brow_right": (_brow(+1), False),
+    "brow_left": (_brow(-1), False),
+    "nose_bridge": (np.array([[0.0, 28.0], [0.0, 16.0], [0.0, 6.0], [0.0, -2.0]]), False),
+    "nose_base": (np.array([[15.5, -8.0], [11.0, -12.0], [5.0, -14.0], [0.0, -14.5],
+                            [-5.0, -14.0], [-11.0, -12.0], [-15.5, -8.0]]), False),
+    "lips_outer": (_lips_outer(), True),
+    "lips_inner_upper": (_inner(), False),
+    "lips_inner_lower": (_inner(), False),
+    "cheek_right": (_nasolabial(+1), False),
+    "cheek_left": (_nasolabial(-1), False),
+    "jaw": (_jaw(), False),
+    "hairline": (np.stack([np.linspace(45, -45, 7), 86.0 - 0.002 * np.linspace(45, -45, 7) ** 2], 1), False),
+}
+
+#: Contour points that lie on the upper (+1) or lower (-1) lip side of the slit.
+CONTOUR_SIDES = {"lips_inner_upper": 1, "lips_inner_lower": -1}
+
+
+def contour_points():
+    """All contour points: ``(names, index_in_contour, s, h, side)`` as flat arrays."""
+    names, idx, s, h, side = [], [], [], [], []
+    for name, (pts, _closed) in CONTOURS.items():
+        for k, (ps, ph) in enumerate(pts):
+            names.append(name)
+            idx.append(k)
+            s.append(ps)
+            h.append(ph)
+            side.append(CONTOUR_SIDES.get(name, 0))
+    return names, np.array(idx), np.array(s), np.array(h), np.array(side, dtype=np.int8)
+
+
+def marker_points(names=None):
+    """Material coordinates ``(s, h, side)`` of markers (all, in :data:`MARKERS` order, by default)."""
+    from .articulation import side_of
+
+    names = list(MARKERS) if names is None else list(names)
+    sh = np.array([MARKERS[n] for n in names], dtype=np.float64)
+    return sh[:, 0], sh[:, 1], side_of(sh[:, 0], sh[:, 1])
