@@ -12,17 +12,19 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 
 from facevis import FacevisError, __version__
 
 #: Verb modules, in the order ``facevis --help`` lists them.
-VERB_MODULES: tuple[str, ...] = ("cmd_scan",)
+VERB_MODULES: tuple[str, ...] = ("cmd_run", "cmd_session", "cmd_scan", "cmd_sample")
 
 log = logging.getLogger("facevis")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``facevis`` command, with every verb registered."""
     parser = argparse.ArgumentParser(
         prog="facevis",
         description="Speech-synchronized 3D face animation from kinematic data: "
@@ -40,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the ``facevis`` command; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.debug else logging.INFO,
@@ -59,6 +62,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader of our standard output went away (`facevis ... | head`): not an error of ours;
+        # point stdout at devnull so the interpreter's final flush does not fail again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

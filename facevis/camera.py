@@ -39,6 +39,7 @@ class Camera:
 
     @property
     def K(self) -> np.ndarray:
+        """The 3 x 3 intrinsic matrix."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
     @property
@@ -53,6 +54,7 @@ class Camera:
                         axis=-1)
 
     def to_json(self) -> dict:
+        """The camera as the JSON object of the camera file format."""
         return {
             "format": _FORMAT, "version": 1,
             "convention": "OpenCV pinhole: Xc = R X + t (x right, y down, z forward); u = fx xc/zc + cx, "
@@ -79,6 +81,12 @@ class Camera:
         vtk_camera.SetFocalPoint(*(c + 1000.0 * forward))
         vtk_camera.SetViewUp(*up)
         vtk_camera.SetViewAngle(float(np.degrees(2.0 * np.arctan(0.5 * self.height / self.fy))))
+
+    def apply_to_plotter(self, plotter, *, clipping_range=(10.0, 1.0e5)) -> None:
+        """Set a PyVista plotter's camera to this one (and stop PyVista from resetting it on render)."""
+        self.apply_to_vtk(plotter.camera)
+        plotter.camera.clipping_range = clipping_range
+        plotter.camera_set = True
 
 
 def write_camera(camera: Camera, path: str | os.PathLike) -> Path:

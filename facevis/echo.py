@@ -166,7 +166,7 @@ def _int_field(header: dict, key: str, path) -> int:
 
 
 def parse_echo_header(buf: bytes, path: str | os.PathLike = "<bytes>") -> tuple[dict, int]:
-    """Parse the ASCII header at the start of an echo file.
+    r"""Parse the ASCII header at the start of an echo file.
 
     Parameters
     ----------

@@ -13,9 +13,10 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import atomic_path
+from ._gl import ensure_offscreen
 from .errors import InputError
 
-__all__ = ["render_front"]
+__all__ = ["render_front", "render_scan_grid", "write_png"]
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +55,7 @@ def render_front(mesh, *, texture: np.ndarray | None = None, window_size: tuple[
 
     from .texture import texture_to_image
 
+    ensure_offscreen()
     if mesh.n_points == 0:
         raise InputError("render_front: the mesh has no points")
     plotter = pv.Plotter(off_screen=True, window_size=list(window_size))
@@ -68,24 +70,93 @@ def render_front(mesh, *, texture: np.ndarray | None = None, window_size: tuple[
             plotter.add_mesh(mesh, scalars="rgb", rgb=True, **kwargs)
         else:
             plotter.add_mesh(mesh, color="lightgrey", **kwargs)
-        xmin, xmax, ymin, ymax, zmin, zmax = mesh.bounds
-        centre = np.array([(xmin + xmax) / 2, (ymin + ymax) / 2, (zmin + zmax) / 2])
-        plotter.camera.view_angle = 20.0
-        half = max(xmax - xmin, (ymax - ymin) * window_size[0] / window_size[1]) / 2
-        distance = 1.1 * half / np.tan(np.radians(10.0)) + (zmax - zmin) / 2
-        plotter.camera_position = [tuple(centre + [0.0, 0.0, distance]), tuple(centre), (0.0, 1.0, 0.0)]
-        plotter.camera.zoom(zoom)
+        _front_camera(plotter, mesh.bounds, window_size, zoom)
         image = np.asarray(plotter.screenshot(return_img=True))[:, :, :3].copy()
     finally:
         plotter.close()
     if path is not None:
-        import OpenImageIO as oiio
+        write_png(image, path)
+    return image
 
-        path = Path(path)
-        with atomic_path(path) as tmp:
-            out = oiio.ImageOutput.create(str(tmp))
-            out.open(str(tmp), oiio.ImageSpec(image.shape[1], image.shape[0], 3, "uint8"))
-            out.write_image(image)
-            out.close()
-        log.debug("wrote %s", path)
+
+def _front_camera(plotter, bounds, window_size, zoom=1.0):
+    """Look along -z at the centre of ``bounds``, up +y, 20 degree view angle, the bounds filling the view."""
+    xmin, xmax, ymin, ymax, zmin, zmax = bounds
+    centre = np.array([(xmin + xmax) / 2, (ymin + ymax) / 2, (zmin + zmax) / 2])
+    plotter.camera.view_angle = 20.0
+    half = max(xmax - xmin, (ymax - ymin) * window_size[0] / window_size[1]) / 2
+    distance = 1.1 * half / np.tan(np.radians(10.0)) + (zmax - zmin) / 2
+    plotter.camera_position = [tuple(centre + [0.0, 0.0, distance]), tuple(centre), (0.0, 1.0, 0.0)]
+    plotter.camera.zoom(zoom)
+
+
+def write_png(image: np.ndarray, path: str | os.PathLike) -> Path:
+    """Write an RGB ``(height, width, 3)`` uint8 image as PNG, atomically."""
+    import OpenImageIO as oiio
+
+    path = Path(path)
+    image = np.ascontiguousarray(image)
+    with atomic_path(path) as tmp:
+        out = oiio.ImageOutput.create(str(tmp))
+        out.open(str(tmp), oiio.ImageSpec(image.shape[1], image.shape[0], image.shape[2], "uint8"))
+        out.write_image(image)
+        out.close()
+    log.debug("wrote %s", path)
+    return path
+
+
+def render_scan_grid(items, *, ncols: int = 4, tile_size: tuple[int, int] = (360, 440), background="white",
+                     title: str | None = None, path: str | os.PathLike | None = None) -> np.ndarray:
+    """Render several scan meshes from the front in one labelled grid.
+
+    All tiles share one camera distance (the largest bounds), so sizes compare.
+
+    Parameters
+    ----------
+    items : sequence of (str, pyvista.PolyData)
+        Label and mesh (with ``rgb`` point data for colour) of every tile.
+    ncols : int
+        Tiles per row.
+    tile_size : tuple of int
+        ``(width, height)`` of one tile in pixels.
+    title : str, optional
+        A line of text across the top.
+    path : path-like, optional
+        Also save the picture as PNG.
+
+    Returns
+    -------
+    ndarray (height, width, 3) uint8
+    """
+    import pyvista as pv
+
+    ensure_offscreen()
+    items = list(items)
+    if not items:
+        raise InputError("render_scan_grid: nothing to render")
+    nrows = -(-len(items) // ncols)
+    size = (tile_size[0] * ncols, tile_size[1] * nrows)
+    bounds = np.array([m.bounds for _, m in items], dtype=float)
+    union = (bounds[:, 0].min(), bounds[:, 1].max(), bounds[:, 2].min(), bounds[:, 3].max(),
+             bounds[:, 4].min(), bounds[:, 5].max())
+    plotter = pv.Plotter(off_screen=True, window_size=list(size), shape=(nrows, ncols), border=False)
+    try:
+        for k, (label, mesh) in enumerate(items):
+            plotter.subplot(k // ncols, k % ncols)
+            plotter.set_background(background)
+            kwargs = {"smooth_shading": True, "ambient": 0.25, "diffuse": 0.8, "specular": 0.05}
+            if "rgb" in mesh.point_data:
+                plotter.add_mesh(mesh, scalars="rgb", rgb=True, **kwargs)
+            else:
+                plotter.add_mesh(mesh, color="lightgrey", **kwargs)
+            plotter.add_text(label, position="upper_left", font_size=14, color="black")
+            _front_camera(plotter, union, tile_size, 1.0)
+        if title:
+            plotter.subplot(0, 0)
+            plotter.add_text(title, position="lower_left", font_size=9, color="dimgray")
+        image = np.asarray(plotter.screenshot(return_img=True))[:, :, :3].copy()
+    finally:
+        plotter.close()
+    if path is not None:
+        write_png(image, path)
     return image

@@ -158,7 +158,9 @@ class VideoWriter:
 
 
 def probe_video(path: str | os.PathLike) -> dict:
-    """Facts about a video file: ``fps``, ``n_frames``, ``width``, ``height``, ``duration_s``,
+    """Facts about a video file.
+
+    Keys: ``fps``, ``n_frames``, ``width``, ``height``, ``duration_s``,
     ``codec``, ``has_audio``, ``audio_rate_hz``, ``audio_duration_s``.
 
     ``n_frames`` is counted by demuxing (exact), not taken from the header.

@@ -28,8 +28,8 @@ from dataclasses import astuple, dataclass
 
 import numpy as np
 
-from .head import ARC_RADIUS, MOUTH_HALF_WIDTH, mouth_profile, radius0, slit_height
 from ..conventions import cylindrical_to_cartesian
+from .head import ARC_RADIUS, MOUTH_HALF_WIDTH, mouth_profile, radius0, slit_height
 
 __all__ = ["Articulation", "POSTURES", "HINGE", "deform", "side_of"]
 
@@ -49,10 +49,12 @@ class Articulation:
     spread: float = 0.0
 
     def as_array(self) -> np.ndarray:
+        """The controls as ``[jaw, aperture, rounding, spread]``."""
         return np.array(astuple(self), dtype=np.float64)
 
     @classmethod
     def fields(cls) -> tuple[str, ...]:
+        """Names of the controls, in array order."""
         return ("jaw", "aperture", "rounding", "spread")
 
 

@@ -77,6 +77,7 @@ class GenericMesh:
 
     @property
     def n_features(self) -> int:
+        """Number of feature nodes."""
         return int((self.feature_id >= 0).sum())
 
     def to_polydata(self):
@@ -93,6 +94,7 @@ class GenericMesh:
         return mesh
 
     def contours_json(self) -> dict:
+        """The contours JSON object (format ``facevis-generic-contours``)."""
         return {
             "format": "facevis-generic-contours",
             "version": 1,

@@ -196,7 +196,8 @@ def color0(s, h, *, markers=(), seed=1998):
     c = _mix(c, _HAIR, np.clip((h - hairline) / 2.0, 0, 1) + side * np.clip((aa - 84.0) / 6.0, 0, 1))
     # brows
     brow_h = brow_height(aa)
-    brow = np.exp(-0.5 * ((h - brow_h) / 1.9) ** 4) * np.clip((aa - 15.0) / 2.0, 0, 1) * np.clip((47.0 - aa) / 3.0, 0, 1)
+    lateral = np.clip((aa - 15.0) / 2.0, 0, 1) * np.clip((47.0 - aa) / 3.0, 0, 1)
+    brow = np.exp(-0.5 * ((h - brow_h) / 1.9) ** 4) * lateral
     c = _mix(c, _BROW, 0.92 * brow)
     # eyes
     e = EYE

@@ -44,10 +44,12 @@ class ScannerModel:
 
     @property
     def lgincr(self) -> float:
+        """Longitude step in radians."""
         return self.lgincr_urad * 1e-6
 
     @property
     def ltincr(self) -> float:
+        """Latitude step in mm."""
         return self.ltincr_um * 1e-3
 
 

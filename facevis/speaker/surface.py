@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..conventions import cylindrical_to_cartesian
 from .articulation import Articulation, _jaw_angle, _rotate_x, _smoothstep, deform, side_of
 from .head import ARC_RADIUS, MOUTH_HALF_WIDTH, radius0, slit_height
-from ..conventions import cylindrical_to_cartesian
 
 __all__ = ["MaterialSheet", "cavity_sheet", "skin_sheet", "true_surface"]
 

@@ -13,8 +13,8 @@ that the lips really meet.
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import erf
 from scipy.spatial.transform import Rotation
+from scipy.special import erf
 
 from .articulation import POSTURES, Articulation
 

@@ -55,8 +55,7 @@ def render_video(path, camera: Camera, times, *, audio=None, audio_rate=None, re
         plotter.add_mesh(skin_mesh, scalars="rgb", rgb=True, smooth_shading=True, ambient=0.2, diffuse=0.85,
                          specular=0.08, specular_power=20)
         plotter.add_mesh(cav_mesh, color=CAVITY_COLOR, ambient=0.3)
-        camera.apply_to_vtk(plotter.camera)
-        plotter.camera.clipping_range = (200.0, 3000.0)
+        camera.apply_to_plotter(plotter, clipping_range=(200.0, 3000.0))
         with VideoWriter(path, fps=fps, size=(camera.width, camera.height), audio=audio,
                          audio_rate=audio_rate) as writer:
             for k in progress(range(times.size), desc="video", enable=show_progress):

@@ -88,7 +88,8 @@ def synthesize(rate_hz: int = 10_000, *, duration_s: float | None = None, seed: 
     # glottal source: pulses at F0, shaped by a two-pole low-pass (about -12 dB/octave)
     speech_span = (segs[1][1], segs[-2][2])
     prog = np.clip((t - speech_span[0]) / (speech_span[1] - speech_span[0]), 0, 1)
-    f0 = 130.0 - 35.0 * prog + 8.0 * np.exp(-0.5 * ((t - 0.9) / 0.25) ** 2) + 6.0 * np.exp(-0.5 * ((t - 2.9) / 0.3) ** 2)
+    accents = 8.0 * np.exp(-0.5 * ((t - 0.9) / 0.25) ** 2) + 6.0 * np.exp(-0.5 * ((t - 2.9) / 0.3) ** 2)
+    f0 = 130.0 - 35.0 * prog + accents
     f0 *= 1.0 + 0.01 * np.sin(2 * np.pi * 5.5 * t)  # vibrato-like jitter
     phase = np.cumsum(f0 / rate_hz)
     pulses = np.diff(np.floor(phase), prepend=0.0)

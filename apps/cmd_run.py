@@ -1,0 +1,43 @@
+"""``facevis run``: the whole pipeline on a session (the stages that exist so far)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+
+log = logging.getLogger("facevis")
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "run", help="run the pipeline on a session (today: summary and the basis-scan overview)",
+        description="Run every available stage on a session and write the results into DIR. Today that is: "
+                    "validate and summarize the session (DIR/session.json) and render the basis scans, textured, "
+                    "front view, in one labelled grid (DIR/scans.png). Fitting, solving, evaluation and the "
+                    "animation join as they are built.")
+    parser.add_argument("session", type=Path, metavar="SESSION", help="a session folder or its session.toml")
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    parser.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from facevis._atomic import atomic_path
+    from facevis.render import render_scan_grid
+    from facevis.scanio import scan_to_mesh
+    from facevis.session import load_session
+
+    from .cmd_session import describe, format_text
+
+    t0 = time.perf_counter()
+    session = load_session(args.session)
+    summary = describe(session)
+    print(format_text(summary))
+    args.out.mkdir(parents=True, exist_ok=True)
+    with atomic_path(args.out / "session.json") as tmp:
+        tmp.write_text(json.dumps(summary, indent=2) + "\n")
+    items = [(name, scan_to_mesh(session.read_scan(name))) for name in session.shapes]
+    render_scan_grid(items, title=f"{session.name}: basis scans, front view", path=args.out / "scans.png")
+    log.info("wrote %s and %s (%.1f s)", args.out / "session.json", args.out / "scans.png", time.perf_counter() - t0)
+    return 0

@@ -1,0 +1,38 @@
+"""``facevis sample``: build the digital-speaker sample session."""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+log = logging.getLogger("facevis")
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "sample", help="build the digital-speaker sample session",
+        description="Sample data: the digital speaker, a procedural articulated head that knows the truth.")
+    sub = parser.add_subparsers(dest="sample_verb", metavar="SUBVERB", required=True)
+    build = sub.add_parser(
+        "build", help="generate the digital speaker's session (scans, marks, generic mesh, recording, truth)",
+        description="Generate the digital speaker's complete session into DIR: 8 echo scans with textures, "
+                    "feature marks, the generic mesh, markers (C3D, TRC), audio (WAV), a frontal video (MP4) "
+                    "with its camera, and the ground truth. Deterministic for a given --seed. DIR must not exist "
+                    "or be empty; nothing is left behind if the build fails.")
+    build.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    build.add_argument("--seed", type=int, default=None, help="random seed (default: the shipped session's)")
+    build.add_argument("--no-video", action="store_true", help="skip rendering the video (the slowest part)")
+    build.add_argument("--progress", action="store_true", default=None,
+                       help="show progress bars even when standard error is not a terminal")
+    build.set_defaults(func=run_build)
+
+
+def run_build(args) -> int:
+    from facevis.speaker.build import SEED, build_session
+
+    t0 = time.perf_counter()
+    out = build_session(args.out, seed=SEED if args.seed is None else args.seed, video=not args.no_video,
+                        show_progress=args.progress)
+    log.info("digital speaker session written to %s (%.1f s)", out, time.perf_counter() - t0)
+    return 0

@@ -1,0 +1,82 @@
+"""``facevis session``: inspect a session manifest."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("session", help="inspect a session (session.toml)",
+                                   description="Inspect a session: its manifest and the files it names.")
+    sub = parser.add_subparsers(dest="session_verb", metavar="SUBVERB", required=True)
+    info = sub.add_parser("info", help="print the session's shapes, scans, markers, audio and video",
+                          description="Read and validate a session manifest and summarize it: the basis scans "
+                                      "(grid, valid samples), the markers (names, rate, frames), audio and video.")
+    info.add_argument("session", type=Path, metavar="SESSION", help="a session folder or its session.toml")
+    info.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    info.set_defaults(func=run_info)
+
+
+def describe(session) -> dict:
+    """The manifest summary plus facts read from the files (scan grids, marker counts, media lengths)."""
+    from facevis.markers import markers_info, read_markers
+    from facevis.scanio import scan_summary
+
+    d = session.summary()
+    for name in session.shapes:
+        s = scan_summary(session.read_scan(name))
+        d["scans"][name].update({k: s[k] for k in ("nlg", "nlt", "n_valid", "void_fraction", "r_min_mm", "r_max_mm")})
+    if session.markers is not None:
+        info = markers_info(read_markers(session.markers))
+        d["markers"].update({k: info[k] for k in ("n_markers", "n_frames", "rate_hz", "duration_s", "units")})
+    if session.audio is not None:
+        from facevis.audio import read_wav
+
+        samples, rate = read_wav(session.audio)
+        d["audio"].update({"rate_hz": rate, "duration_s": len(samples) / rate})
+    if session.video is not None:
+        from facevis.videoio import probe_video
+
+        v = probe_video(session.video)
+        d["video"].update({k: v[k] for k in ("fps", "n_frames", "width", "height", "duration_s", "has_audio")})
+    return d
+
+
+def format_text(d: dict) -> str:
+    lines = [f"session {d['name']}: {d['speaker']}", f"  root      {d['root']}"]
+    if d["sentence"]:
+        lines.append(f"  sentence  \"{d['sentence']}\"")
+    lines.append(f"  scans     {len(d['scans'])}: " + ", ".join(d["shapes"]))
+    for name, s in d["scans"].items():
+        lines.append(f"    {name:<8} {s['file']:<24} {s.get('nlg', '?')} x {s.get('nlt', '?')}, "
+                     f"{s.get('n_valid', 0):,} valid ({100 * s.get('void_fraction', 0):.0f} % void), "
+                     f"r {s.get('r_min_mm', 0):.1f}-{s.get('r_max_mm', 0):.1f} mm, marks: {s['marks'] or 'none'}")
+    m = d["markers"]
+    if m["file"]:
+        excluded = ", ".join(m["registration_exclude"]) or "none"
+        lines.append(f"  markers   {m['file']}: {m.get('n_markers', '?')} markers ({len(m['face'])} face, "
+                     f"{len(m['head'])} head), {m.get('n_frames', '?')} frames at {m.get('rate_hz', 0):g} Hz "
+                     f"({m.get('duration_s', 0):.2f} s); registration excludes {excluded}")
+    a = d["audio"]
+    if a["file"]:
+        lines.append(f"  audio     {a['file']}: {a.get('rate_hz', 0):g} Hz, {a.get('duration_s', 0):.2f} s, "
+                     f"starts at {a['start_time_s']:+.3f} s")
+    v = d["video"]
+    if v["file"]:
+        lines.append(f"  video     {v['file']}: {v.get('width')} x {v.get('height')}, {v.get('fps', 0):g} fps, "
+                     f"{v.get('n_frames')} frames ({v.get('duration_s', 0):.2f} s), first frame at "
+                     f"{v['start_time_s']:+.3f} s, camera {v['camera'] or 'none'}")
+    if d["generic"]["mesh"]:
+        lines.append(f"  generic   {d['generic']['mesh']} ({d['generic']['contours']})")
+    if d["truth"]:
+        lines.append(f"  truth     {d['truth']}/")
+    return "\n".join(lines)
+
+
+def run_info(args) -> int:
+    from facevis.session import load_session
+
+    d = describe(load_session(args.session))
+    print(json.dumps(d, indent=2) if args.json else format_text(d))
+    return 0

@@ -1,0 +1,326 @@
+"""Build the digital-speaker sample session: ``facevis sample build --out DIR``.
+
+Everything is derived from one seed, so the same version of the generator
+rebuilds the same session (see ``docs/digital_speaker.rst`` for what is
+bit-identical and what is compared within a tolerance).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .._atomic import atomic_path
+from .._progress import progress
+from ..conventions import BASIS_SHAPES, cartesian_to_cylindrical
+from ..errors import InputError
+from .articulation import POSTURES, Articulation, deform
+from .generic import GENERIC_SCALE, build_generic_mesh
+from .layout import CONTOURS, FACE_MARKERS, HEAD_MARKERS, MARKERS, contour_points, marker_points
+from .model import LAB_ROTATION, LAB_TRANSLATION, apply, scan_poses, simulate_scan
+from .scanner import ScannerModel
+from .surface import cavity_sheet, skin_sheet
+from .timeline import RECORDING_S, SENTENCE, articulation_at, head_pose_at, phoneme_segments
+
+__all__ = ["GENERATOR_VERSION", "SEED", "build_session"]
+
+log = logging.getLogger(__name__)
+
+GENERATOR_VERSION = 1
+SEED = 1998
+MARKER_RATE_HZ = 60.0
+AUDIO_RATE_HZ = 10_000
+VIDEO_FPS = 30.0
+VIDEO_SIZE = (640, 480)
+#: Marker-clock time of the first video frame: the camera started 0.1 s before the markers.
+VIDEO_START_S = -0.1
+VIDEO_DURATION_S = RECORDING_S + 0.2
+MARKER_NOISE_MM = 0.1
+MARK_ERROR_MM = 0.6
+#: Marker dropouts: (marker, first frame, number of frames).
+DROPOUTS = (("LCL", 130, 12), ("CLR", 200, 6), ("LLC", 251, 3), ("HTL", 40, 7), ("ULR", 270, 2))
+#: Markers left out of registration by default (they move a lot between postures).
+REGISTRATION_EXCLUDE = ("CHN", "MNT")
+
+
+def _rngs(seed):
+    names = ("poses", "scans", "marks", "markers", "audio")
+    return dict(zip(names, (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(names)))))
+
+
+def _cyl_marks(points_scan, names):
+    theta, height, _r = cartesian_to_cylindrical(points_scan)
+    return {n: [float(a), float(b)] for n, a, b in zip(names, theta, height)}
+
+
+def _posture_points(art, pose, s, h, side):
+    R, t = pose
+    return apply(R, t, deform(s, h, side, art))
+
+
+def _human_error(points_scan, rng, sigma):
+    """Displace points by a careful human's marking error: ``sigma`` mm on the surface (theta and height)."""
+    theta, height, r = cartesian_to_cylindrical(points_scan)
+    return theta + rng.normal(scale=sigma, size=theta.shape) / r, height + rng.normal(scale=sigma, size=theta.shape)
+
+
+def _write_text(path: Path, text: str):
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+
+
+def _write_json(path: Path, obj):
+    _write_text(path, json.dumps(obj, indent=1) + "\n")
+
+
+def _csv_text(header, rows):
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    for row in rows:
+        w.writerow([f"{v:.6f}" if isinstance(v, float) else v for v in row])
+    return buf.getvalue()
+
+
+def _marks_json(name, contours_theta_h, markers_theta_h):
+    return {
+        "format": "facevis-feature-marks", "version": 1, "scan": name,
+        "coordinates": ["theta_rad", "height_mm"],
+        "note": "marked on the scan texture; contour points in the order of the generic contours",
+        "contours": contours_theta_h, "markers": markers_theta_h,
+    }
+
+
+def build_session(out: str | Path, *, seed: int = SEED, video: bool = True, show_progress=None) -> Path:
+    """Generate the digital-speaker session into the folder ``out``.
+
+    The session is written into a temporary folder beside ``out`` and moved
+    into place at the end, so a failed build leaves nothing behind; ``out``
+    must not exist yet or be empty.
+
+    Parameters
+    ----------
+    out : path-like
+        Target folder.
+    seed : int
+        The one seed everything is derived from.
+    video : bool
+        Render the frontal video (the slowest part, about 20 s).
+
+    Returns
+    -------
+    Path
+        ``out``.
+    """
+    from ..audio import write_wav
+    from ..camera import write_camera
+    from ..echo import write_echo
+    from ..markers import MarkerData, write_markers
+    from ..texture import write_texture
+    from .video import frontal_camera, render_video
+    from .voice import synthesize
+
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise InputError(f"{out}: output folder exists and is not empty")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        _build_into(tmp, seed=seed, video=video, show_progress=show_progress,
+                    io_funcs=(write_wav, write_camera, write_echo, MarkerData, write_markers, write_texture,
+                              frontal_camera, render_video, synthesize))
+        if out.exists():
+            out.rmdir()
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def _build_into(root: Path, *, seed, video, show_progress, io_funcs):
+    (write_wav, write_camera, write_echo, MarkerData, write_markers, write_texture,
+     frontal_camera, render_video, synthesize) = io_funcs
+    rng = _rngs(seed)
+    model = ScannerModel()
+    skin, cav = skin_sheet(), cavity_sheet()
+    names = list(BASIS_SHAPES)
+    poses = scan_poses(names, rng["poses"])
+
+    # --- generic mesh -----------------------------------------------------------------
+    generic = build_generic_mesh()
+    (root / "generic").mkdir(parents=True)
+    poly = generic.to_polydata()
+    with atomic_path(root / "generic" / "generic_mesh.vtp") as tmp:
+        poly.save(tmp)
+    _write_json(root / "generic" / "contours.json", generic.contours_json())
+
+    # --- scans, marks and their truth ---------------------------------------------------
+    c_names, c_idx, c_s, c_h, c_side = contour_points()
+    face_names = list(FACE_MARKERS)
+    m_s, m_h, m_side = marker_points(list(MARKERS))
+    truth_scans = {}
+    (root / "scans").mkdir()
+    (root / "marks").mkdir()
+    for name in progress(names, desc="scans", enable=show_progress):
+        art = POSTURES[name]
+        scan, diag = simulate_scan(name, art, poses[name], skin=skin, cavity=cav, model=model, rng=rng["scans"])
+        write_echo(scan, root / "scans" / f"{name}.echo")
+        write_texture(scan.texture, root / "scans" / f"{name}.png")
+        # marks: true contour and marker points in this scan, plus a careful human's error
+        cpts = _posture_points(art, poses[name], c_s, c_h, c_side)
+        th, hh = _human_error(cpts, rng["marks"], MARK_ERROR_MM)
+        contours = {}
+        for k, cname in enumerate(c_names):
+            contours.setdefault(cname, []).append([float(th[k]), float(hh[k])])
+        mpts = _posture_points(art, poses[name], m_s, m_h, m_side)
+        face_idx = [list(MARKERS).index(n) for n in face_names]
+        mth, mhh = _human_error(mpts[face_idx], rng["marks"], MARK_ERROR_MM)
+        markers = {n: [float(a), float(b)] for n, a, b in zip(face_names, mth, mhh)}
+        _write_json(root / "marks" / f"{name}.json", _marks_json(name, contours, markers))
+        R, t = poses[name]
+        theta, height, rr = cartesian_to_cylindrical(mpts)
+        truth_scans[name] = {
+            "articulation": {k: float(v) for k, v in vars(art).items()},
+            "pose": {"R": R.tolist(), "t": t.tolist(), "meaning": "p_scan = R p_head + t"},
+            "markers": {n: {"xyz": mpts[i].tolist(), "theta": float(theta[i]), "height": float(height[i]),
+                            "r": float(rr[i])} for i, n in enumerate(MARKERS)},
+            "contours": {cn: _posture_points(art, poses[name], pts[:, 0], pts[:, 1],
+                                             np.full(len(pts), {"lips_inner_upper": 1,
+                                                                "lips_inner_lower": -1}.get(cn, 0))).tolist()
+                         for cn, (pts, _closed) in CONTOURS.items()},
+            "voids": diag,
+        }
+
+    # --- recording: markers, audio, video -----------------------------------------------
+    n_frames = int(round(RECORDING_S * MARKER_RATE_HZ))
+    times = np.arange(n_frames) / MARKER_RATE_HZ
+    arts = articulation_at(times)
+    Rh, th_ = head_pose_at(times)
+    all_names = list(MARKERS)
+    head_pts = np.stack([deform(m_s, m_h, m_side, Articulation(*a)) for a in arts])  # (n, 23, 3)
+    lab_clean = np.einsum("ij,nkj->nki", LAB_ROTATION, np.einsum("nij,nkj->nki", Rh, head_pts) + th_[:, None, :]) \
+        + LAB_TRANSLATION
+    lab = lab_clean + rng["markers"].normal(scale=MARKER_NOISE_MM, size=lab_clean.shape)
+    for mname, first, length in DROPOUTS:
+        lab[first:first + length, all_names.index(mname)] = np.nan
+    rec = root / "recording"
+    rec.mkdir()
+    data = MarkerData(positions=lab, names=tuple(all_names), rate_hz=MARKER_RATE_HZ)
+    write_markers(data, rec / "markers.c3d")
+    write_markers(data, rec / "markers.trc")
+    samples = synthesize(AUDIO_RATE_HZ, duration_s=RECORDING_S, seed=int(rng["audio"].integers(2**31)))
+    write_wav(rec / "audio.wav", samples, AUDIO_RATE_HZ)
+    camera = frontal_camera(*VIDEO_SIZE)
+    write_camera(camera, rec / "camera.json")
+    if video:
+        n_video = int(round(VIDEO_DURATION_S * VIDEO_FPS))
+        vtimes = VIDEO_START_S + np.arange(n_video) / VIDEO_FPS
+        # the camera's own microphone: the same sound, on the video's clock
+        vaudio = np.interp(vtimes[0] + np.arange(int(VIDEO_DURATION_S * AUDIO_RATE_HZ)) / AUDIO_RATE_HZ,
+                           np.arange(samples.size) / AUDIO_RATE_HZ, samples, left=0.0, right=0.0)
+        render_video(rec / "video.mp4", camera, vtimes, audio=vaudio, audio_rate=AUDIO_RATE_HZ,
+                     show_progress=show_progress)
+
+    # --- ground truth -------------------------------------------------------------------
+    truth = root / "truth"
+    truth.mkdir()
+    _write_text(truth / "articulation.csv",
+                _csv_text(["time_s", *Articulation.fields()],
+                          [[float(t), *map(float, a)] for t, a in zip(times, arts)]))
+    R_lab = np.einsum("ij,njk->nik", LAB_ROTATION, Rh)
+    t_lab = th_ @ LAB_ROTATION.T + LAB_TRANSLATION
+    rv = Rotation.from_matrix(R_lab).as_rotvec()
+    _write_text(truth / "head_pose.csv",
+                _csv_text(["time_s", "rx", "ry", "rz", "tx_mm", "ty_mm", "tz_mm"],
+                          [[float(t), *map(float, r), *map(float, tt)] for t, r, tt in zip(times, rv, t_lab)]))
+    write_markers(MarkerData(positions=lab_clean, names=tuple(all_names), rate_hz=MARKER_RATE_HZ),
+                  truth / "markers_lab.trc")
+    write_markers(MarkerData(positions=head_pts, names=tuple(all_names), rate_hz=MARKER_RATE_HZ),
+                  truth / "markers_head.trc")
+    _write_json(truth / "scans.json", truth_scans)
+    _write_text(truth / "phonemes.csv", _csv_text(["phoneme", "start_s", "end_s"],
+                                                  [[p, float(a), float(b)] for p, a, b in phoneme_segments()]))
+    _write_json(truth / "model.json", {
+        "generator": "facevis.speaker", "generator_version": GENERATOR_VERSION, "seed": seed,
+        "frames": {
+            "head": "head model frame: y up, face along +z (DESIGN section 4)",
+            "scan": "p_scan = R p_head + t, per scan (scans.json)",
+            "lab": "p_lab = R(t) p_head + t(t) (head_pose.csv, R as rotation vector)",
+        },
+        "lab_from_reference_head": {"R": LAB_ROTATION.tolist(), "t": LAB_TRANSLATION.tolist()},
+        "scanner": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(model).items()},
+        "marker_noise_mm": MARKER_NOISE_MM, "mark_error_mm": MARK_ERROR_MM,
+        "dropouts": [list(d) for d in DROPOUTS],
+        "generic_layout_scale": list(GENERIC_SCALE),
+        "rebuild_surface": "facevis.speaker.truth.true_surface(time_s) or "
+                           "facevis.speaker.surface.true_surface(Articulation(*row of articulation.csv))",
+    })
+    _write_text(root / "session.toml", _session_toml(names, face_names, list(HEAD_MARKERS), video))
+    _write_text(root / "README.md", _README)
+
+
+def _toml_list(items):
+    return "[" + ", ".join(f'"{i}"' for i in items) + "]"
+
+
+def _session_toml(names, face, head, video):
+    scans = "\n".join(
+        f'[scans.{n}]\nfile = "scans/{n}.echo"\ntexture = "scans/{n}.png"\nmarks = "marks/{n}.json"\n' for n in names)
+    video_block = (f'[video]\nfile = "recording/video.mp4"\ncamera = "recording/camera.json"\n'
+                   f"start_time_s = {VIDEO_START_S}  # marker-clock time of the first video frame\n") if video else ""
+    return f'''# facevis session manifest (docs: session.toml).  Paths are relative to this file.
+[session]
+name = "digital_speaker"
+speaker = "the facevis digital speaker (procedural head, seed {SEED}, generator v{GENERATOR_VERSION})"
+sentence = "{SENTENCE}"
+shapes = {_toml_list(names)}
+
+[generic]
+mesh = "generic/generic_mesh.vtp"
+contours = "generic/contours.json"
+
+{scans}
+[markers]
+file = "recording/markers.c3d"
+face = {_toml_list(face)}
+head = {_toml_list(head)}
+registration_exclude = {_toml_list(REGISTRATION_EXCLUDE)}
+
+[audio]
+file = "recording/audio.wav"
+start_time_s = 0.0  # marker-clock time of the first sample
+
+{video_block}
+[truth]
+dir = "truth"
+'''
+
+
+_README = """# The digital speaker
+
+A complete, deterministic facevis session generated by `facevis sample build` from a procedural,
+articulated head (DESIGN section 6). It stands in for the speaker of Kuratate et al. (1998) and
+knows the truth. Regenerate it with `facevis sample build --out DIR`.
+
+| path | what |
+|---|---|
+| `session.toml` | the manifest every stage reads |
+| `scans/<shape>.echo`, `.png` | 8 Cyberware echo scans (512 x 512) and their colour maps |
+| `marks/<shape>.json` | feature marks per scan in (theta, height), with a careful human's error |
+| `generic/` | the generic mesh in the (theta, height) plane and its feature contours |
+| `recording/markers.c3d`, `.trc` | 18 face + 5 head markers, 60 Hz, lab frame, 0.1 mm noise, dropouts |
+| `recording/audio.wav` | 10 kHz mono 16-bit speech synthesized from the same timeline |
+| `recording/video.mp4` | frontal 640 x 480 H.264 video at 30 fps; its camera in `camera.json` |
+| `truth/` | articulation, head pose, noise-free markers, scan poses and true scan markers, phonemes |
+
+Licence: CC0 1.0 (public domain dedication); generated data, no person depicted.
+"""
