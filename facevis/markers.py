@@ -653,8 +653,10 @@ def _check_c3d_structure(path: Path) -> None:
     """Walk the C3D header and parameter section; refuse what would crash or hang ezc3d.
 
     ezc3d 1.5 loops forever or crashes on a truncated or corrupted parameter
-    section, so every record is checked to lie inside the file before ezc3d
-    sees it.
+    section, and silently reads fewer frames from a truncated data section
+    (adjusting its header to match).  So every parameter record is checked to
+    lie inside its section, and the file to hold the frames its header
+    declares, before ezc3d sees it.
     """
     try:
         with open(path, "rb") as f:
@@ -675,9 +677,11 @@ def _check_c3d_structure(path: Path) -> None:
     if n_blocks == 0 or len(raw) < end:
         raise FileFormatError(path, f"truncated C3D file: the parameter section needs {n_blocks} blocks "
                                     f"({end} bytes), the file has {len(raw)} bytes")
-    i16 = struct.Struct(">h" if processor == 86 else "<h")
+    endian = ">" if processor == 86 else "<"
+    i16 = struct.Struct(endian + "h")
     pos = start + 4
-    groups, params = set(), set()
+    groups: dict[int, str] = {}
+    params: dict[tuple[int, str], tuple[int, int]] = {}      # (group id, name) -> (type, offset of the data)
     while True:
         if pos + 2 > end:
             raise FileFormatError(path, "damaged C3D parameter section: a record runs past its end")
@@ -688,19 +692,20 @@ def _check_c3d_structure(path: Path) -> None:
         name_end = pos + 2 + n_chars
         if gid == 0 or name_end + 2 > end:
             raise FileFormatError(path, f"damaged C3D parameter section at byte {pos}")
+        name = raw[pos + 2:name_end].decode("latin-1").upper()
         (offset,) = i16.unpack_from(raw, name_end)
         body = name_end + 2
         if gid < 0:
-            groups.add(-gid)
+            groups[-gid] = name
             need = body + 1 + raw[body] if body < end else end + 1
         else:
-            params.add(gid)
             if body + 2 > end:
                 raise FileFormatError(path, f"damaged C3D parameter section at byte {pos}")
             ptype, ndims = struct.unpack_from("bb", raw, body)
             if ptype not in (-1, 1, 2, 4) or not 0 <= ndims <= 7 or body + 2 + ndims > end:
                 raise FileFormatError(path, f"damaged C3D parameter at byte {pos} (type {ptype}, {ndims} dimensions)")
             size = abs(ptype) * math.prod(raw[body + 2:body + 2 + ndims])
+            params[(gid, name)] = (ptype, body + 2 + ndims)
             desc = body + 2 + ndims + size
             need = desc + 1 + raw[desc] if desc < end else end + 1
         if need > end:
@@ -715,9 +720,30 @@ def _check_c3d_structure(path: Path) -> None:
             raise FileFormatError(path, f"damaged C3D parameter section: the record at byte {pos} overlaps "
                                         f"the next one (byte {nxt})")
         pos = nxt
-    if not params <= groups:
-        raise FileFormatError(path, f"damaged C3D parameter section: parameters of undefined groups "
-                                    f"{sorted(params - groups)}")
+    orphans = sorted({gid for gid, _ in params} - set(groups))
+    if orphans:
+        raise FileFormatError(path, f"damaged C3D parameter section: parameters of undefined groups {orphans}")
+
+    # The data section must hold every frame the header declares.
+    n_points, n_analog, first, last = struct.unpack_from(endian + "HHHH", raw, 2)
+    (data_block,) = struct.unpack_from(endian + "H", raw, 16)
+    is_float = bool(raw[{84: 15, 85: 13, 86: 12}[processor]] & 0x80)      # sign of the header's scale factor
+    n_frames = last - first + 1 if last >= first else 0
+    point_gid = next((g for g, n in groups.items() if n == "POINT"), None)
+    for key in ("FRAMES", "DATA_START"):
+        entry = params.get((point_gid, key))
+        if entry is not None and entry[0] == 2:     # unsigned 16-bit, where files keep counts above 32767
+            (value,) = struct.unpack_from(endian + "H", raw, entry[1])
+            if key == "FRAMES":
+                n_frames = max(n_frames, value)
+            elif value:
+                data_block = value
+    frame_bytes = (4 * n_points + n_analog) * (4 if is_float else 2)
+    data_start = (max(data_block, 1) - 1) * 512
+    if n_frames and frame_bytes and len(raw) < data_start + n_frames * frame_bytes:
+        held = max(len(raw) - data_start, 0) // frame_bytes
+        raise FileFormatError(path, f"truncated C3D file: the header declares {n_frames} frames, the data "
+                                    f"hold {held}")
 
 
 def _c3d_value(group: dict, key: str, default=None):
@@ -748,10 +774,6 @@ def _read_c3d(path: Path) -> MarkerData:
         raise FileFormatError(path, "the C3D file holds zero frames")
 
     hdr = c["header"]["points"]
-    expected = int(hdr["last_frame"]) - int(hdr["first_frame"]) + 1
-    if 0 < n_frames < expected:
-        raise FileFormatError(path, f"truncated C3D file: the header declares {expected} frames, the data "
-                                    f"hold {n_frames}")
 
     rate = _c3d_value(point, "RATE")
     rate = float(rate[0]) if rate is not None else float(hdr["frame_rate"])
