@@ -33,11 +33,11 @@ def run(args) -> int:
     t0 = time.perf_counter()
     session = load_session(args.session)
     summary = describe(session)
-    print(format_text(summary))
+    print(format_text(summary), flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     with atomic_path(args.out / "session.json") as tmp:
         tmp.write_text(json.dumps(summary, indent=2) + "\n")
     items = [(name, scan_to_mesh(session.read_scan(name))) for name in session.shapes]
-    render_scan_grid(items, title=f"{session.name}: basis scans, front view", path=args.out / "scans.png")
+    render_scan_grid(items, path=args.out / "scans.png")
     log.info("wrote %s and %s (%.1f s)", args.out / "session.json", args.out / "scans.png", time.perf_counter() - t0)
     return 0

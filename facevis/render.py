@@ -105,7 +105,7 @@ def write_png(image: np.ndarray, path: str | os.PathLike) -> Path:
     return path
 
 
-def render_scan_grid(items, *, ncols: int = 4, tile_size: tuple[int, int] = (360, 440), background="white",
+def render_scan_grid(items, *, ncols: int = 4, tile_size: tuple[int, int] = (360, 440), background=(0.74, 0.77, 0.82),
                      title: str | None = None, path: str | os.PathLike | None = None) -> np.ndarray:
     """Render several scan meshes from the front in one labelled grid.
 

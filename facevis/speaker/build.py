@@ -11,6 +11,7 @@ import csv
 import io
 import json
 import logging
+import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -24,7 +25,7 @@ from ..conventions import BASIS_SHAPES, cartesian_to_cylindrical
 from ..errors import InputError
 from .articulation import POSTURES, Articulation, deform
 from .generic import GENERIC_SCALE, build_generic_mesh
-from .layout import CONTOURS, FACE_MARKERS, HEAD_MARKERS, MARKERS, contour_points, marker_points
+from .layout import FACE_MARKERS, HEAD_MARKERS, MARKERS, MOUTH_CORNERS, contour_points, marker_points
 from .model import LAB_ROTATION, LAB_TRANSLATION, apply, scan_poses, simulate_scan
 from .scanner import ScannerModel
 from .surface import cavity_sheet, skin_sheet
@@ -51,19 +52,35 @@ DROPOUTS = (("LCL", 130, 12), ("CLR", 200, 6), ("LLC", 251, 3), ("HTL", 40, 7), 
 REGISTRATION_EXCLUDE = ("CHN", "MNT")
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def _rngs(seed):
     names = ("poses", "scans", "marks", "markers", "audio")
     return dict(zip(names, (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(names)))))
 
 
-def _cyl_marks(points_scan, names):
-    theta, height, _r = cartesian_to_cylindrical(points_scan)
-    return {n: [float(a), float(b)] for n, a, b in zip(names, theta, height)}
-
-
 def _posture_points(art, pose, s, h, side):
     R, t = pose
     return apply(R, t, deform(s, h, side, art))
+
+
+def _group_contours(point_contours, theta, height) -> dict:
+    """Contour name -> [[theta, height], ...] from flat per-point arrays (see ``layout.contour_points``).
+
+    The inner-lip chains run corner to corner, like the generic contours: their ends are the
+    ``lips_outer`` corner points (marked once).
+    """
+    out: dict[str, list] = {}
+    for name, a, b in zip(point_contours, theta, height):
+        out.setdefault(name, []).append([float(a), float(b)])
+    right, left = (out["lips_outer"][k] for k in MOUTH_CORNERS)
+    for name in ("lips_inner_upper", "lips_inner_lower"):
+        out[name] = [right, *out[name], left]
+    return out
 
 
 def _human_error(points_scan, rng, sigma):
@@ -95,7 +112,8 @@ def _marks_json(name, contours_theta_h, markers_theta_h):
         "format": "facevis-feature-marks", "version": 1, "scan": name,
         "coordinates": ["theta_rad", "height_mm"],
         "note": "marked on the scan texture; contour points in the order of the generic contours",
-        "contours": contours_theta_h, "markers": markers_theta_h,
+        "contours": contours_theta_h,
+        "markers": {k: [float(v[0]), float(v[1])] for k, v in markers_theta_h.items()},
     }
 
 
@@ -139,6 +157,7 @@ def build_session(out: str | Path, *, seed: int = SEED, video: bool = True, show
                               frontal_camera, render_video, synthesize))
         if out.exists():
             out.rmdir()
+        tmp.chmod(0o777 & ~_umask())  # mkdtemp makes the folder private
         tmp.rename(out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -164,9 +183,10 @@ def _build_into(root: Path, *, seed, video, show_progress, io_funcs):
     _write_json(root / "generic" / "contours.json", generic.contours_json())
 
     # --- scans, marks and their truth ---------------------------------------------------
-    c_names, c_idx, c_s, c_h, c_side = contour_points()
+    c_names, _, c_s, c_h, c_side = contour_points()
     face_names = list(FACE_MARKERS)
-    m_s, m_h, m_side = marker_points(list(MARKERS))
+    all_names = list(MARKERS)
+    m_s, m_h, m_side = marker_points(all_names)
     truth_scans = {}
     (root / "scans").mkdir()
     (root / "marks").mkdir()
@@ -176,27 +196,21 @@ def _build_into(root: Path, *, seed, video, show_progress, io_funcs):
         write_echo(scan, root / "scans" / f"{name}.echo")
         write_texture(scan.texture, root / "scans" / f"{name}.png")
         # marks: true contour and marker points in this scan, plus a careful human's error
+        # marks: true contour and marker points in this scan, plus a careful human's error
         cpts = _posture_points(art, poses[name], c_s, c_h, c_side)
-        th, hh = _human_error(cpts, rng["marks"], MARK_ERROR_MM)
-        contours = {}
-        for k, cname in enumerate(c_names):
-            contours.setdefault(cname, []).append([float(th[k]), float(hh[k])])
         mpts = _posture_points(art, poses[name], m_s, m_h, m_side)
-        face_idx = [list(MARKERS).index(n) for n in face_names]
-        mth, mhh = _human_error(mpts[face_idx], rng["marks"], MARK_ERROR_MM)
-        markers = {n: [float(a), float(b)] for n, a, b in zip(face_names, mth, mhh)}
-        _write_json(root / "marks" / f"{name}.json", _marks_json(name, contours, markers))
+        face_pts = mpts[[all_names.index(n) for n in face_names]]
+        marks = _marks_json(name, _group_contours(c_names, *_human_error(cpts, rng["marks"], MARK_ERROR_MM)),
+                            dict(zip(face_names, zip(*_human_error(face_pts, rng["marks"], MARK_ERROR_MM)))))
+        _write_json(root / "marks" / f"{name}.json", marks)
         R, t = poses[name]
         theta, height, rr = cartesian_to_cylindrical(mpts)
         truth_scans[name] = {
             "articulation": {k: float(v) for k, v in vars(art).items()},
             "pose": {"R": R.tolist(), "t": t.tolist(), "meaning": "p_scan = R p_head + t"},
             "markers": {n: {"xyz": mpts[i].tolist(), "theta": float(theta[i]), "height": float(height[i]),
-                            "r": float(rr[i])} for i, n in enumerate(MARKERS)},
-            "contours": {cn: _posture_points(art, poses[name], pts[:, 0], pts[:, 1],
-                                             np.full(len(pts), {"lips_inner_upper": 1,
-                                                                "lips_inner_lower": -1}.get(cn, 0))).tolist()
-                         for cn, (pts, _closed) in CONTOURS.items()},
+                            "r": float(rr[i])} for i, n in enumerate(all_names)},
+            "marks": _group_contours(c_names, *cartesian_to_cylindrical(cpts)[:2]),
             "voids": diag,
         }
 
@@ -205,7 +219,6 @@ def _build_into(root: Path, *, seed, video, show_progress, io_funcs):
     times = np.arange(n_frames) / MARKER_RATE_HZ
     arts = articulation_at(times)
     Rh, th_ = head_pose_at(times)
-    all_names = list(MARKERS)
     head_pts = np.stack([deform(m_s, m_h, m_side, Articulation(*a)) for a in arts])  # (n, 23, 3)
     lab_clean = np.einsum("ij,nkj->nki", LAB_ROTATION, np.einsum("nij,nkj->nki", Rh, head_pts) + th_[:, None, :]) \
         + LAB_TRANSLATION

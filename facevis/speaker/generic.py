@@ -19,7 +19,7 @@ from matplotlib.path import Path as MplPath
 from scipy.spatial import Delaunay, cKDTree
 
 from .head import ARC_RADIUS
-from .layout import CONTOURS, FACE_MARKERS
+from .layout import CONTOURS, FACE_MARKERS, MOUTH_CORNERS
 
 __all__ = ["GENERIC_SCALE", "GenericMesh", "build_generic_mesh"]
 
@@ -105,8 +105,7 @@ class GenericMesh:
                          for k, v in self.contours.items()},
             "markers": {k: int(v) for k, v in self.markers.items()},
             "mouth_slit": {"upper": "lips_inner_upper", "lower": "lips_inner_lower",
-                           "corners": [int(self.contours["lips_outer"]["nodes"][0]),
-                                       int(self.contours["lips_outer"]["nodes"][8])]},
+                           "corners": [int(self.contours["lips_outer"]["nodes"][k]) for k in MOUTH_CORNERS]},
         }
 
 
@@ -177,7 +176,7 @@ def _poisson_fill(fixed, boundary_poly, dense_pts, scale, rng):
 def _feature_layout():
     """Feature points in material mm: contour points (mouth corners shared) and face markers."""
     pts, contours = [], {}
-    corner_r, corner_l = 0, 8  # indices in lips_outer
+    corner_r, corner_l = MOUTH_CORNERS
     for name, (cpts, closed) in CONTOURS.items():
         ids = []
         cpts = np.array(cpts, dtype=np.float64)

@@ -12,7 +12,7 @@ import numpy as np
 
 from .head import EYE, MOUTH_HALF_WIDTH, brow_height, slit_height, vermilion_borders
 
-__all__ = ["CONTOURS", "FACE_MARKERS", "HEAD_MARKERS", "MARKERS", "contour_points", "marker_points"]
+__all__ = ["CONTOURS", "FACE_MARKERS", "HEAD_MARKERS", "MARKERS", "MOUTH_CORNERS", "contour_points", "marker_points"]
 
 
 def _lr(name, s, h):
@@ -102,6 +102,10 @@ CONTOURS: dict[str, tuple[np.ndarray, bool]] = {
     "jaw": (_jaw(), False),
     "hairline": (np.stack([np.linspace(45, -45, 7), 86.0 - 0.002 * np.linspace(45, -45, 7) ** 2], 1), False),
 }
+
+#: Indices in ``lips_outer`` of the speaker's right and left mouth corners; the inner-lip chains
+#: (in the generic contours and in the marks) run from the first to the second.
+MOUTH_CORNERS = (0, 8)
 
 #: Contour points that lie on the upper (+1) or lower (-1) lip side of the slit.
 CONTOUR_SIDES = {"lips_inner_upper": 1, "lips_inner_lower": -1}

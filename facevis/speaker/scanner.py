@@ -36,7 +36,7 @@ class ScannerModel:
     ltincr_um: int = 800
     rshift: int = 3
     noise_mm: float = 0.1
-    camera_elevation: float = np.deg2rad(30.0)
+    camera_elevation: float = np.deg2rad(25.0)
     max_incidence: float = np.deg2rad(80.0)
     #: Face-region cut: longitude half-width around theta = pi (rad) and height range (mm).
     cut_half_width: float = 1.35

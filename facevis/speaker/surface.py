@@ -105,11 +105,11 @@ def skin_sheet(*, ds: float = 0.5, dh: float = 0.4, s_max: float = 1.7 * ARC_RAD
 
 _CAV_S = 30.0
 _CAV_H = (-54.0, -14.0)
-_CAV_DEPTH = 10.0
+_CAV_DEPTH = 7.0
 
 
 def cavity_sheet(*, ds: float = 1.0, dh: float = 1.0) -> MaterialSheet:
-    """The oral cavity: a dark sheet 10 mm behind the lips, stretched by the jaw."""
+    """The oral cavity: a dark sheet 7 mm behind the lips, stretched by the jaw."""
     s_col = np.arange(-_CAV_S, _CAV_S + ds / 2, ds)
     h_row = np.arange(_CAV_H[0], _CAV_H[1] + dh / 2, dh)
     S, H = np.meshgrid(s_col, h_row, indexing="ij")
