@@ -645,18 +645,24 @@ def _write_csv(data: MarkerData, tmp: Path, units: str, target: Path) -> None:
 # C3D
 # --------------------------------------------------------------------------------------------
 
+#: The most frames ezc3d reads or writes (the 16-bit frame count of the C3D header).
+C3D_MAX_FRAMES = 65535
+
 #: POINT parameters that list points which are model outputs, not markers (Vicon Nexus, Plug-in Gait).
 _NON_MARKER_POINT_GROUPS = ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS")
 
 
-def _check_c3d_structure(path: Path) -> None:
+def _check_c3d_structure(path: Path) -> int:
     """Walk the C3D header and parameter section; refuse what would crash or hang ezc3d.
 
-    ezc3d 1.5 loops forever or crashes on a truncated or corrupted parameter
-    section, and silently reads fewer frames from a truncated data section
-    (adjusting its header to match).  So every parameter record is checked to
-    lie inside its section, and the file to hold the frames its header
-    declares, before ezc3d sees it.
+    ezc3d (1.5 to 1.7) loops forever or crashes on a truncated or corrupted
+    parameter section, and silently reads fewer frames from a truncated data
+    section (adjusting its header to match).  So every parameter record is
+    checked to lie inside its section, and the file to hold the frames it
+    declares, before ezc3d sees it.  Returns the number of frames the file
+    declares: the largest of the header's count, POINT:FRAMES, POINT:LONG_FRAMES
+    and TRIAL:ACTUAL_START_FIELD/ACTUAL_END_FIELD (the last two carry counts
+    above 65535).
     """
     try:
         with open(path, "rb") as f:
@@ -729,21 +735,36 @@ def _check_c3d_structure(path: Path) -> None:
     (data_block,) = struct.unpack_from(endian + "H", raw, 16)
     is_float = bool(raw[{84: 15, 85: 13, 86: 12}[processor]] & 0x80)      # sign of the header's scale factor
     n_frames = last - first + 1 if last >= first else 0
-    point_gid = next((g for g, n in groups.items() if n == "POINT"), None)
-    for key in ("FRAMES", "DATA_START"):
-        entry = params.get((point_gid, key))
-        if entry is not None and entry[0] == 2:     # unsigned 16-bit, where files keep counts above 32767
-            (value,) = struct.unpack_from(endian + "H", raw, entry[1])
-            if key == "FRAMES":
-                n_frames = max(n_frames, value)
-            elif value:
-                data_block = value
+    gid_of = {n: g for g, n in groups.items()}
+
+    def words(group, key, count):       # unsigned 16-bit words of an integer parameter, or None
+        entry = params.get((gid_of.get(group), key))
+        if entry is None or entry[0] != 2 or entry[1] + 2 * count > end:
+            return None
+        return struct.unpack_from(endian + "H" * count, raw, entry[1])
+
+    if (value := words("POINT", "FRAMES", 1)) is not None:
+        n_frames = max(n_frames, value[0])
+    if (value := words("POINT", "DATA_START", 1)) is not None and value[0]:
+        data_block = value[0]
+    long_frames = params.get((gid_of.get("POINT"), "LONG_FRAMES"))
+    if long_frames is not None and long_frames[0] == 4 and processor != 85 and long_frames[1] + 4 <= end:
+        (value,) = struct.unpack_from(endian + "f", raw, long_frames[1])
+        if math.isfinite(value) and 0 < value < 2**31:
+            n_frames = max(n_frames, int(value))
+    first_field, last_field = words("TRIAL", "ACTUAL_START_FIELD", 2), words("TRIAL", "ACTUAL_END_FIELD", 2)
+    if first_field is not None and last_field is not None:
+        first32 = first_field[0] | first_field[1] << 16
+        last32 = last_field[0] | last_field[1] << 16
+        if last32 >= first32:
+            n_frames = max(n_frames, last32 - first32 + 1)
     frame_bytes = (4 * n_points + n_analog) * (4 if is_float else 2)
     data_start = (max(data_block, 1) - 1) * 512
     if n_frames and frame_bytes and len(raw) < data_start + n_frames * frame_bytes:
         held = max(len(raw) - data_start, 0) // frame_bytes
-        raise FileFormatError(path, f"truncated C3D file: the header declares {n_frames} frames, the data "
-                                    f"hold {held}")
+        raise FileFormatError(path, f"truncated C3D file: it declares {n_frames} frames, the data "
+                                    f"hold at most {held}")
+    return n_frames
 
 
 def _c3d_value(group: dict, key: str, default=None):
@@ -759,7 +780,7 @@ def _c3d_value(group: dict, key: str, default=None):
 def _read_c3d(path: Path) -> MarkerData:
     import ezc3d
 
-    _check_c3d_structure(path)
+    declared = _check_c3d_structure(path)
     try:
         c = ezc3d.c3d(str(path))
     except (OSError, RuntimeError, ValueError, IndexError) as exc:
@@ -772,6 +793,9 @@ def _read_c3d(path: Path) -> MarkerData:
     n_markers, n_frames = points.shape[1], points.shape[2]
     if n_frames == 0:
         raise FileFormatError(path, "the C3D file holds zero frames")
+    if n_frames < declared:
+        raise FileFormatError(path, f"the file declares {declared} frames but ezc3d reads {n_frames} (ezc3d reads "
+                                    f"at most {C3D_MAX_FRAMES} frames); convert it to TRC or CSV")
 
     hdr = c["header"]["points"]
 
@@ -838,6 +862,10 @@ def _read_c3d(path: Path) -> MarkerData:
 
 def _write_c3d(data: MarkerData, tmp: Path, units: str, target: Path) -> None:
     import ezc3d
+
+    if data.n_frames > C3D_MAX_FRAMES:
+        raise InputError(f"{target}: {data.n_frames} frames; C3D files through ezc3d hold at most "
+                         f"{C3D_MAX_FRAMES} frames (use TRC or CSV)")
 
     scale = _MM_PER_UNIT[units]
     missing = data.missing.T                                   # (n_markers, n_frames)

@@ -412,3 +412,38 @@ def test_writing_over_the_input_is_refused(tmp_path):
         write_markers(read_markers(path), path)
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.trc"]
+
+
+def _patch_int_parameter(raw: bytearray, name: bytes, words: tuple[int, ...]) -> None:
+    """Turn a float parameter written by ezc3d into the int16 parameter other software writes."""
+    at = raw.index(name) + len(name) + 2          # after the name and the offset field: type, ndims, dims, data
+    raw[at] = 2
+    data = at + 2 + raw[at + 1]
+    raw[data:data + 2 * len(words)] = np.array(words, dtype="<u2").tobytes()
+
+
+def test_c3d_declaring_more_frames_in_trial_fields_than_it_holds_is_refused(tmp_path):
+    """Counts above 65535 live in TRIAL:ACTUAL_START/END_FIELD; ezc3d ignores them, facevis does not."""
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [60.0]
+    c["parameters"]["POINT"]["LABELS"]["value"] = ("a",)
+    c["data"]["points"] = np.ones((4, 1, 10))
+    c.add_parameter("TRIAL", "ACTUAL_START_FIELD", [1, 0])
+    c.add_parameter("TRIAL", "ACTUAL_END_FIELD", [0, 0])
+    c.write(str(tmp_path / "ok.c3d"))
+    raw = bytearray((tmp_path / "ok.c3d").read_bytes())
+    _patch_int_parameter(raw, b"ACTUAL_START_FIELD", (1, 0))
+    _patch_int_parameter(raw, b"ACTUAL_END_FIELD", (70000 & 0xFFFF, 70000 >> 16))
+    path = tmp_path / "long.c3d"
+    path.write_bytes(bytes(raw))
+    with pytest.raises(FileFormatError, match="declares 70000 frames, the data hold at most 32"):
+        read_markers(path)
+
+
+def test_c3d_writer_refuses_more_frames_than_ezc3d_can_store(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    data = MarkerData(np.zeros((fm.C3D_MAX_FRAMES + 1, 1, 3)), ("a",), 1000.0)
+    with pytest.raises(InputError, match="at most 65535 frames"):
+        write_markers(data, out / "long.c3d")
+    _assert_empty(out)
