@@ -28,7 +28,7 @@ demo: setup
 test: setup lint pytest docs
 
 lint: setup
-	$(BIN)/ruff check facevis apps tests benchmarks docs
+	$(BIN)/ruff check facevis apps tests benchmarks docs tools
 
 pytest: setup
 	$(BIN)/python -m pytest

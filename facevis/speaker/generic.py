@@ -9,7 +9,8 @@ shortened by 3 %), so that fitting has real work to do on every scan.
 
 The mouth is a slit: the two inner-lip chains share only the mouth corners,
 and no triangle spans the space between them, so the lips can part.  In the
-generic layout the chains are drawn 0.6 mm apart.
+generic layout each chain is drawn 0.6 mm off the slit line (1.2 mm apart
+before the generic scaling), so that the triangulation sees two chains.
 """
 
 from __future__ import annotations
