@@ -53,23 +53,13 @@ def render_front(mesh, *, texture: np.ndarray | None = None, window_size: tuple[
     """
     import pyvista as pv
 
-    from .texture import texture_to_image
-
     ensure_offscreen()
     if mesh.n_points == 0:
         raise InputError("render_front: the mesh has no points")
     plotter = pv.Plotter(off_screen=True, window_size=list(window_size))
     try:
         plotter.set_background(background)
-        kwargs = {"smooth_shading": True, "ambient": 0.25, "diffuse": 0.8, "specular": 0.05}
-        if texture is not None:
-            tex = pv.Texture(texture_to_image(np.asarray(texture, dtype=np.uint8)))
-            tex.interpolate = True
-            plotter.add_mesh(mesh, texture=tex, **kwargs)
-        elif "rgb" in mesh.point_data:
-            plotter.add_mesh(mesh, scalars="rgb", rgb=True, **kwargs)
-        else:
-            plotter.add_mesh(mesh, color="lightgrey", **kwargs)
+        _add_scan_mesh(plotter, mesh, texture)
         _front_camera(plotter, mesh.bounds, window_size, zoom)
         image = np.asarray(plotter.screenshot(return_img=True))[:, :, :3].copy()
     finally:
@@ -77,6 +67,23 @@ def render_front(mesh, *, texture: np.ndarray | None = None, window_size: tuple[
     if path is not None:
         write_png(image, path)
     return image
+
+
+def _add_scan_mesh(plotter, mesh, texture=None):
+    """Add a scan mesh: textured when a grid texture is given, else by its ``rgb`` point data, else grey."""
+    import pyvista as pv
+
+    from .texture import texture_to_image
+
+    kwargs = {"smooth_shading": True, "ambient": 0.25, "diffuse": 0.8, "specular": 0.05}
+    if texture is not None:
+        tex = pv.Texture(texture_to_image(np.asarray(texture, dtype=np.uint8)))
+        tex.interpolate = True
+        plotter.add_mesh(mesh, texture=tex, **kwargs)
+    elif "rgb" in mesh.point_data:
+        plotter.add_mesh(mesh, scalars="rgb", rgb=True, **kwargs)
+    else:
+        plotter.add_mesh(mesh, color="lightgrey", **kwargs)
 
 
 def _front_camera(plotter, bounds, window_size, zoom=1.0):
@@ -144,11 +151,7 @@ def render_scan_grid(items, *, ncols: int = 4, tile_size: tuple[int, int] = (360
         for k, (label, mesh) in enumerate(items):
             plotter.subplot(k // ncols, k % ncols)
             plotter.set_background(background)
-            kwargs = {"smooth_shading": True, "ambient": 0.25, "diffuse": 0.8, "specular": 0.05}
-            if "rgb" in mesh.point_data:
-                plotter.add_mesh(mesh, scalars="rgb", rgb=True, **kwargs)
-            else:
-                plotter.add_mesh(mesh, color="lightgrey", **kwargs)
+            _add_scan_mesh(plotter, mesh)
             plotter.add_text(label, position="upper_left", font_size=14, color="black")
             _front_camera(plotter, union, tile_size, 1.0)
         if title:

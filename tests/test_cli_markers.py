@@ -6,9 +6,9 @@ import json
 
 import numpy as np
 import pytest
-from facevis_apps.cli import main
 
 from facevis.markers import MarkerData, write_markers
+from facevis_apps.cli import main
 
 
 @pytest.fixture()

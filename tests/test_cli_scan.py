@@ -8,10 +8,10 @@ import shutil
 import numpy as np
 import pytest
 import pyvista as pv
-from facevis_apps.cli import main
 
 from facevis.echo import read_echo
 from facevis.rangeimage import sidecar_path
+from facevis_apps.cli import main
 
 
 @pytest.fixture()
