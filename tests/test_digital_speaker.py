@@ -130,7 +130,7 @@ def test_marks_are_close_to_the_truth_like_a_careful_human(session, truth_scans)
             t = np.asarray(truth[c])
             errs.append(np.column_stack([(m[:, 0] - t[:, 0]) * 90.0, m[:, 1] - t[:, 1]]))
     e = np.linalg.norm(np.concatenate(errs), axis=1)
-    assert 0.5 < np.sqrt(np.mean(e**2)) < 1.2  # 0.6 mm per axis
+    assert 0.45 < np.sqrt(np.mean(e**2)) < 0.7  # 0.4 mm per axis: 0.57 mm in the plane
 
 
 def test_generic_contours_and_marks_have_the_same_layout(session):

@@ -45,7 +45,7 @@ VIDEO_SIZE = (640, 480)
 VIDEO_START_S = -0.1
 VIDEO_DURATION_S = RECORDING_S + 0.2
 MARKER_NOISE_MM = 0.1
-MARK_ERROR_MM = 0.6
+MARK_ERROR_MM = 0.4  # per axis in (theta*r, height): 0.57 mm RMS in the plane
 #: Marker dropouts: (marker, first frame, number of frames).
 DROPOUTS = (("LCL", 130, 12), ("CLR", 200, 6), ("LLC", 251, 3), ("HTL", 40, 7), ("ULR", 270, 2))
 #: Markers left out of registration by default (they move a lot between postures).
@@ -195,7 +195,6 @@ def _build_into(root: Path, *, seed, video, show_progress, io_funcs):
         scan, diag = simulate_scan(name, art, poses[name], skin=skin, cavity=cav, model=model, rng=rng["scans"])
         write_echo(scan, root / "scans" / f"{name}.echo")
         write_texture(scan.texture, root / "scans" / f"{name}.png")
-        # marks: true contour and marker points in this scan, plus a careful human's error
         # marks: true contour and marker points in this scan, plus a careful human's error
         cpts = _posture_points(art, poses[name], c_s, c_h, c_side)
         mpts = _posture_points(art, poses[name], m_s, m_h, m_side)

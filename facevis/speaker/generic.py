@@ -19,7 +19,7 @@ import numpy as np
 from matplotlib.path import Path as MplPath
 from scipy.spatial import Delaunay, cKDTree
 
-from .head import ARC_RADIUS
+from .head import ARC_RADIUS, mouth_profile
 from .layout import CONTOURS, FACE_MARKERS, MOUTH_CORNERS
 
 __all__ = ["GENERIC_SCALE", "GenericMesh", "build_generic_mesh"]
@@ -27,6 +27,9 @@ __all__ = ["GENERIC_SCALE", "GenericMesh", "build_generic_mesh"]
 #: Generic layout from the speaker's material layout: s * 1.04, h * 0.97 + 1 mm.
 GENERIC_SCALE = (1.04, 0.97, 1.0)
 _SLIT_HALF_GAP = 0.6
+#: The mouth is triangulated opened this far (half gap, mm), then closed to _SLIT_HALF_GAP, so that
+#: the unconstrained Delaunay triangulation keeps the two lip chains apart.
+_OPEN_HALF_GAP = 3.0
 _TARGET_NODES = 544
 
 
@@ -174,17 +177,21 @@ def _poisson_fill(fixed, boundary_poly, dense_pts, scale, rng):
     return np.asarray(accepted[len(fixed):])
 
 
-def _feature_layout():
-    """Feature points in material mm: contour points (mouth corners shared) and face markers."""
+def _feature_layout(half_gap=_SLIT_HALF_GAP):
+    """Feature points in material mm: contour points (mouth corners shared) and face markers.
+
+    The inner-lip chains are drawn ``half_gap`` mm above and below the slit, tapering to the corners.
+    """
     pts, contours = [], {}
     corner_r, corner_l = MOUTH_CORNERS
     for name, (cpts, closed) in CONTOURS.items():
         ids = []
         cpts = np.array(cpts, dtype=np.float64)
+        taper = mouth_profile(cpts[:, 0]) ** 0.25
         if name == "lips_inner_upper":
-            cpts[:, 1] += _SLIT_HALF_GAP
+            cpts[:, 1] += half_gap * taper
         if name == "lips_inner_lower":
-            cpts[:, 1] -= _SLIT_HALF_GAP
+            cpts[:, 1] -= half_gap * taper
         for p in cpts:
             ids.append(len(pts))
             pts.append(p)
@@ -214,8 +221,7 @@ def _triangulate(nodes_mm, contours):
     keep = ~slit.contains_points(cent)
     tri = tri[keep]
     # counter-clockwise in (s, h)
-    a, b, c = (nodes_mm[tri[:, k]] for k in range(3))
-    cross = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    cross = _signed_areas(nodes_mm, tri)
     tri[cross < 0] = tri[cross < 0][:, [0, 2, 1]]
     return tri
 
@@ -251,20 +257,27 @@ def min_angles_deg(nodes, tri):
 
 
 def build_generic_mesh(*, seed: int = 544) -> GenericMesh:
-    """Build the generic mesh deterministically (about 544 nodes).
+    """Build the generic mesh deterministically (544 nodes).
 
-    The fill spacing is scaled by bisection until the node count is the
-    paper's 544 (or as close as the greedy fill allows).
+    Fill nodes are laid by a greedy Poisson-disc fill whose spacing is scaled
+    by bisection until the node count is the paper's 544, kept out of the
+    lips (their vermilion is spanned by the lip contours and markers alone),
+    and relaxed.  The mouth is triangulated opened (so that Delaunay keeps
+    the lip chains apart), its slit triangles removed, and then closed to
+    the generic gap.
     """
-    feat, contours, markers = _feature_layout()
+    feat_open, contours, markers = _feature_layout(_OPEN_HALF_GAP)
+    feat, _, _ = _feature_layout(_SLIT_HALF_GAP)
     dense = np.concatenate([CONTOURS[k][0] for k in ("eye_right", "eye_left", "lips_outer")])
     boundary = _boundary(21)
-    fixed = np.concatenate([feat, boundary])
+    fixed = np.concatenate([feat_open, boundary])
+    lips = MplPath(CONTOURS["lips_outer"][0])
     lo, hi = 0.6, 1.6
     best = None
     for _ in range(14):
         scale = 0.5 * (lo + hi)
         fill = _poisson_fill(fixed, boundary, dense, scale, np.random.default_rng(seed))
+        fill = fill[~lips.contains_points(fill, radius=-3.0) & ~lips.contains_points(fill, radius=3.0)]
         n = len(fixed) + len(fill)
         if best is None or abs(n - _TARGET_NODES) < abs(best[0] - _TARGET_NODES):
             best = (n, fill)
@@ -281,5 +294,14 @@ def build_generic_mesh(*, seed: int = 544) -> GenericMesh:
     tri = _triangulate(nodes_mm, contours)
     nodes_mm = _smooth(nodes_mm, tri, movable)
     tri = _triangulate(nodes_mm, contours)
+    nodes_mm[: len(feat)] = feat  # close the mouth to the generic gap, keeping the connectivity
+    cross = _signed_areas(nodes_mm, tri)
+    if np.any(cross <= 0):
+        raise RuntimeError(f"generic mesh: closing the mouth flipped {int((cross <= 0).sum())} triangles")
     nodes = _to_generic(nodes_mm)
     return GenericMesh(nodes, tri, contours, markers)
+
+
+def _signed_areas(nodes, tri):
+    a, b, c = (nodes[tri[:, k]] for k in range(3))
+    return (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])

@@ -21,11 +21,11 @@ def _lr(name, s, h):
 
 #: Face markers: material (s, h) in mm.
 FACE_MARKERS: dict[str, tuple[float, float]] = {
-    "ULC": (0.0, -27.6),   # upper lip, centre (vermilion)
-    **_lr("UL", 11.0, -28.0),
-    "LLC": (0.0, -37.2),   # lower lip, centre
-    **_lr("LL", 11.0, -36.6),
-    **_lr("LC", 27.0, -30.2),  # mouth corners (on the skin just outside the commissure)
+    "ULC": (0.0, -29.3),   # upper lip, centre (mid-vermilion)
+    **_lr("UL", 12.5, -28.9),
+    "LLC": (0.0, -36.6),   # lower lip, centre
+    **_lr("LL", 12.5, -35.6),
+    **_lr("LC", 30.5, -30.0),  # mouth corners (on the skin just outside the commissure)
     **_lr("CU", 44.0, 8.0),    # upper cheek
     **_lr("CM", 38.0, -14.0),  # mid cheek
     **_lr("CL", 40.0, -38.0),  # lower cheek
@@ -112,16 +112,25 @@ CONTOUR_SIDES = {"lips_inner_upper": 1, "lips_inner_lower": -1}
 
 
 def contour_points():
-    """All contour points: ``(names, index_in_contour, s, h, side)`` as flat arrays."""
-    names, idx, s, h, side = [], [], [], [], []
+    """All contour points: ``(names, index_in_contour, s, h, side)`` as flat arrays.
+
+    The inner-lip chains lie on the slit itself, so their side is their lip's; every other point
+    is on the side of the slit its height puts it (:func:`~facevis.speaker.articulation.side_of`).
+    """
+    from .articulation import side_of
+
+    names, idx, s, h = [], [], [], []
     for name, (pts, _closed) in CONTOURS.items():
         for k, (ps, ph) in enumerate(pts):
             names.append(name)
             idx.append(k)
             s.append(ps)
             h.append(ph)
-            side.append(CONTOUR_SIDES.get(name, 0))
-    return names, np.array(idx), np.array(s), np.array(h), np.array(side, dtype=np.int8)
+    s, h = np.array(s), np.array(h)
+    side = side_of(s, h)
+    for name, lip in CONTOUR_SIDES.items():
+        side[np.array(names) == name] = lip
+    return names, np.array(idx), s, h, side
 
 
 def marker_points(names=None):
