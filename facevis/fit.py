@@ -1,0 +1,307 @@
+"""Generalized fitting: the generic mesh warped onto a scan by feature morphing (the paper's section 4).
+
+Two VTK algorithms that chain like any VTK filter, and the friendly function
+over them (DESIGN section 3)::
+
+    generic mesh (theta, height) --FeatureMorphFilter(marks)--> warped (theta, height) mesh
+    warped mesh + scan grid      --ScanSampler-->               fitted 3D mesh
+
+Every fitted mesh keeps the generic mesh's topology, so the fitted basis
+meshes of one session can be blended vertex by vertex.  Its point data:
+``theta`` and ``height`` (the node in the scan's plane), ``radius``,
+``in_void`` (1 where the node fell into a void and its radius was filled),
+``void_distance`` (mm to the nearest valid sample), ``feature_id``,
+``marker``, ``contour``, colours ``rgb`` and texture coordinates into the
+scan's colour map; field data ``marker_names``, ``contour_names``,
+``scan_name``, ``morph_method``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from vtkmodules.util.vtkAlgorithm import VTKPythonAlgorithmBase
+from vtkmodules.vtkCommonDataModel import vtkImageData, vtkPolyData
+
+from .errors import InputError
+from .marks import GenericContours, Marks, match_marks, read_generic_contours, read_marks
+from .morph import BN_A, BN_B, BN_P, morph_points, untangle
+from .sampler import ARC_RADIUS, sample_scan
+
+__all__ = ["FeatureMorphFilter", "GenericMesh", "ScanSampler", "fit_generic_mesh", "read_generic"]
+
+#: Marks farther than this (mm) from any valid scan sample are refused (nearer ones in a void are filled).
+MAX_MARK_VOID_MM = 10.0
+#: A fit with more of its nodes in void than this fraction is refused.
+MAX_VOID_FRACTION = 0.5
+
+
+@dataclass(frozen=True)
+class GenericMesh:
+    """The generic mesh (points (theta, height, 0)) and its feature contours."""
+
+    mesh: object  # pyvista.PolyData
+    contours: GenericContours
+
+
+def read_generic(mesh_path: str | os.PathLike, contours_path: str | os.PathLike) -> GenericMesh:
+    """Read the generic mesh VTP and its contours JSON."""
+    import pyvista as pv
+
+    from .errors import FileFormatError
+
+    mesh_path = Path(mesh_path)
+    if not mesh_path.is_file():
+        raise FileFormatError(mesh_path, "generic mesh file not found")
+    try:
+        mesh = pv.read(mesh_path)
+    except Exception as exc:  # noqa: BLE001 - VTK raises many kinds
+        raise FileFormatError(mesh_path, f"not a readable mesh ({exc})") from None
+    if not isinstance(mesh, pv.PolyData) or mesh.n_cells == 0 or not mesh.is_all_triangles:
+        raise FileFormatError(mesh_path, "the generic mesh must be a triangle PolyData")
+    for name in ("feature_id", "marker"):
+        if name not in mesh.point_data:
+            raise FileFormatError(mesh_path, f"the generic mesh lacks point data {name!r}")
+    return GenericMesh(mesh=mesh, contours=read_generic_contours(contours_path, n_nodes=mesh.n_points))
+
+
+class _Algorithm(VTKPythonAlgorithmBase):
+    """VTKPythonAlgorithmBase that keeps the exception of a failed RequestData for the caller.
+
+    VTK reports an exception raised in ``RequestData`` as an error message
+    and an empty output; the friendly functions call :meth:`update` instead
+    of ``Update`` and get the original exception.
+    """
+
+    error: BaseException | None = None
+
+    def _set(self, name, value):
+        if getattr(self, name, None) is not value and not _same(getattr(self, name, None), value):
+            setattr(self, name, value)
+            self.Modified()
+
+    def RequestData(self, request, inInfo, outInfo):  # noqa: N802 - VTK's name
+        self.error = None
+        try:
+            self._request_data(request, inInfo, outInfo)
+        except Exception as exc:  # noqa: BLE001 - kept and re-raised by update()
+            # leave the output empty and report success to VTK, which would otherwise print the
+            # failure as a pipeline error; update() raises the original exception instead
+            self.error = exc
+        return 1
+
+    def update(self):
+        """``Update()`` and re-raise the exception that made it fail, if any."""
+        self.Update()
+        if self.error is not None:
+            raise self.error
+        return self
+
+
+def _same(a, b):
+    if isinstance(a, Marks) and isinstance(b, Marks):
+        return json.dumps(a.to_json(), sort_keys=True) == json.dumps(b.to_json(), sort_keys=True)
+    try:
+        return bool(a == b)
+    except (ValueError, TypeError):
+        return False
+
+
+class FeatureMorphFilter(_Algorithm):
+    """Warp the generic mesh in the (theta, height) plane so its feature nodes land on a scan's marks.
+
+    Input: the generic mesh (vtkPolyData, points (theta, height, 0)).
+    Output: the same mesh, warped, with point data ``theta`` and ``height``.
+    Set the generic contours (:meth:`SetContours`), the marks
+    (:meth:`SetMarks`) and optionally the method (``"beier-neely"`` or
+    ``"tps"``) and the Beier-Neely weights ``a`` (mm), ``b``, ``p``.  Theta
+    is turned into arc length with :data:`facevis.sampler.ARC_RADIUS` so
+    that the warp is isotropic in millimetres.  Triangles the marks fold
+    are untangled by relaxing non-feature nodes; the number of relaxation
+    steps is in the output's field data ``untangle_iterations``.
+    """
+
+    def __init__(self):
+        super().__init__(nInputPorts=1, inputType="vtkPolyData", nOutputPorts=1, outputType="vtkPolyData")
+        self._contours = None
+        self._marks = None
+        self._method = "beier-neely"
+        self._a, self._b, self._p = BN_A, BN_B, BN_P
+
+    def SetContours(self, contours: GenericContours):  # noqa: N802
+        self._set("_contours", contours)
+
+    def SetMarks(self, marks: Marks):  # noqa: N802
+        self._set("_marks", marks)
+
+    def GetMarks(self) -> Marks:  # noqa: N802
+        return self._marks
+
+    def SetMethod(self, method: str):  # noqa: N802
+        if method not in ("beier-neely", "tps"):
+            raise InputError(f"unknown morph method {method!r} (expected 'beier-neely' or 'tps')")
+        self._set("_method", method)
+
+    def SetWeights(self, a: float, b: float, p: float):  # noqa: N802
+        self._set("_a", float(a))
+        self._set("_b", float(b))
+        self._set("_p", float(p))
+
+    def _request_data(self, request, inInfo, outInfo):
+        import pyvista as pv
+
+        if self._contours is None or self._marks is None:
+            raise InputError("FeatureMorphFilter: set the generic contours and the marks first")
+        inp = pv.wrap(vtkPolyData.GetData(inInfo[0]))
+        out = vtkPolyData.GetData(outInfo)
+        corr = match_marks(self._contours, self._marks)
+        th_h = np.asarray(inp.points, dtype=np.float64)[:, :2]
+        scale = np.array([ARC_RADIUS, 1.0])
+        mm = th_h * scale
+        src = mm[corr.nodes]
+        dst = corr.target * scale
+        warped = morph_points(mm, src, dst, corr.segments, corr.points, method=self._method,
+                              a=self._a, b=self._b, p=self._p)
+        warped[corr.nodes] = dst  # exact, not to rounding
+        fixed = np.zeros(len(mm), bool)
+        fixed[corr.nodes] = True
+        warped, iterations = untangle(warped, inp.regular_faces, fixed)
+        res = inp.copy(deep=True)
+        new = warped / scale
+        res.points = np.column_stack([new, np.zeros(len(new))])
+        res.point_data["theta"] = new[:, 0]
+        res.point_data["height"] = new[:, 1]
+        res.field_data["morph_method"] = np.array([self._method])
+        res.field_data["untangle_iterations"] = np.array([iterations])
+        out.ShallowCopy(res)
+
+
+class ScanSampler(_Algorithm):
+    """Give every node of a (theta, height) mesh the scan's radius there: the fitted 3D mesh.
+
+    Input port 0: the warped mesh (vtkPolyData with points (theta, height, 0)).
+    Input port 1: the scan grid (vtkImageData of :class:`facevis.readers.CylindricalScanReader`).
+    Output: the 3D mesh in the scan frame, with the point data of the
+    module docstring.  Feature nodes more than ``MaxMarkVoid`` mm from any
+    valid sample fail the update, naming the feature.
+    """
+
+    def __init__(self):
+        super().__init__(nInputPorts=2, inputType="vtkDataObject", nOutputPorts=1, outputType="vtkPolyData")
+        self._max_mark_void = MAX_MARK_VOID_MM
+
+    def FillInputPortInformation(self, port, info):  # noqa: N802
+        info.Set(self.INPUT_REQUIRED_DATA_TYPE(), "vtkPolyData" if port == 0 else "vtkImageData")
+        return 1
+
+    def SetMaxMarkVoid(self, mm: float):  # noqa: N802
+        self._set("_max_mark_void", float(mm))
+
+    def _request_data(self, request, inInfo, outInfo):
+        import pyvista as pv
+
+        from .readers import grid_to_scan
+
+        mesh = pv.wrap(vtkPolyData.GetData(inInfo[0]))
+        scan = grid_to_scan(pv.wrap(vtkImageData.GetData(inInfo[1])))
+        out = vtkPolyData.GetData(outInfo)
+        th_h = np.asarray(mesh.points, dtype=np.float64)[:, :2]
+        s = sample_scan(scan, th_h[:, 0], th_h[:, 1])
+        if "feature_id" in mesh.point_data:
+            feat = np.asarray(mesh.point_data["feature_id"]) >= 0
+            far = feat & (s.void_distance > self._max_mark_void)
+            if far.any():
+                k = int(np.nonzero(far)[0][0])
+                raise InputError(f"scan {scan.name!r}: the mark of {_feature_name(mesh, k)} at "
+                                 f"(theta {th_h[k, 0]:.4f} rad, height {th_h[k, 1]:.1f} mm) is "
+                                 f"{s.void_distance[k]:.1f} mm from the nearest valid sample: outside the scan")
+        if s.in_void.mean() > MAX_VOID_FRACTION:
+            raise InputError(f"scan {scan.name!r}: {100 * s.in_void.mean():.0f} % of the mesh nodes fall into "
+                             "void: the scan has no valid samples under the face")
+        res = mesh.copy(deep=True)
+        res.points = s.points
+        res.point_data["theta"] = th_h[:, 0]
+        res.point_data["height"] = th_h[:, 1]
+        res.point_data["radius"] = s.radius
+        res.point_data["in_void"] = s.in_void.astype(np.uint8)
+        res.point_data["void_distance"] = s.void_distance
+        if s.rgb is not None:
+            res.point_data["rgb"] = s.rgb
+        res.active_texture_coordinates = s.tcoords
+        res.field_data["scan_name"] = np.array([scan.name])
+        res = res.compute_normals(cell_normals=False, split_vertices=False, auto_orient_normals=False,
+                                  consistent_normals=False)
+        out.ShallowCopy(res)
+
+
+def _feature_name(mesh, k):
+    c = int(mesh.point_data["contour"][k]) if "contour" in mesh.point_data else -1
+    m = int(mesh.point_data["marker"][k]) if "marker" in mesh.point_data else -1
+    if m >= 0 and "marker_names" in mesh.field_data:
+        return f"marker {mesh.field_data['marker_names'][m]}"
+    if c >= 0 and "contour_names" in mesh.field_data:
+        return f"a point of contour {mesh.field_data['contour_names'][c]}"
+    return f"feature node {k}"
+
+
+def fit_generic_mesh(scan, marks, *, generic: GenericMesh, method: str = "beier-neely", a: float = BN_A,
+                     b: float = BN_B, p: float = BN_P):
+    """Fit the generic mesh to one scan.
+
+    Parameters
+    ----------
+    scan : CylindricalScan
+        The scan (with its texture, if any).
+    marks : Marks or path-like
+        The scan's feature marks.
+    generic : GenericMesh
+        From :func:`read_generic`.
+    method : {"beier-neely", "tps"}
+        The warp of the non-feature nodes.
+    a, b, p : float
+        Beier-Neely weights (see :mod:`facevis.morph`).
+
+    Returns
+    -------
+    pyvista.PolyData
+        The fitted mesh (see the module docstring for its arrays).
+
+    Raises
+    ------
+    FacevisError
+        Marks that do not match the generic contours, marks outside the
+        scan, a scan without valid samples under the face, folded marks.
+
+    Examples
+    --------
+    >>> from pathlib import Path
+    >>> import facevis
+    >>> from facevis.session import load_session
+    >>> s = load_session(Path(facevis.__file__).parents[1] / "sample_data" / "digital_speaker")
+    >>> generic = read_generic(s.generic_mesh, s.generic_contours)
+    >>> fitted = fit_generic_mesh(s.read_scan("a"), s.scans["a"].marks, generic=generic)
+    >>> fitted.n_points == generic.mesh.n_points
+    True
+    """
+    import pyvista as pv
+
+    from .readers import scan_to_grid
+
+    if not isinstance(marks, Marks):
+        marks = read_marks(marks)
+    morph = FeatureMorphFilter()
+    morph.SetInputDataObject(0, generic.mesh)
+    morph.SetContours(generic.contours)
+    morph.SetMarks(marks)
+    morph.SetMethod(method)
+    morph.SetWeights(a, b, p)
+    sampler = ScanSampler()
+    sampler.SetInputConnection(0, morph.GetOutputPort())
+    sampler.SetInputDataObject(1, scan_to_grid(scan))
+    morph.update()
+    sampler.update()
+    return pv.wrap(sampler.GetOutputDataObject(0)).copy(deep=True)
