@@ -172,6 +172,7 @@ class FeatureMorphFilter(_Algorithm):
         warped, iterations = untangle(warped, inp.regular_faces, fixed)
         res = inp.copy(deep=True)
         new = warped / scale
+        new[corr.nodes] = corr.target  # exactly the marks, not their round trip through millimetres
         res.points = np.column_stack([new, np.zeros(len(new))])
         res.point_data["theta"] = new[:, 0]
         res.point_data["height"] = new[:, 1]
