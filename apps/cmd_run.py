@@ -12,13 +12,18 @@ log = logging.getLogger("facevis")
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
-        "run", help="run the pipeline on a session (today: summary and the basis-scan overview)",
+        "run", help="run the pipeline on a session (today: summary, scan overview, fitting)",
         description="Run every available stage on a session and write the results into DIR. Today that is: "
-                    "validate and summarize the session (DIR/session.json) and render the basis scans, textured, "
-                    "front view, in one labelled grid (DIR/scans.png). Fitting, solving, evaluation and the "
-                    "animation join as they are built.")
+                    "validate and summarize the session (DIR/session.json), render the basis scans, textured, "
+                    "front view, in one labelled grid (DIR/scans.png), and fit the generic mesh to every scan "
+                    "(DIR/fit/, as 'facevis fit'). Solving, evaluation and the animation join as they are built.")
     parser.add_argument("session", type=Path, metavar="SESSION", help="a session folder or its session.toml")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--method", choices=("beier-neely", "tps"), default="beier-neely",
+                        help="fitting warp (see 'facevis fit')")
+    parser.add_argument("--tolerance", type=float, default=None, metavar="MM", help="heatmap tolerance band")
+    parser.add_argument("--no-crosscheck", action="store_true", help="skip the pymeshlab cross-check of the fit")
+    parser.add_argument("--progress", action="store_true", default=None, help="show progress bars")
     parser.set_defaults(func=run)
 
 
@@ -28,6 +33,7 @@ def run(args) -> int:
     from facevis.scanio import scan_to_mesh
     from facevis.session import load_session
 
+    from .cmd_fit import fit
     from .cmd_session import describe, format_text
 
     t0 = time.perf_counter()
@@ -39,5 +45,10 @@ def run(args) -> int:
         tmp.write_text(json.dumps(summary, indent=2) + "\n")
     items = [(name, scan_to_mesh(session.read_scan(name))) for name in session.shapes]
     render_scan_grid(items, path=args.out / "scans.png")
-    log.info("wrote %s and %s (%.1f s)", args.out / "session.json", args.out / "scans.png", time.perf_counter() - t0)
+    log.info("wrote %s and %s", args.out / "session.json", args.out / "scans.png")
+    if session.generic_mesh is not None and all(e.marks is not None for e in session.scans.values()):
+        fit(session, args.out, args)
+    else:
+        log.info("no generic mesh or marks in the session: fitting skipped")
+    log.info("run finished in %.1f s", time.perf_counter() - t0)
     return 0

@@ -306,3 +306,85 @@ def fit_generic_mesh(scan, marks, *, generic: GenericMesh, method: str = "beier-
     morph.update()
     sampler.update()
     return pv.wrap(sampler.GetOutputDataObject(0)).copy(deep=True)
+
+
+def fit_session(session, out: str | os.PathLike, *, method: str = "beier-neely", crosscheck: bool = True,
+                tolerance: float | None = None, show_progress=None) -> dict:
+    """Fit the generic mesh to every basis scan of a session and measure the fits.
+
+    Writes, under ``out/fit/``: ``<shape>.vtp`` (the fitted basis meshes, one
+    topology), ``report.json`` (per scan :func:`facevis.fitquality.fit_report`,
+    and the settings), ``heatmaps.png`` (the scans coloured by their signed
+    distance to their fitted meshes, one shared scale) and ``histogram.png``.
+    Every file is written atomically.
+
+    Parameters
+    ----------
+    session : Session
+        From :func:`facevis.session.load_session`; it must name the generic
+        mesh and the marks of every scan.
+    out : path-like
+        Output folder (``fit/`` is created in it).
+    method : {"beier-neely", "tps"}
+    crosscheck : bool
+        Also measure the scan-to-mesh distances with pymeshlab.
+    tolerance : float, optional
+        Tolerance band of the heatmaps (mm).
+
+    Returns
+    -------
+    dict
+        The report (as written to ``report.json``).
+    """
+    from ._atomic import atomic_path
+    from ._progress import progress
+    from .conventions import cylindrical_to_cartesian
+    from .fitfigures import plot_fit_histograms, render_fit_heatmaps
+    from .fitquality import face_region, fit_report, scan_to_mesh_distance
+
+    if session.generic_mesh is None or session.generic_contours is None:
+        raise InputError(f"{session.manifest}: [generic] must name the generic mesh and its contours to fit")
+    missing = [name for name, e in session.scans.items() if e.marks is None]
+    if missing:
+        raise InputError(f"{session.manifest}: scans {missing} have no feature marks ([scans.<name>] marks)")
+    generic = read_generic(session.generic_mesh, session.generic_contours)
+    truth = None
+    if session.truth is not None and (session.truth / "scans.json").is_file():
+        truth = json.loads((session.truth / "scans.json").read_text())
+    folder = Path(out) / "fit"
+    folder.mkdir(parents=True, exist_ok=True)
+    reports, items, distances = {}, [], {}
+    for name in progress(session.shapes, desc="fit", enable=show_progress):
+        scan = session.read_scan(name)
+        fitted = fit_generic_mesh(scan, session.scans[name].marks, generic=generic, method=method)
+        with atomic_path(folder / f"{name}.vtp") as tmp:
+            fitted.save(tmp)
+        true_markers = None
+        if truth is not None and name in truth:
+            true_markers = {k: v["xyz"] for k, v in truth[name]["markers"].items()}
+        reports[name] = fit_report(scan, fitted, true_markers=true_markers, crosscheck=crosscheck)
+        region = face_region(scan, fitted)
+        lg, lt = np.nonzero(region)
+        distances[name] = scan_to_mesh_distance(
+            cylindrical_to_cartesian(scan.theta[lg], scan.height[lt], scan.radius[lg, lt]), fitted)
+        items.append((name, scan, fitted))
+    render_fit_heatmaps(items, folder / "heatmaps.png", tolerance=tolerance)
+    plot_fit_histograms(distances, folder / "histogram.png", tolerance=tolerance)
+    marker_errors = [m["error_mm"] for r in reports.values() if r["markers"] for m in r["markers"]["per_marker"].values()]
+    report = {
+        "session": session.name,
+        "method": method,
+        "weights": {"a_mm": BN_A, "b": BN_B, "p": BN_P} if method == "beier-neely" else None,
+        "generic": {"mesh": str(session.generic_mesh), "n_nodes": int(generic.mesh.n_points),
+                    "n_triangles": int(generic.mesh.n_cells),
+                    "n_features": int((np.asarray(generic.mesh.point_data["feature_id"]) >= 0).sum())},
+        "summary": {
+            "rms_mm_max": max(r["distance"]["rms"] for r in reports.values()),
+            "n_flipped_total": int(sum(r["triangles"]["n_flipped"] for r in reports.values())),
+            "marker_rms_mm": float(np.sqrt(np.mean(np.square(marker_errors)))) if marker_errors else None,
+        },
+        "scans": reports,
+    }
+    with atomic_path(folder / "report.json") as tmp:
+        tmp.write_text(json.dumps(report, indent=1) + "\n")
+    return report

@@ -80,3 +80,31 @@ def test_sample_build_refuses_a_non_empty_folder(tmp_path, capsys):
     assert main(["sample", "build", "--out", str(tmp_path)]) == 2
     assert "not empty" in capsys.readouterr().err
     assert (tmp_path / "x").read_text() == "keep me"
+
+
+def test_fit_meets_the_targets_on_the_digital_speaker(speaker_dir, tmp_path, capsys):
+    """facevis fit: the issue's targets (RMS <= 0.6 mm, no flips, marker nodes <= 1.0 mm RMS) and its files."""
+    import OpenImageIO as oiio
+
+    assert main(["fit", str(speaker_dir), "--out", str(tmp_path)]) == 0
+    table = capsys.readouterr().out
+    assert "rms mm" in table and "close" in table
+    fit = tmp_path / "fit"
+    report = json.loads((fit / "report.json").read_text())
+    assert report["method"] == "beier-neely" and set(report["scans"]) == {
+        "neutral", "a", "i", "u", "e", "o", "open", "close"}
+    for name, r in report["scans"].items():
+        assert r["distance"]["rms"] <= 0.6, name
+        assert r["triangles"]["n_flipped"] == 0, name
+        assert abs(r["crosscheck"]["rms_diff"]) < 0.05, name  # VTK and pymeshlab agree
+        assert (fit / f"{name}.vtp").is_file()
+    assert report["summary"]["marker_rms_mm"] <= 1.0
+    for png in ("heatmaps.png", "histogram.png"):
+        img = oiio.ImageBuf(str(fit / png)).get_pixels(oiio.UINT8).astype(int)
+        assert img.std() > 20  # not blank
+
+
+def test_fit_with_the_thin_plate_spline(speaker_dir, tmp_path):
+    assert main(["fit", str(speaker_dir), "--out", str(tmp_path), "--method", "tps", "--no-crosscheck"]) == 0
+    report = json.loads((tmp_path / "fit" / "report.json").read_text())
+    assert report["method"] == "tps" and report["summary"]["n_flipped_total"] == 0

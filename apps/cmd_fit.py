@@ -1,0 +1,55 @@
+"""``facevis fit``: fit the generic mesh to every basis scan of a session, and measure the fits."""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+log = logging.getLogger("facevis")
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "fit", help="fit the generic mesh to every basis scan by feature morphing; report and heatmaps",
+        description="Generalized fitting (the paper's section 4): the generic mesh is warped in the (theta, height) "
+                    "plane so that its feature nodes land on each scan's marks (Beier-Neely line pairs or a "
+                    "thin-plate spline), then every node takes the scan's radius. Writes DIR/fit/<shape>.vtp (one "
+                    "topology for all shapes), DIR/fit/report.json (scan-to-mesh distance over the face region, "
+                    "flipped triangles, angles, nodes in void, marker-node error against the truth when the "
+                    "session has it, a pymeshlab cross-check), DIR/fit/heatmaps.png and DIR/fit/histogram.png, and "
+                    "prints the report as a table.")
+    parser.add_argument("session", type=Path, metavar="SESSION", help="a session folder or its session.toml")
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+                        help="output folder (default: out/<session name>)")
+    parser.add_argument("--method", choices=("beier-neely", "tps"), default="beier-neely",
+                        help="warp of the non-feature nodes (default: beier-neely)")
+    parser.add_argument("--tolerance", type=float, default=None, metavar="MM",
+                        help="draw |distance| <= MM in neutral grey on the heatmaps")
+    parser.add_argument("--no-crosscheck", action="store_true", help="skip the pymeshlab cross-check")
+    parser.add_argument("--progress", action="store_true", default=None, help="show progress bars")
+    parser.set_defaults(func=run)
+
+
+def fit(session, out: Path, args) -> dict:
+    """Run the fit stage and print its table (shared with ``facevis run``)."""
+    from facevis.fit import fit_session
+    from facevis.fitquality import format_report_table
+
+    t0 = time.perf_counter()
+    report = fit_session(session, out, method=args.method, crosscheck=not args.no_crosscheck,
+                         tolerance=args.tolerance, show_progress=args.progress)
+    print(format_report_table(report["scans"]), flush=True)
+    s = report["summary"]
+    marker = "" if s["marker_rms_mm"] is None else f", marker nodes {s['marker_rms_mm']:.2f} mm RMS against the truth"
+    log.info("fit (%s): worst scan-to-mesh RMS %.3f mm, %d flipped triangles%s; wrote %s (%.1f s)", args.method,
+             s["rms_mm_max"], s["n_flipped_total"], marker, out / "fit", time.perf_counter() - t0)
+    return report
+
+
+def run(args) -> int:
+    from facevis.session import load_session
+
+    session = load_session(args.session)
+    fit(session, args.out if args.out is not None else Path("out") / session.name, args)
+    return 0
