@@ -133,20 +133,25 @@ class FeatureMorphFilter(_Algorithm):
         self._a, self._b, self._p = BN_A, BN_B, BN_P
 
     def SetContours(self, contours: GenericContours):  # noqa: N802
+        """The generic mesh's feature contours (:func:`facevis.marks.read_generic_contours`)."""
         self._set("_contours", contours)
 
     def SetMarks(self, marks: Marks):  # noqa: N802
+        """The scan's feature marks; the filter re-executes only when they differ from the last ones."""
         self._set("_marks", marks)
 
     def GetMarks(self) -> Marks:  # noqa: N802
+        """The current marks."""
         return self._marks
 
     def SetMethod(self, method: str):  # noqa: N802
+        """``"beier-neely"`` (default) or ``"tps"``."""
         if method not in ("beier-neely", "tps"):
             raise InputError(f"unknown morph method {method!r} (expected 'beier-neely' or 'tps')")
         self._set("_method", method)
 
     def SetWeights(self, a: float, b: float, p: float):  # noqa: N802
+        """Beier-Neely weights: ``a`` (mm), ``b``, ``p`` (see :mod:`facevis.morph`)."""
         self._set("_a", float(a))
         self._set("_b", float(b))
         self._set("_p", float(p))
@@ -196,10 +201,12 @@ class ScanSampler(_Algorithm):
         self._max_mark_void = MAX_MARK_VOID_MM
 
     def FillInputPortInformation(self, port, info):  # noqa: N802
+        """Port 0 takes the warped mesh, port 1 the scan grid."""
         info.Set(self.INPUT_REQUIRED_DATA_TYPE(), "vtkPolyData" if port == 0 else "vtkImageData")
         return 1
 
     def SetMaxMarkVoid(self, mm: float):  # noqa: N802
+        """Refuse feature nodes farther than ``mm`` from any valid sample (default :data:`MAX_MARK_VOID_MM`)."""
         self._set("_max_mark_void", float(mm))
 
     def _request_data(self, request, inInfo, outInfo):
@@ -370,7 +377,8 @@ def fit_session(session, out: str | os.PathLike, *, method: str = "beier-neely",
         items.append((name, scan, fitted))
     render_fit_heatmaps(items, folder / "heatmaps.png", tolerance=tolerance)
     plot_fit_histograms(distances, folder / "histogram.png", tolerance=tolerance)
-    marker_errors = [m["error_mm"] for r in reports.values() if r["markers"] for m in r["markers"]["per_marker"].values()]
+    marker_errors = [m["error_mm"] for r in reports.values() if r["markers"]
+                     for m in r["markers"]["per_marker"].values()]
     report = {
         "session": session.name,
         "method": method,

@@ -12,7 +12,8 @@ from facevis.morph import beier_neely, flipped_triangles, morph_points, tps_warp
 def _features(rng):
     """Two polylines and three isolated points, like contours and markers."""
     a = np.column_stack([np.linspace(-30, 30, 7), 10 + 3 * np.sin(np.linspace(0, 3, 7))])
-    b = np.column_stack([20 * np.cos(np.linspace(0, 2 * np.pi, 9)[:-1]), -20 + 8 * np.sin(np.linspace(0, 2 * np.pi, 9)[:-1])])
+    t = np.linspace(0, 2 * np.pi, 9)[:-1]
+    b = np.column_stack([20 * np.cos(t), -20 + 8 * np.sin(t)])
     pts = rng.uniform(-40, 40, size=(3, 2))
     src = np.concatenate([a, b, pts])
     seg = [(i, i + 1) for i in range(6)] + [(7 + i, 7 + (i + 1) % 8) for i in range(8)]
