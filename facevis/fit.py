@@ -32,7 +32,8 @@ from .marks import GenericContours, Marks, match_marks, read_generic_contours, r
 from .morph import BN_A, BN_B, BN_P, morph_points, untangle
 from .sampler import ARC_RADIUS, sample_scan
 
-__all__ = ["FeatureMorphFilter", "GenericMesh", "ScanSampler", "fit_generic_mesh", "read_generic"]
+__all__ = ["FeatureMorphFilter", "GenericMesh", "ScanSampler", "fit_generic_mesh", "fit_session", "read_generic",
+           "refine_generic", "segment_nodes"]
 
 #: Marks farther than this (mm) from any valid scan sample are refused (nearer ones in a void are filled).
 MAX_MARK_VOID_MM = 10.0
@@ -67,6 +68,85 @@ def read_generic(mesh_path: str | os.PathLike, contours_path: str | os.PathLike)
         if name not in mesh.point_data:
             raise FileFormatError(mesh_path, f"the generic mesh lacks point data {name!r}")
     return GenericMesh(mesh=mesh, contours=read_generic_contours(contours_path, n_nodes=mesh.n_points))
+
+
+def _barycentric(points, triangles, cell, query):
+    """Barycentric coordinates ``(n, 3)`` of ``query`` points in the triangles ``cell``."""
+    a, b, c = (points[triangles[cell, k]] for k in range(3))
+    det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    l1 = ((query[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (query[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])) / det
+    l2 = ((b[:, 0] - a[:, 0]) * (query[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (query[:, 0] - a[:, 0])) / det
+    return np.column_stack([1.0 - l1 - l2, l1, l2])
+
+
+def refine_generic(generic: GenericMesh, *, max_edge_mm: float = 1.1) -> GenericMesh:
+    """A finer generic mesh: every edge split until none is longer than ``max_edge_mm``.
+
+    The nodes of ``generic`` keep their ids (so its contours and markers still
+    apply) and every node records where it lies in the coarse mesh (point
+    data ``coarse_cell`` and ``coarse_bary``, field data ``coarse_points``
+    and ``coarse_triangles``).  :class:`FeatureMorphFilter` then warps the
+    coarse mesh and carries the fine nodes along piecewise linearly, so a
+    refined fit folds exactly when the coarse one does: never, once the
+    coarse fit has no flipped triangle.  Lengths are measured in the
+    (theta * ARC_RADIUS, height) plane.
+    """
+    import pyvista as pv
+    from matplotlib.tri import Triangulation
+    from vtkmodules.vtkCommonExecutionModel import vtkAlgorithm
+    from vtkmodules.vtkFiltersModeling import vtkAdaptiveSubdivisionFilter
+
+    scale = np.array([ARC_RADIUS, 1.0, 1.0])
+    coarse = generic.mesh
+    mm = coarse.copy(deep=True)
+    mm.points = np.asarray(coarse.points, dtype=np.float64) * scale
+    sub = vtkAdaptiveSubdivisionFilter()
+    sub.SetInputData(mm)
+    sub.SetMaximumEdgeLength(float(max_edge_mm))
+    sub.SetMaximumTriangleArea(1e30)
+    sub.SetOutputPointsPrecision(vtkAlgorithm.DOUBLE_PRECISION)
+    sub.Update()
+    fine_mm = pv.wrap(sub.GetOutput())
+    n0 = coarse.n_points
+    if not np.array_equal(np.asarray(fine_mm.points[:n0]), np.asarray(mm.points)):
+        raise RuntimeError("adaptive subdivision reordered the coarse nodes")
+    pts = np.asarray(fine_mm.points) / scale
+    pts[:n0] = coarse.points  # the coarse nodes exactly, not their round trip through millimetres
+    fine = pv.PolyData(pts, fine_mm.faces)
+    tri_c = coarse.regular_faces
+    cp = np.asarray(mm.points)[:, :2]
+    finder = Triangulation(cp[:, 0], cp[:, 1], tri_c).get_trifinder()
+    fp = np.asarray(fine_mm.points)[:, :2]
+    cell = finder(fp[:, 0], fp[:, 1])
+    lost = np.nonzero(cell < 0)[0]
+    if lost.size:  # on the boundary, to rounding: take the nearby triangle that contains them best
+        from scipy.spatial import cKDTree
+
+        _, cand = cKDTree(cp[tri_c].mean(axis=1)).query(fp[lost], k=8)
+        best = np.stack([_barycentric(cp, tri_c, cand[:, k], fp[lost]).min(axis=1) for k in range(8)], axis=1)
+        cell[lost] = cand[np.arange(lost.size), best.argmax(axis=1)]
+        if best.max(axis=1).min() < -1e-6:
+            raise RuntimeError("refined nodes lie outside the coarse mesh")
+    # coarse nodes: exactly themselves, in a triangle they are a vertex of
+    first = np.full(n0, -1, dtype=np.int64)
+    for k in range(3):
+        first[tri_c[::-1, k]] = np.arange(len(tri_c))[::-1]
+    cell[:n0] = first
+    bary = _barycentric(cp, tri_c, cell, fp)
+    bary[:n0] = (tri_c[cell[:n0]] == np.arange(n0)[:, None]).astype(np.float64)
+    for name in ("feature_id", "marker", "contour"):
+        arr = np.full(fine.n_points, -1, dtype=np.int64)
+        if name in coarse.point_data:
+            arr[:n0] = coarse.point_data[name]
+        fine.point_data[name] = arr
+    fine.point_data["coarse_cell"] = cell.astype(np.int64)
+    fine.point_data["coarse_bary"] = bary
+    for name in ("marker_names", "contour_names"):
+        if name in coarse.field_data:
+            fine.field_data[name] = coarse.field_data[name]
+    fine.field_data["coarse_points"] = np.asarray(coarse.points, dtype=np.float64)
+    fine.field_data["coarse_triangles"] = tri_c.astype(np.int64)
+    return GenericMesh(mesh=fine, contours=generic.contours)
 
 
 class _Algorithm(VTKPythonAlgorithmBase):
@@ -111,6 +191,46 @@ def _same(a, b):
         return False
 
 
+def segment_nodes(points, src, dst, segments, *, exclude=(), rtol: float = 1e-9):
+    """Nodes that lie on a source contour segment, and where that segment's mark puts them.
+
+    A refined generic mesh has nodes on its contour edges; they belong to the
+    contour, so they go to the same fraction of the marked segment (linear
+    interpolation between the two marks) instead of being morphed freely.
+
+    Parameters
+    ----------
+    points : ndarray (n, 2)
+        All nodes (mm).
+    src, dst : ndarray (k, 2)
+        Feature points before and after (mm).
+    segments : ndarray (m, 2) int
+        Contour segments, index pairs into ``src``.
+    exclude : array_like of int
+        Node ids to leave out (the feature nodes themselves).
+
+    Returns
+    -------
+    ids : ndarray (j,) int
+    targets : ndarray (j, 2)
+    """
+    if len(segments) == 0:
+        return np.zeros(0, np.int64), np.zeros((0, 2))
+    P, Q = src[segments[:, 0]], src[segments[:, 1]]
+    d = Q - P
+    L2 = np.einsum("ij,ij->i", d, d)
+    rel = points[:, None, :] - P[None]
+    t = np.einsum("nmj,mj->nm", rel, d) / L2
+    perp = np.abs(rel[..., 0] * d[:, 1] - rel[..., 1] * d[:, 0]) / np.sqrt(L2)
+    on = (t > rtol) & (t < 1 - rtol) & (perp <= rtol * np.sqrt(L2))
+    on[np.asarray(exclude, dtype=np.int64)] = False
+    ids = np.nonzero(on.any(axis=1))[0]
+    seg = on[ids].argmax(axis=1)
+    tt = t[ids, seg][:, None]
+    targets = dst[segments[seg, 0]] + tt * (dst[segments[seg, 1]] - dst[segments[seg, 0]])
+    return ids, targets
+
+
 class FeatureMorphFilter(_Algorithm):
     """Warp the generic mesh in the (theta, height) plane so its feature nodes land on a scan's marks.
 
@@ -120,7 +240,9 @@ class FeatureMorphFilter(_Algorithm):
     (:meth:`SetMarks`) and optionally the method (``"beier-neely"`` or
     ``"tps"``) and the Beier-Neely weights ``a`` (mm), ``b``, ``p``.  Theta
     is turned into arc length with :data:`facevis.sampler.ARC_RADIUS` so
-    that the warp is isotropic in millimetres.  Triangles the marks fold
+    that the warp is isotropic in millimetres.  Nodes on a contour edge (a
+    refined generic mesh) follow their marked segment
+    (:func:`segment_nodes`).  Triangles the marks fold
     are untangled by relaxing non-feature nodes; the number of relaxation
     steps is in the output's field data ``untangle_iterations``.
     """
@@ -164,6 +286,9 @@ class FeatureMorphFilter(_Algorithm):
         inp = pv.wrap(vtkPolyData.GetData(inInfo[0]))
         out = vtkPolyData.GetData(outInfo)
         corr = match_marks(self._contours, self._marks)
+        if "coarse_points" in inp.field_data and "coarse_bary" in inp.point_data:
+            self._morph_refined(inp, out, corr)
+            return
         th_h = np.asarray(inp.points, dtype=np.float64)[:, :2]
         scale = np.array([ARC_RADIUS, 1.0])
         mm = th_h * scale
@@ -172,8 +297,11 @@ class FeatureMorphFilter(_Algorithm):
         warped = morph_points(mm, src, dst, corr.segments, corr.points, method=self._method,
                               a=self._a, b=self._b, p=self._p)
         warped[corr.nodes] = dst  # exact, not to rounding
+        on_seg, on_seg_target = segment_nodes(mm, src, dst, corr.segments, exclude=corr.nodes)
+        warped[on_seg] = on_seg_target
         fixed = np.zeros(len(mm), bool)
         fixed[corr.nodes] = True
+        fixed[on_seg] = True
         warped, iterations = untangle(warped, inp.regular_faces, fixed)
         res = inp.copy(deep=True)
         new = warped / scale
@@ -183,6 +311,36 @@ class FeatureMorphFilter(_Algorithm):
         res.point_data["height"] = new[:, 1]
         res.field_data["morph_method"] = np.array([self._method])
         res.field_data["untangle_iterations"] = np.array([iterations])
+        out.ShallowCopy(res)
+
+    def _morph_refined(self, inp, out, corr):
+        """A mesh of :func:`refine_generic`: warp its coarse mesh, carry the fine nodes piecewise linearly."""
+        import pyvista as pv
+
+        cpts = np.asarray(inp.field_data["coarse_points"], dtype=np.float64).reshape(-1, 3)
+        ctri = np.asarray(inp.field_data["coarse_triangles"], dtype=np.int64).reshape(-1, 3)
+        coarse = pv.PolyData.from_regular_faces(cpts, ctri)
+        for name in ("feature_id", "marker", "contour"):
+            if name in inp.point_data:
+                coarse.point_data[name] = np.asarray(inp.point_data[name])[: len(cpts)]
+        sub = FeatureMorphFilter()
+        sub.SetInputDataObject(0, coarse)
+        sub.SetContours(self._contours)
+        sub.SetMarks(self._marks)
+        sub.SetMethod(self._method)
+        sub.SetWeights(self._a, self._b, self._p)
+        sub.update()
+        warped = pv.wrap(sub.GetOutputDataObject(0))
+        wc = np.asarray(warped.points, dtype=np.float64)
+        cell = np.asarray(inp.point_data["coarse_cell"], dtype=np.int64)
+        bary = np.asarray(inp.point_data["coarse_bary"], dtype=np.float64).reshape(-1, 3)
+        new = np.einsum("nk,nkj->nj", bary, wc[ctri[cell]])
+        res = inp.copy(deep=True)
+        res.points = new
+        res.point_data["theta"] = new[:, 0]
+        res.point_data["height"] = new[:, 1]
+        res.field_data["morph_method"] = np.array([self._method])
+        res.field_data["untangle_iterations"] = warped.field_data["untangle_iterations"]
         out.ShallowCopy(res)
 
 

@@ -201,3 +201,18 @@ def test_damaged_marks_files_name_the_file(tmp_path, text, message):
     with pytest.raises(FacevisError, match=message) as err:
         read_marks(p)
     assert "m.json" in str(err.value)
+
+
+def test_a_refined_generic_mesh_fits_without_folds_and_agrees_with_the_coarse_fit(session, generic, fits):
+    from facevis.fit import refine_generic
+
+    fine = refine_generic(generic, max_edge_mm=2.0)
+    assert fine.mesh.n_points > 5 * generic.mesh.n_points
+    n0 = generic.mesh.n_points
+    np.testing.assert_array_equal(fine.mesh.points[:n0], generic.mesh.points)
+    f = fit_generic_mesh(session.read_scan("open"), session.scans["open"].marks, generic=fine)
+    th = np.column_stack([f.point_data["theta"] * 90.0, f.point_data["height"]])
+    assert not flipped_triangles(th, fine.mesh.regular_faces).any()
+    coarse = fits["open"]
+    np.testing.assert_allclose(th[:n0] / [90.0, 1.0], np.column_stack([coarse.point_data["theta"],
+                                                                       coarse.point_data["height"]]), atol=1e-12)

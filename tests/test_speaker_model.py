@@ -192,6 +192,7 @@ def test_generic_mesh_is_the_papers_size_with_a_mouth_slit():
     assert 940 <= len(g.triangles) <= 1050
     assert 100 <= g.n_features <= 130
     assert set(g.marker_names) == set(FACE_MARKERS)
+    assert np.array_equal(np.unique(g.triangles), np.arange(len(g.nodes)))  # every node in a triangle
     # counter-clockwise (positive area in theta-height), decent angles
     P = g.nodes[g.triangles] * [ARC_RADIUS, 1.0]
     e1, e2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]

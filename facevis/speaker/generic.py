@@ -29,7 +29,7 @@ GENERIC_SCALE = (1.04, 0.97, 1.0)
 _SLIT_HALF_GAP = 0.6
 #: The mouth is triangulated opened this far (half gap, mm), then closed to _SLIT_HALF_GAP, so that
 #: the unconstrained Delaunay triangulation keeps the two lip chains apart.
-_OPEN_HALF_GAP = 3.0
+_OPEN_HALF_GAP = 1.5
 _TARGET_NODES = 544
 
 
@@ -219,6 +219,10 @@ def _triangulate(nodes_mm, contours):
     cent = nodes_mm[tri].mean(axis=1)
     slit = MplPath(_slit_polygon(nodes_mm, contours))
     keep = ~slit.contains_points(cent)
+    # and no triangle may bridge the slit, touching both lips' inner chains
+    upper = np.isin(tri, contours["lips_inner_upper"]["nodes"][1:-1]).any(axis=1)
+    lower = np.isin(tri, contours["lips_inner_lower"]["nodes"][1:-1]).any(axis=1)
+    keep &= ~(upper & lower)
     tri = tri[keep]
     # counter-clockwise in (s, h)
     cross = _signed_areas(nodes_mm, tri)
@@ -298,6 +302,9 @@ def build_generic_mesh(*, seed: int = 544) -> GenericMesh:
     cross = _signed_areas(nodes_mm, tri)
     if np.any(cross <= 0):
         raise RuntimeError(f"generic mesh: closing the mouth flipped {int((cross <= 0).sum())} triangles")
+    unused = np.setdiff1d(np.arange(len(nodes_mm)), tri)
+    if unused.size:
+        raise RuntimeError(f"generic mesh: nodes {unused.tolist()} belong to no triangle")
     nodes = _to_generic(nodes_mm)
     return GenericMesh(nodes, tri, contours, markers)
 
