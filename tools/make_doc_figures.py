@@ -95,12 +95,120 @@ def generic_and_marks(session):
     plt.close(fig)
 
 
+def _fitted_view(scan, fitted, size=(420, 520)):
+    """The fitted mesh, textured with the scan's colour map, its edges drawn, from the front."""
+    import pyvista as pv
+
+    from facevis._gl import ensure_offscreen
+    from facevis.render import _front_camera
+    from facevis.texture import texture_to_image
+
+    ensure_offscreen()
+    p = pv.Plotter(off_screen=True, window_size=list(size))
+    p.set_background((0.74, 0.77, 0.82))
+    tex = pv.Texture(texture_to_image(scan.texture))
+    tex.interpolate = True
+    p.add_mesh(fitted, texture=tex, smooth_shading=True, ambient=0.25)
+    p.add_mesh(fitted.extract_all_edges(), color="black", line_width=0.6, opacity=0.5)
+    _front_camera(p, fitted.bounds, size)
+    img = np.asarray(p.screenshot(return_img=True))[:, :, :3]
+    p.close()
+    return img
+
+
+def fitting(session):
+    """Beier-Neely beside the thin-plate spline on scan /open/, in (theta, height) and in 3-D."""
+    from facevis.fit import fit_generic_mesh, read_generic
+    from facevis.fitquality import fit_report
+    from facevis.marks import read_marks
+
+    generic = read_generic(session.generic_mesh, session.generic_contours)
+    scan = session.read_scan("open")
+    marks = read_marks(session.scans["open"].marks)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 5.2), dpi=100)
+    ax = axes[0]
+    g = np.asarray(generic.mesh.points)[:, :2]
+    ax.triplot(g[:, 0], g[:, 1], generic.mesh.regular_faces, lw=0.4, color="0.6")
+    ax.set_title("generic mesh", fontsize=10)
+    for ax, method in zip(axes[1:], ("beier-neely", "tps")):
+        f = fit_generic_mesh(scan, marks, generic=generic, method=method)
+        r = fit_report(scan, f, crosscheck=False)
+        th = np.column_stack([f.point_data["theta"], f.point_data["height"]])
+        ax.triplot(th[:, 0], th[:, 1], f.regular_faces, lw=0.4, color="0.45")
+        for c in marks.contours.values():
+            c = np.asarray(c)
+            ax.plot(c[:, 0], c[:, 1], "-", lw=1.2, color="tab:red")
+        ax.set_title(f"{method} on /open/: scan-to-mesh RMS {r['distance']['rms']:.3f} mm, "
+                     f"{r['triangles']['n_flipped']} flips", fontsize=9)
+    for ax in axes:
+        ax.set_xlim(np.pi + 0.85, np.pi - 0.85)
+        ax.set_ylim(-95, 100)
+        ax.set_aspect(1 / 90)
+        ax.set_xlabel("theta (rad)")
+    axes[0].set_ylabel("height (mm)")
+    fig.tight_layout()
+    fig.savefig(STATIC / "fit_methods.png")
+    plt.close(fig)
+
+
+def fran(root):
+    """Fran fitted: the textured scan, the fitted mesh, the heatmap."""
+    from facevis.fit import fit_generic_mesh, read_generic
+    from facevis.fitfigures import render_fit_heatmaps
+    from facevis.render import render_front
+
+    s = load_session(root / "sample_data" / "fran")
+    generic = read_generic(s.generic_mesh, s.generic_contours)
+    scan = s.read_scan("fran")
+    fitted = fit_generic_mesh(scan, s.scans["fran"].marks, generic=generic)
+    a = render_front(scan_to_mesh(scan), texture=scan.texture, window_size=(420, 520),
+                     background=(0.74, 0.77, 0.82))
+    b = _fitted_view(scan, fitted)
+    c = render_fit_heatmaps([("fran", scan, fitted)], tile_size=(420, 520))
+    fig, axes = plt.subplots(1, 3, figsize=(13, 6), dpi=100, gridspec_kw={"width_ratios": [1, 1, 1]})
+    for ax, img, title in zip(axes, (a, b, c), ("Fran: the scan (1999, VTK example data)",
+                                                 "the generic mesh fitted (544 nodes)",
+                                                 "scan-to-mesh signed distance")):
+        ax.imshow(img)
+        ax.set_title(title, fontsize=10)
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(STATIC / "fran_fit.png")
+    plt.close(fig)
+
+
 def main():
     """Write every figure into docs/_static/."""
     session = load_session(SESSION)
     scans_grid(session)
     video_frames(session)
     generic_and_marks(session)
+    fitting(session)
+    fran(ROOT)
+    fit_heatmaps(session)
+
+
+def _shrink(src, dst, factor):
+    """Write ``src`` resized by ``factor`` to ``dst`` (figures for the docs stay small)."""
+    import OpenImageIO as oiio
+
+    buf = oiio.ImageBuf(str(src))
+    spec = buf.spec()
+    roi = oiio.ROI(0, int(spec.width * factor), 0, int(spec.height * factor), 0, 1, 0, spec.nchannels)
+    oiio.ImageBufAlgo.resize(buf, roi=roi).write(str(dst))
+
+
+def fit_heatmaps(session):
+    """The fit heatmaps and histograms of the digital speaker, as `facevis fit` writes them."""
+    import shutil
+    import tempfile
+
+    from facevis.fit import fit_session
+
+    with tempfile.TemporaryDirectory() as tmp:
+        fit_session(session, tmp, crosscheck=False)
+        _shrink(Path(tmp) / "fit" / "heatmaps.png", STATIC / "fit_heatmaps.png", 0.6)
+        shutil.copy(Path(tmp) / "fit" / "histogram.png", STATIC / "fit_histogram.png")
 
 
 if __name__ == "__main__":
