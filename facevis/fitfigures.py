@@ -110,22 +110,6 @@ def _heatmap_tiles(items):
     return tiles
 
 
-def _front_view(plotter, bounds, window_size, margin: float = 1.04):
-    """The front camera of :func:`facevis.render.render_scan_grid` (along -z, up +y, 20 degree view angle).
-
-    Placed so that the front face of ``bounds`` fills the window in both
-    directions (with ``margin``): the view angle is vertical, so a bound
-    wider than the window's aspect sets the distance through it.
-    """
-    xmin, xmax, ymin, ymax, zmin, zmax = bounds
-    centre = np.array([(xmin + xmax) / 2, (ymin + ymax) / 2, (zmin + zmax) / 2])
-    aspect = window_size[0] / window_size[1]
-    half_height = margin * max((ymax - ymin) / 2, (xmax - xmin) / 2 / aspect)
-    distance = half_height / np.tan(np.radians(10.0)) + (zmax - zmin) / 2
-    plotter.camera.view_angle = 20.0
-    plotter.camera_position = [tuple(centre + [0.0, 0.0, distance]), tuple(centre), (0.0, 1.0, 0.0)]
-
-
 def render_fit_heatmaps(items, path: str | os.PathLike | None = None, *, vmax: float | None = None,
                         tolerance: float | None = None, cmap="coolwarm", ncols: int = 4,
                         tile_size: tuple[int, int] = (360, 440), title: str | None = None,
@@ -187,7 +171,7 @@ def render_fit_heatmaps(items, path: str | os.PathLike | None = None, *, vmax: f
     import pyvista as pv
 
     from ._gl import ensure_offscreen
-    from .render import write_png
+    from .render import _front_camera, write_png
 
     items = list(items)
     if not items:
@@ -229,7 +213,7 @@ def render_fit_heatmaps(items, path: str | os.PathLike | None = None, *, vmax: f
             mapper = mapper or actor.mapper
             rms = float(np.sqrt(np.mean(d * d)))
             plotter.add_text(f"{label}   RMS {rms:.2f} mm", position="upper_left", font_size=11, color="black")
-            _front_view(plotter, union, (tw, th))
+            _front_camera(plotter, union, (tw, th))
         for k in range(len(tiles), nrows * ncols):               # empty tiles keep the background
             plotter.subplot(k // ncols, k % ncols)
             plotter.set_background(background, all_renderers=False)

@@ -86,13 +86,19 @@ def _add_scan_mesh(plotter, mesh, texture=None):
         plotter.add_mesh(mesh, color="lightgrey", **kwargs)
 
 
-def _front_camera(plotter, bounds, window_size, zoom=1.0):
-    """Look along -z at the centre of ``bounds``, up +y, 20 degree view angle, the bounds filling the view."""
+def _front_camera(plotter, bounds, window_size, zoom=1.0, *, margin: float = 1.05):
+    """Look along -z at the centre of ``bounds``, up +y, with a 20 degree (vertical) view angle.
+
+    The camera is placed so that the front face of ``bounds`` fills the
+    window in both directions (with ``margin``): the view angle is vertical,
+    so a bound wider than the window's aspect sets the distance through it.
+    """
     xmin, xmax, ymin, ymax, zmin, zmax = bounds
     centre = np.array([(xmin + xmax) / 2, (ymin + ymax) / 2, (zmin + zmax) / 2])
+    aspect = window_size[0] / window_size[1]
+    half_height = margin * max((ymax - ymin) / 2, (xmax - xmin) / 2 / aspect)
+    distance = half_height / np.tan(np.radians(10.0)) + (zmax - zmin) / 2
     plotter.camera.view_angle = 20.0
-    half = max(xmax - xmin, (ymax - ymin) * window_size[0] / window_size[1]) / 2
-    distance = 1.1 * half / np.tan(np.radians(10.0)) + (zmax - zmin) / 2
     plotter.camera_position = [tuple(centre + [0.0, 0.0, distance]), tuple(centre), (0.0, 1.0, 0.0)]
     plotter.camera.zoom(zoom)
 
