@@ -40,9 +40,11 @@ def blend_points(basis_points, weights) -> np.ndarray:
     """``sum_j weights[..., j] * basis_points[j]``: basis ``(n_shapes, n, 3)``, weights ``(..., n_shapes)``."""
     basis_points = np.asarray(basis_points, dtype=np.float64)
     weights = np.asarray(weights, dtype=np.float64)
-    if weights.shape[-1] != basis_points.shape[0]:
-        raise InputError(f"{weights.shape[-1]} weights per frame for {basis_points.shape[0]} basis shapes")
-    return np.einsum("...j,jnc->...nc", weights, basis_points)
+    n_shapes = basis_points.shape[0]
+    if weights.shape[-1] != n_shapes:
+        raise InputError(f"{weights.shape[-1]} weights per frame for {n_shapes} basis shapes")
+    out = weights.reshape(-1, n_shapes) @ basis_points.reshape(n_shapes, -1)  # one matrix product (BLAS)
+    return out.reshape(weights.shape[:-1] + basis_points.shape[1:])
 
 
 def local_correction(points, marker_nodes, measured, *, radius: float = CORRECTION_RADIUS_MM,
@@ -82,6 +84,7 @@ class BlendShapes(VTKPythonAlgorithmBase):
         self._times = None
         self._weights = None
         self._correction = None
+        self._basis_cache = None
         self.error = None
 
     def FillInputPortInformation(self, port, info):  # noqa: N802 - VTK's name
@@ -146,26 +149,32 @@ class BlendShapes(VTKPythonAlgorithmBase):
         if self._weights is None:
             raise InputError("BlendShapes: set the weights first")
         n_in = inInfo[0].GetNumberOfInformationObjects()
-        meshes = [pv.wrap(vtkPolyData.GetData(inInfo[0], k)) for k in range(n_in)]
+        inputs = [vtkPolyData.GetData(inInfo[0], k) for k in range(n_in)]
         if n_in != self._weights.shape[1]:
             raise InputError(f"BlendShapes: {n_in} basis meshes connected for {self._weights.shape[1]} weight columns")
-        ref = meshes[0]
-        for k, m in enumerate(meshes[1:], 1):
-            if m.n_points != ref.n_points or not np.array_equal(m.faces, ref.faces):
-                raise InputError(f"BlendShapes: basis mesh {k} has another topology than basis mesh 0 "
-                                 f"({m.n_points} points vs {ref.n_points})")
+        key = tuple((m.GetAddressAsString("vtkObject"), m.GetMTime()) for m in inputs)
+        if self._basis_cache is None or self._basis_cache[0] != key:
+            # the basis changed (or this is the first frame): check it and stack its points once
+            meshes = [pv.wrap(m) for m in inputs]
+            ref = meshes[0]
+            for k, m in enumerate(meshes[1:], 1):
+                if m.n_points != ref.n_points or not np.array_equal(m.faces, ref.faces):
+                    raise InputError(f"BlendShapes: basis mesh {k} has another topology than basis mesh 0 "
+                                     f"({m.n_points} points vs {ref.n_points})")
+            basis = np.stack([np.asarray(m.points, dtype=np.float64) for m in meshes])
+            self._basis_cache = (key, basis, ref)
+        _, basis, ref = self._basis_cache
         info = outInfo.GetInformationObject(0)
         t = self._times[0]
         if info.Has(vtkStreamingDemandDrivenPipeline.UPDATE_TIME_STEP()):
             t = info.Get(vtkStreamingDemandDrivenPipeline.UPDATE_TIME_STEP())
         frame = int(np.argmin(np.abs(self._times - t)))
-        basis = np.stack([np.asarray(m.points, dtype=np.float64) for m in meshes])
         pts = blend_points(basis, self._weights[frame])
         if self._correction is not None:
             nodes, measured, radius, smoothing = self._correction
             pts = local_correction(pts, nodes, measured[frame], radius=radius, smoothing=smoothing)
-        out = ref.copy(deep=True)
-        out.points = pts
+        out = ref.copy(deep=False)  # cells and arrays shared with basis mesh 0 ...
+        out.SetPoints(pv.vtk_points(pts, deep=True))  # ... and new points (never written into the input's)
         out.field_data["time"] = np.array([self._times[frame]])
         out.field_data["frame"] = np.array([frame])
         out.field_data["weights"] = self._weights[frame]

@@ -109,3 +109,14 @@ def test_time_series_is_a_paraview_collection(tmp_path):
     block = reader.read()[0]
     np.testing.assert_allclose(block.points, meshes[0].points, atol=1e-6)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["face", "face.pvd"]
+
+
+def test_blending_never_modifies_the_basis_meshes():
+    meshes = _basis()
+    before = [np.array(m.points) for m in meshes]
+    b = _blend(meshes, [0.0, 1.0], [[0.3, 0.3, 0.4], [1.0, 2.0, -2.0]])
+    b.SetCorrection([0, 5], np.ones((2, 2, 3)))
+    for t in (0.0, 1.0, 0.0):
+        b.update(t)
+    for m, p in zip(meshes, before):
+        np.testing.assert_array_equal(m.points, p)
