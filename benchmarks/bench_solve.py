@@ -11,10 +11,15 @@ Times :func:`facevis.weights.solve_weights` for ``lstsq`` (target >= 1e6 frames/
 same run on the first 2,000 frames (frames/s extrapolated), and the bounded solution's largest
 difference from lsq_linear there; also ``affine``, ``nnls`` and smoothed ``lstsq``.  Run it as
 ``python benchmarks/bench_solve.py``; ``benchmarks/run.py`` calls :func:`main`.
+
+The solves are short (about 0.1 s for ``lstsq``), so they are sensitive to other load on the
+machine: OpenBLAS's threads slow down several-fold when another process holds a core.  The load
+average is printed with the results.
 """
 
 from __future__ import annotations
 
+import os
 import statistics
 import sys
 import time
@@ -75,13 +80,14 @@ def face_problem(n_frames: int = N_FRAMES, *, seed: int = 0):
     return basis, weights, measured
 
 
-def _median_s(func, repeats: int) -> float:
+def _times_s(func, repeats: int) -> tuple[float, float]:
+    """Median and best of ``repeats`` timed calls (s)."""
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         func()
         times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return statistics.median(times), min(times)
 
 
 def lsq_linear_loop(basis, measured, bounds) -> tuple[np.ndarray, np.ndarray]:
@@ -97,19 +103,24 @@ def lsq_linear_loop(basis, measured, bounds) -> tuple[np.ndarray, np.ndarray]:
     return out, cost
 
 
-def main(n_frames: int = N_FRAMES, *, repeats: int = 5) -> dict:
+def main(n_frames: int = N_FRAMES, *, repeats: int = 9) -> dict:
     """Run the benchmark, print the results, and return them as a dict (frames/s)."""
     basis, truth, measured = face_problem(n_frames)
     bounds = (0.0, 1.0)
     sub = measured[:BASELINE_FRAMES]
     print(f"{n_frames} frames x {basis.shape[1]} markers x {basis.shape[0]} shapes, "
           f"{int(np.isnan(measured[:, :, 0]).sum())} missing marker samples, "
-          f"condition number {condition_number(basis):.0f}")
+          f"condition number {condition_number(basis):.0f}; {os.cpu_count()} CPUs, load average "
+          f"{os.getloadavg()[0]:.2f} (frames/s: median of {repeats} runs, best in brackets)")
     result = {"benchmark": "solve_weights", "n_frames": n_frames}
+
+    best = {}
 
     def rate(**kw):
         solve_weights(basis, measured, **kw)  # warm up
-        return n_frames / _median_s(lambda: solve_weights(basis, measured, **kw), repeats)
+        median, fastest = _times_s(lambda: solve_weights(basis, measured, **kw), repeats)
+        best[kw.get("method"), kw.get("smooth", 0.0)] = n_frames / fastest
+        return n_frames / median
 
     # baseline: per-frame lsq_linear, unbounded (the lstsq problem) and bounded, on the subset
     t0 = time.perf_counter()
@@ -121,7 +132,8 @@ def main(n_frames: int = N_FRAMES, *, repeats: int = 5) -> dict:
 
     lstsq = rate(method="lstsq")
     ok = lstsq >= TARGET_LSTSQ
-    print(f"lstsq    {lstsq:12,.0f} frames/s | lsq_linear per frame: {base_free:8,.0f} frames/s "
+    print(f"lstsq    {lstsq:12,.0f} [{best['lstsq', 0.0]:,.0f}] frames/s | lsq_linear per frame: "
+          f"{base_free:8,.0f} frames/s "
           f"({lstsq / base_free:,.0f}x) | target >= {TARGET_LSTSQ:,.0f}: {'ok' if ok else 'MISSED'}")
     bounded = rate(method="bounded", bounds=bounds)
     mine = solve_weights(basis, sub, method="bounded", bounds=bounds)
@@ -129,15 +141,17 @@ def main(n_frames: int = N_FRAMES, *, repeats: int = 5) -> dict:
     cost = np.nansum(mine.residual ** 2, axis=1)
     lower = float(np.mean(cost <= base_cost * (1 + 1e-12)))
     ok_b = bounded >= TARGET_BOUNDED
-    print(f"bounded  {bounded:12,.0f} frames/s | lsq_linear per frame: {base_bounded:8,.0f} frames/s "
+    print(f"bounded  {bounded:12,.0f} [{best['bounded', 0.0]:,.0f}] frames/s | lsq_linear per frame: "
+          f"{base_bounded:8,.0f} frames/s "
           f"({bounded / base_bounded:,.0f}x) | target >= {TARGET_BOUNDED:,.0f}: {'ok' if ok_b else 'MISSED'}")
     print(f"         on the first {len(sub)} frames: max |k - k_lsq_linear| {diff:.1e} (lsq_linear's default "
           f"tolerance), cost <= lsq_linear's in {100 * lower:.1f} % of the frames")
     affine = rate(method="affine")
     nnls = rate(method="nnls")
     smooth = rate(method="lstsq", smooth=1.0, smooth_order=2, rate_hz=RATE_HZ)
-    print(f"affine   {affine:12,.0f} frames/s | nnls {nnls:,.0f} frames/s | "
-          f"lstsq smoothed (order 2, whole sequence) {smooth:,.0f} frames/s")
+    print(f"affine   {affine:12,.0f} [{best['affine', 0.0]:,.0f}] frames/s | nnls {nnls:,.0f} "
+          f"[{best['nnls', 0.0]:,.0f}] frames/s | lstsq smoothed (order 2, whole sequence) {smooth:,.0f} "
+          f"[{best['lstsq', 1.0]:,.0f}] frames/s")
     sol = solve_weights(basis, measured)
     err = np.abs(sol.weights - truth)[sol.solved]
     print(f"lstsq accuracy: weight error RMS {np.sqrt(np.mean(err ** 2)):.4f}, marker RMS {sol.rms:.3f} mm "
