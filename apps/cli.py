@@ -18,7 +18,9 @@ import sys
 from facevis import FacevisError, __version__
 
 #: Verb modules, in the order ``facevis --help`` lists them.
-VERB_MODULES: tuple[str, ...] = ("cmd_run", "cmd_session", "cmd_fit", "cmd_scan", "cmd_markers", "cmd_sample")
+VERB_MODULES: tuple[str, ...] = (
+    "cmd_run", "cmd_session", "cmd_fit", "cmd_solve", "cmd_scan", "cmd_markers", "cmd_sample",
+)
 
 log = logging.getLogger("facevis")
 

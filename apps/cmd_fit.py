@@ -31,18 +31,19 @@ def register(subparsers) -> None:
     parser.set_defaults(func=run)
 
 
-def fit(session, out: Path, args) -> dict:
+def fit(session, out: Path, args, *, method: str | None = None) -> dict:
     """Run the fit stage and print its table (shared with ``facevis run``)."""
     from facevis.fit import fit_session
     from facevis.fitquality import format_report_table
 
     t0 = time.perf_counter()
-    report = fit_session(session, out, method=args.method, crosscheck=not args.no_crosscheck,
+    method = args.method if method is None else method
+    report = fit_session(session, out, method=method, crosscheck=not args.no_crosscheck,
                          tolerance=args.tolerance, show_progress=args.progress)
     print(format_report_table(report["scans"]), flush=True)
     s = report["summary"]
     marker = "" if s["marker_rms_mm"] is None else f", marker nodes {s['marker_rms_mm']:.2f} mm RMS against the truth"
-    log.info("fit (%s): worst scan-to-mesh RMS %.3f mm, %d flipped triangles%s; wrote %s (%.1f s)", args.method,
+    log.info("fit (%s): worst scan-to-mesh RMS %.3f mm, %d flipped triangles%s; wrote %s (%.1f s)", method,
              s["rms_mm_max"], s["n_flipped_total"], marker, out / "fit", time.perf_counter() - t0)
     return report
 

@@ -1,6 +1,6 @@
 """Benchmark: synthesis frames per second, the 544-node basis and a 52,772-node refinement of it.
 
-For each mesh size: the blend kernel alone (``blend_points`` over all frames
+For each mesh size: the blend kernel alone (``facevis.weights.blend`` over all frames
 at once), ``BlendShapes`` driven frame by frame through the VTK pipeline
 (``UPDATE_TIME_STEP``), and the same with the local correction on.  The
 baseline in the same run is a per-frame Python loop over the shapes
@@ -17,7 +17,8 @@ import numpy as np
 
 from facevis.fit import fit_generic_mesh, read_generic, refine_generic
 from facevis.session import load_session
-from facevis.synthesis import BlendShapes, blend_points
+from facevis.synthesis import BlendShapes
+from facevis.weights import blend
 
 REPO = Path(__file__).resolve().parents[1]
 SESSION = REPO / "sample_data" / "digital_speaker"
@@ -39,26 +40,26 @@ def _run(label, basis_meshes, n_frames=300):
     times = np.arange(n_frames) / 60.0
     P = np.stack([np.asarray(m.points) for m in basis_meshes])
 
-    kernel = _fps(lambda: blend_points(P, w), n_frames)
+    kernel = _fps(lambda: blend(P, w), n_frames)
 
     def loop():
         for k in range(n_frames):
             sum(w[k, j] * P[j] for j in range(len(P)))
 
     baseline = _fps(loop, n_frames)
-    blend = BlendShapes()
+    algo = BlendShapes()
     for m in basis_meshes:
-        blend.AddInputDataObject(0, m)
-    blend.SetWeights(times, w)
+        algo.AddInputDataObject(0, m)
+    algo.SetWeights(times, w)
 
     def pipeline():
         for t in times:
-            blend.update(t)
+            algo.update(t)
 
     vtk_fps = _fps(pipeline, n_frames)
     nodes = np.nonzero(np.asarray(basis_meshes[0].point_data["marker"]) >= 0)[0]
     measured = P[0][nodes][None] + rng.normal(scale=0.5, size=(n_frames, nodes.size, 3))
-    blend.SetCorrection(nodes, measured)
+    algo.SetCorrection(nodes, measured)
     corr_fps = _fps(pipeline, n_frames)
     print(f"{label}: blend kernel {kernel:,.0f} frames/s, BlendShapes pipeline {vtk_fps:,.0f} frames/s, "
           f"with local correction {corr_fps:,.0f} frames/s  | per-frame Python loop over shapes {baseline:,.0f} "

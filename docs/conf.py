@@ -32,6 +32,9 @@ napoleon_google_docstring = False
 napoleon_numpy_docstring = True
 napoleon_use_rtype = False
 napoleon_preprocess_types = False
+# shape specs such as "(n_frames, n_shapes)" in parameter types are not references to attributes of the
+# same name (MarkerData.n_frames, WeightSolution.n_frames ...)
+suppress_warnings = ["ref.python"]
 
 autodoc_member_order = "bysource"
 autodoc_default_options = {"members": True, "show-inheritance": True}

@@ -28,23 +28,14 @@ from vtkmodules.vtkCommonDataModel import vtkPolyData
 from vtkmodules.vtkCommonExecutionModel import vtkAlgorithm, vtkStreamingDemandDrivenPipeline
 
 from .errors import InputError
+from .weights import blend
 
-__all__ = ["BlendShapes", "blend_points", "local_correction", "write_time_series"]
+__all__ = ["BlendShapes", "local_correction", "write_time_series"]
 
-#: Default radius (mm) and smoothing of the local correction.
-CORRECTION_RADIUS_MM = 20.0
+#: Default radius (mm) and smoothing of the local correction (30 mm: on the digital speaker the lip gap at
+#: the closures, corrected toward every marker but the lip markers, is closest to the measured one there).
+CORRECTION_RADIUS_MM = 30.0
 CORRECTION_SMOOTHING = 0.0
-
-
-def blend_points(basis_points, weights) -> np.ndarray:
-    """``sum_j weights[..., j] * basis_points[j]``: basis ``(n_shapes, n, 3)``, weights ``(..., n_shapes)``."""
-    basis_points = np.asarray(basis_points, dtype=np.float64)
-    weights = np.asarray(weights, dtype=np.float64)
-    n_shapes = basis_points.shape[0]
-    if weights.shape[-1] != n_shapes:
-        raise InputError(f"{weights.shape[-1]} weights per frame for {n_shapes} basis shapes")
-    out = weights.reshape(-1, n_shapes) @ basis_points.reshape(n_shapes, -1)  # one matrix product (BLAS)
-    return out.reshape(weights.shape[:-1] + basis_points.shape[1:])
 
 
 def local_correction(points, marker_nodes, measured, *, radius: float = CORRECTION_RADIUS_MM,
@@ -169,7 +160,7 @@ class BlendShapes(VTKPythonAlgorithmBase):
         if info.Has(vtkStreamingDemandDrivenPipeline.UPDATE_TIME_STEP()):
             t = info.Get(vtkStreamingDemandDrivenPipeline.UPDATE_TIME_STEP())
         frame = int(np.argmin(np.abs(self._times - t)))
-        pts = blend_points(basis, self._weights[frame])
+        pts = blend(basis, self._weights[frame])
         if self._correction is not None:
             nodes, measured, radius, smoothing = self._correction
             pts = local_correction(pts, nodes, measured[frame], radius=radius, smoothing=smoothing)

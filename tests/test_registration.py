@@ -191,10 +191,12 @@ def test_speaker_scans_register_to_the_recording(speaker_dir):
     mean = mean_marker_positions(hm.markers)
     scans = json.loads((speaker_dir / "truth" / "scans.json").read_text())
     basis = {s: np.array([scans[s]["markers"][n]["xyz"] for n in names]) for s in session.shapes}
-    regs = register_basis(basis, mean, names=names, exclude=session.registration_exclude, method="irls")
+    regs = register_basis(basis, mean, names=names, exclude=session.registration_exclude, method="lstsq")
     assert list(regs) == list(session.shapes)
     for reg in regs.values():
-        assert reg.converged and reg.excluded == ("CHN", "MNT")
-        assert 0.5 < reg.rms < 5.0           # the postures differ from the mean articulation
-    # the neutral-like postures sit closest to the mean face
-    assert regs["e"].rms < regs["open"].rms
+        assert reg.excluded == tuple(session.registration_exclude)
+        assert reg.rms < 2.5
+    # the session registers on the cheek markers, which the jaw does not move: the postures without lip
+    # rounding register almost exactly, the rounded ones (whose mid-cheek markers follow the lips) less so
+    assert regs["neutral"].rms < 0.2 and regs["open"].rms < 0.2
+    assert regs["u"].rms > 5 * regs["neutral"].rms

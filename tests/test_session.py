@@ -14,7 +14,7 @@ def test_shipped_session_loads_with_absolute_paths(speaker_dir):
     s = load_session(speaker_dir / "session.toml")
     assert s.root == speaker_dir.resolve()
     assert s.markers.name == "markers.c3d" and s.markers.is_absolute()
-    assert s.registration_exclude == ("CHN", "MNT")
+    assert s.registration_exclude[-2:] == ("MNT", "CHN") and "CMR" not in s.registration_exclude
     summary = s.summary()
     assert summary["scans"]["a"]["file"] == "scans/a.echo"
 
@@ -35,8 +35,7 @@ def copy(tmp_path, speaker_dir):
     (lambda t: t.replace("[session]", "[sesion]"), "missing table \\[session\\]"),
     (lambda t: t + "\n[broken\n", "not valid TOML"),
     (lambda t: t.replace('start_time_s = -0.1', 'start_time_s = "soon"'), "must be a number"),
-    (lambda t: t.replace('registration_exclude = ["CHN", "MNT"]', 'registration_exclude = ["HFC"]'),
-     "not face markers"),
+    (lambda t: t.replace('registration_exclude = [', 'registration_exclude = ["HFC", '), "not face markers"),
     (lambda t: t.replace('shapes = ["neutral", "a", "i", "u", "e", "o", "open", "close"]',
                          'shapes = ["neutral", "a"]'), "do not match"),
 ])

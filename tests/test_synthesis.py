@@ -8,7 +8,8 @@ import pyvista as pv
 from vtkmodules.vtkCommonExecutionModel import vtkStreamingDemandDrivenPipeline
 
 from facevis import FacevisError
-from facevis.synthesis import BlendShapes, blend_points, local_correction, write_time_series
+from facevis.synthesis import BlendShapes, local_correction, write_time_series
+from facevis.weights import blend
 
 
 def _basis(n_shapes=3, seed=0):
@@ -52,7 +53,7 @@ def test_time_steps_are_published_and_the_nearest_frame_is_output():
     np.testing.assert_allclose(info.Get(vtkStreamingDemandDrivenPipeline.TIME_RANGE()), [0.0, 4 / 60])
     b.update(2.4 / 60)
     out = pv.wrap(b.GetOutputDataObject(0))
-    expected = blend_points(np.stack([m.points for m in meshes]), w[2])
+    expected = blend(np.stack([m.points for m in meshes]), w[2])
     np.testing.assert_allclose(out.points, expected, atol=1e-9)
 
 

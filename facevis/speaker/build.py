@@ -48,8 +48,10 @@ MARKER_NOISE_MM = 0.1
 MARK_ERROR_MM = 0.4  # per axis in (theta*r, height): 0.57 mm RMS in the plane
 #: Marker dropouts: (marker, first frame, number of frames).
 DROPOUTS = (("LCL", 130, 12), ("CLR", 200, 6), ("LLC", 251, 3), ("HTL", 40, 7), ("ULR", 270, 2))
-#: Markers left out of registration by default (they move a lot between postures).
-REGISTRATION_EXCLUDE = ("CHN", "MNT")
+#: Markers left out of the registration of the basis scans: those that move with the jaw and the lips
+#: between postures (the paper left out the chin tip); the cheek markers CU* and CM* remain.
+REGISTRATION_EXCLUDE = ("ULC", "ULR", "ULL", "LLC", "LLR", "LLL", "LCR", "LCL", "CLR", "CLL", "JWR", "JWL", "MNT",
+                        "CHN")
 
 
 def _umask() -> int:

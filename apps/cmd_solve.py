@@ -1,0 +1,76 @@
+"""``facevis solve``: blend weights from the markers, registered basis meshes and the animation."""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+log = logging.getLogger("facevis")
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "solve", help="head-motion removal, registration, per-frame blend weights and the animation",
+        description="The paper's section 5: remove head motion from the markers, register every fitted basis mesh "
+                    "to the mean markers (6-DOF, the session's registration exclusions left out), solve the blend "
+                    "weights of every frame, and blend the moving face. Writes DIR/solve/weights.csv, "
+                    "DIR/solve/report.json, DIR/solve/basis/<shape>.vtp, DIR/solve/markers_head.trc and the "
+                    "animation as a ParaView time series (DIR/solve/face.pvd). Runs the fit stage first when DIR "
+                    "holds no fit.")
+    add_solve_options(parser)
+    parser.add_argument("session", type=Path, metavar="SESSION", help="a session folder or its session.toml")
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+                        help="output folder (default: out/<session name>)")
+    parser.add_argument("--progress", action="store_true", default=None, help="show progress bars")
+    parser.set_defaults(func=run)
+
+
+def add_solve_options(parser) -> None:
+    """The options of the solve stage (shared with ``facevis run``)."""
+    parser.add_argument("--markers", type=Path, default=None, metavar="FILE",
+                        help="use this marker file (C3D, TRC or CSV, the session's marker names) instead")
+    parser.add_argument("--method", choices=("lstsq", "affine", "bounded", "nnls"), default="lstsq",
+                        help="weight solver (default: lstsq, the paper's; negative weights allowed)")
+    parser.add_argument("--bounds", type=float, nargs=2, default=None, metavar=("LO", "HI"),
+                        help="weight bounds for --method bounded")
+    parser.add_argument("--ridge", type=float, default=0.0, metavar="L", help="Tikhonov penalty on the weights")
+    parser.add_argument("--smooth", type=float, default=0.0, metavar="S",
+                        help="temporal smoothing penalty (second differences), solved over the whole sequence")
+    parser.add_argument("--registration", choices=("lstsq", "irls", "trimmed"), default="lstsq",
+                        help="rigid registration of the basis meshes (default: closed-form least squares)")
+    parser.add_argument("--fill-gaps", type=int, default=5, metavar="N",
+                        help="fill marker gaps of at most N frames (default 5; 0: none)")
+    parser.add_argument("--correct", action="store_true",
+                        help="apply the local correction so the animated face meets the measured markers")
+
+
+def solve(session, out: Path, args) -> dict:
+    """Run the solve stage and log its summary (shared with ``facevis run``)."""
+    from facevis.solve import solve_session
+
+    t0 = time.perf_counter()
+    report = solve_session(session, out, markers=args.markers, method=args.method, bounds=args.bounds,
+                           ridge=args.ridge, smooth=args.smooth, registration=args.registration,
+                           fill_gaps=args.fill_gaps, correction=args.correct, show_progress=args.progress)
+    ho = report["held_out"]
+    msg = (f"solve ({report['method']}): marker RMS {report['marker_rms_mm']:.2f} mm, held-out RMS "
+           f"{ho['rms']:.2f} mm, condition number {report['condition_number']:.0f}")
+    if report["truth"] is not None:
+        tr = report["truth"]
+        msg += (f"; against the truth: surface RMS {tr['surface']['rms_mm']:.2f} mm "
+                f"({tr['surface_corrected']['rms_mm']:.2f} with the local correction)")
+        worst = tr["closure_max_abs_difference_mm"]
+        if worst["blend"] is not None:
+            msg += (f", lip gap at /b/ /m/ off by at most {worst['blend']:.2f} mm "
+                    f"({worst['corrected_held_out']:.2f} corrected without the lip markers)")
+    log.info("%s; wrote %s (%.1f s)", msg, out / "solve", time.perf_counter() - t0)
+    return report
+
+
+def run(args) -> int:
+    from facevis.session import load_session
+
+    session = load_session(args.session)
+    solve(session, args.out if args.out is not None else Path("out") / session.name, args)
+    return 0

@@ -1,0 +1,223 @@
+"""The solve stage of a session: markers to per-frame blend weights and the moving face (the paper's section 5).
+
+:func:`solve_session` chains the stages::
+
+    markers (lab) --head-motion removal--> face markers (head frame)
+    fitted basis meshes --registration (to the mean markers)--> registered basis (head frame)
+    registered basis + face markers --weight solve--> weights(t) --BlendShapes--> face(t)
+
+and writes the results under ``out/solve/`` (documented in ``docs/solve.rst``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["solve_session"]
+
+log = logging.getLogger(__name__)
+
+
+def _basis_markers(mesh, names, path) -> np.ndarray:
+    """Marker-node positions of a basis mesh; every face marker must have its node."""
+    from .registration import basis_marker_positions
+
+    pts = basis_marker_positions(mesh, names)
+    missing = [n for n, p in zip(names, pts) if not np.all(np.isfinite(p))]
+    if missing:
+        raise InputError(f"{path}: markers {missing} have no node on the basis mesh")
+    return pts
+
+
+def _json_ready(obj):
+    """``obj`` with every non-finite float replaced by None (strict JSON has no NaN)."""
+    if isinstance(obj, dict):
+        return {k: _json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_ready(v) for v in obj]
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    if isinstance(obj, np.floating | np.integer):
+        return _json_ready(obj.item())
+    if isinstance(obj, np.ndarray):
+        return _json_ready(obj.tolist())
+    return obj
+
+
+def _marker_nodes(mesh, names):
+    mesh_names = [str(n) for n in np.asarray(mesh.field_data["marker_names"]).ravel()]
+    marker = np.asarray(mesh.point_data["marker"])
+    return np.array([int(np.nonzero(marker == mesh_names.index(n))[0][0]) for n in names])
+
+
+def _load_fits(session, fit_dir: Path):
+    import pyvista as pv
+
+    meshes = {}
+    for name in session.shapes:
+        path = fit_dir / f"{name}.vtp"
+        try:
+            meshes[name] = pv.read(path)
+        except Exception as exc:  # noqa: BLE001 - VTK raises many kinds
+            raise InputError(f"{path}: not a readable fitted mesh ({exc})") from None
+    ref = meshes[session.shapes[0]]
+    for name, m in meshes.items():
+        if m.n_points != ref.n_points or not np.array_equal(m.regular_faces, ref.regular_faces):
+            raise InputError(f"{fit_dir / (name + '.vtp')}: basis mesh of another topology than "
+                             f"{session.shapes[0]}.vtp ({m.n_points} points vs {ref.n_points})")
+    return meshes
+
+
+def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike | None = None,
+                  method: str = "lstsq", bounds=None, ridge: float = 0.0, smooth: float = 0.0,
+                  smooth_order: int = 2, registration: str = "lstsq", fill_gaps: int = 5, smooth_pose: int = 0,
+                  correction: bool = False, correction_radius: float | None = None,
+                  time_series: bool = True, show_progress=None) -> dict:
+    """Solve a session's blend weights from its markers and synthesize the moving face.
+
+    Runs the fit stage first when ``out/fit/`` holds no fitted meshes.
+
+    Parameters
+    ----------
+    session : Session
+    out : path-like
+        Output folder; results go to ``out/solve/``.
+    markers : path-like, optional
+        A marker file to use instead of the session's (same marker names).
+    method : {"lstsq", "affine", "bounded", "nnls"}
+        Weight solver (:func:`facevis.weights.solve_weights`); ``bounds``,
+        ``ridge``, ``smooth`` and ``smooth_order`` are passed on.
+    registration : {"lstsq", "irls", "trimmed"}
+        Rigid registration of the basis meshes (:mod:`facevis.registration`).
+    fill_gaps : int
+        Fill marker gaps up to this many frames (:mod:`facevis.headmotion`).
+    smooth_pose : int
+        Smooth the head poses over this many frames (0: per-frame poses).
+    correction : bool
+        Apply the local correction (:mod:`facevis.synthesis`) in the time series.
+    correction_radius : float, optional
+        Its radius (mm); default :data:`facevis.synthesis.CORRECTION_RADIUS_MM`.
+    time_series : bool
+        Write the animation as a PVD + VTP time series.
+
+    Returns
+    -------
+    dict
+        The report (as written to ``out/solve/report.json``).
+    """
+    from ._atomic import atomic_path
+    from .fit import fit_session
+    from .headmotion import remove_head_motion
+    from .markers import read_markers, write_markers
+    from .registration import mean_marker_positions, register_basis, registration_report
+    from .rigid import apply_rigid
+    from .synthesis import CORRECTION_RADIUS_MM, BlendShapes, write_time_series
+    from .weights import condition_number, held_out_errors, held_out_summary, solve_weights, weights_to_csv
+
+    out = Path(out)
+    fit_dir = out / "fit"
+    if not all((fit_dir / f"{s}.vtp").is_file() for s in session.shapes):
+        log.info("no fit in %s: running the fit stage first", out)
+        fit_session(session, out, show_progress=show_progress)
+    fits = _load_fits(session, fit_dir)
+
+    marker_path = Path(markers) if markers is not None else session.markers
+    if marker_path is None:
+        raise InputError(f"{session.manifest}: [markers] names no marker file, and none was given")
+    rec = read_markers(marker_path)
+    face_names = list(session.face_markers)
+    head_names = list(session.head_markers)
+    missing = [n for n in face_names + head_names if n not in rec.names]
+    if missing:
+        raise InputError(f"{marker_path}: markers {missing} of the session are not in the file "
+                         f"(it has {list(rec.names)})")
+    if len(face_names) < 3:
+        raise InputError(f"{session.manifest}: at least 3 face markers are needed, the session lists {len(face_names)}")
+    try:
+        hm = remove_head_motion(rec, head=head_names, face=face_names, reference="mean", fill_gaps=fill_gaps,
+                                smooth_pose=smooth_pose)
+    except InputError as exc:
+        raise InputError(f"{marker_path}: {exc}") from None
+    face = hm.markers
+    measured = np.asarray(face.positions)
+    empty = ~np.isfinite(measured).all(axis=2).any(axis=1)
+    if empty.all():
+        raise InputError(f"{marker_path}: no frame has a face marker (and a head pose)")
+
+    # registration of every basis mesh onto the mean markers of the recording (head frame)
+    mean = mean_marker_positions(face)
+    basis_markers = {name: _basis_markers(m, face_names, fit_dir / f"{name}.vtp") for name, m in fits.items()}
+    regs = register_basis(basis_markers, mean, names=face_names, exclude=list(session.registration_exclude),
+                          method=registration)
+    solve_dir = out / "solve"
+    (solve_dir / "basis").mkdir(parents=True, exist_ok=True)
+    registered = {}
+    for name, mesh in fits.items():
+        r = regs[name]
+        m = mesh.copy(deep=True)
+        m.points = apply_rigid(r.R, r.t, np.asarray(mesh.points, dtype=np.float64))
+        if "Normals" in m.point_data:
+            m.point_data["Normals"] = np.asarray(mesh.point_data["Normals"]) @ np.asarray(r.R).T
+        m.field_data["registration_R"] = np.asarray(r.R)
+        m.field_data["registration_t"] = np.asarray(r.t)
+        registered[name] = m
+        with atomic_path(solve_dir / "basis" / f"{name}.vtp") as tmp:
+            m.save(tmp)
+    basis = np.stack([_basis_markers(registered[n], face_names, solve_dir / "basis" / f"{n}.vtp")
+                      for n in session.shapes])
+
+    options = {"method": method, "bounds": bounds, "ridge": ridge, "smooth": smooth, "smooth_order": smooth_order,
+               "rate_hz": face.rate_hz}
+    sol = solve_weights(basis, measured, **options)
+    held = held_out_errors(basis, measured, **options)
+    times = np.asarray(face.times)
+    weights_to_csv(solve_dir / "weights.csv", times, sol.weights, list(session.shapes))
+    write_markers(face, solve_dir / "markers_head.trc")
+
+    blend = BlendShapes()
+    for name in session.shapes:
+        blend.AddInputDataObject(0, registered[name])
+    solved = np.asarray(sol.solved)
+    blend.SetWeights(times, np.where(solved[:, None], sol.weights, np.nan_to_num(sol.weights)))
+    if correction:
+        nodes = _marker_nodes(registered[session.shapes[0]], face_names)
+        blend.SetCorrection(nodes, measured, radius=correction_radius or CORRECTION_RADIUS_MM)
+    if time_series:
+        write_time_series(blend, solve_dir, name="face", show_progress=show_progress)
+
+    def per_marker(values):
+        return {n: (None if not np.isfinite(v) else float(v)) for n, v in zip(face_names, values)}
+
+    report = {
+        "session": session.name,
+        "markers_file": str(marker_path),
+        "method": method,
+        "settings": sol.settings,
+        "n_frames": int(times.size),
+        "frames_solved": int(solved.sum()),
+        "condition_number": float(condition_number(basis)),
+        "head_motion": hm.report(),
+        "registration": registration_report(regs),
+        "excluded_markers": list(session.registration_exclude),
+        "marker_rms_mm": float(sol.rms),
+        "marker_rms_per_marker_mm": per_marker(sol.rms_per_marker),
+        "marker_rms_per_frame_mm": [None if not np.isfinite(v) else float(v) for v in sol.rms_per_frame],
+        "held_out": held_out_summary(held),
+        "correction": {"on": bool(correction), "radius_mm": correction_radius or CORRECTION_RADIUS_MM},
+        "truth": None,
+    }
+    if session.truth is not None and (session.truth / "model.json").is_file():
+        from .speaker.evaluate import evaluate_solution
+
+        report["truth"] = evaluate_solution(session, registered, sol.weights, hm, face_names,
+                                            correction_radius=correction_radius, show_progress=show_progress)
+    with atomic_path(solve_dir / "report.json") as tmp:
+        tmp.write_text(json.dumps(_json_ready(report), indent=1, allow_nan=False) + "\n")
+    return report

@@ -1,0 +1,107 @@
+"""The solve stage on the digital speaker: targets, files, --markers, and bad input."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import pyvista as pv
+
+from facevis import FacevisError
+from facevis.markers import MarkerData, read_markers, write_markers
+from facevis.session import load_session
+from facevis.solve import solve_session
+from facevis.weights import read_weights_csv
+from facevis_apps.cli import main
+
+
+@pytest.fixture(scope="module")
+def solved(speaker_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("solve")
+    assert main(["solve", str(speaker_dir), "--out", str(out)]) == 0
+    return out, json.loads((out / "solve" / "report.json").read_text())
+
+
+def test_solve_writes_its_files_and_runs_the_fit_first(solved, speaker_dir):
+    out, report = solved
+    session = load_session(speaker_dir)
+    assert all((out / "fit" / f"{s}.vtp").is_file() for s in session.shapes)
+    times, weights, names = read_weights_csv(out / "solve" / "weights.csv")
+    assert names == session.shapes and weights.shape == (300, 8)
+    np.testing.assert_allclose(times, np.arange(300) / 60.0, atol=1e-9)
+    head = read_markers(out / "solve" / "markers_head.trc")
+    assert head.names == session.face_markers
+    for s in session.shapes:
+        m = pv.read(out / "solve" / "basis" / f"{s}.vtp")
+        for key in ("feature_id", "marker"):
+            assert key in m.point_data
+        assert "marker_names" in m.field_data and m.active_texture_coordinates is not None
+    reader = pv.get_reader(str(out / "solve" / "face.pvd"))
+    assert len(reader.time_values) == 300
+    for key in ("method", "condition_number", "marker_rms_mm", "marker_rms_per_marker_mm", "marker_rms_per_frame_mm",
+                "held_out", "excluded_markers", "registration"):
+        assert key in report
+    assert report["excluded_markers"] == list(session.registration_exclude)
+
+
+def test_targets_on_the_digital_speaker(solved):
+    _, report = solved
+    assert report["held_out"]["rms"] <= 1.5  # issue 4: held-out marker RMS
+    assert report["truth"]["surface"]["rms_mm"] <= 1.5  # synthesized face against the true surface
+    worst = report["truth"]["closure_max_abs_difference_mm"]
+    assert len(report["truth"]["closures"]) == 2  # /b/ in obaasan, /m/ in dekakemashita
+    # the paper's known failure: the plain blend misses the closures by more than a millimetre ...
+    assert worst["blend"] > 1.0
+    # ... the local correction, fed every marker but the two lip markers, closes them within 1 mm
+    assert worst["corrected_held_out"] <= 1.0
+
+
+def test_registered_basis_shapes_are_in_the_head_frame(solved, speaker_dir):
+    out, _ = solved
+    session = load_session(speaker_dir)
+    head = read_markers(out / "solve" / "markers_head.trc")
+    mean = np.nanmean(head.positions, axis=0)
+    m = pv.read(out / "solve" / "basis" / "neutral.vtp")
+    names = list(m.field_data["marker_names"])
+    cheek = [i for i, n in enumerate(session.face_markers) if n.startswith("CU")]
+    for i in cheek:
+        node = int(np.nonzero(m.point_data["marker"] == names.index(session.face_markers[i]))[0][0])
+        assert np.linalg.norm(m.points[node] - mean[i]) < 2.0
+
+
+def test_other_marker_file_with_the_same_names(solved, speaker_dir, tmp_path):
+    out, _ = solved
+    csv = tmp_path / "markers.csv"
+    write_markers(read_markers(speaker_dir / "recording" / "markers.trc"), csv)
+    report = solve_session(load_session(speaker_dir), out, markers=csv, time_series=False)
+    assert report["markers_file"] == str(csv) and report["held_out"]["rms"] <= 1.5
+
+
+def test_marker_names_that_do_not_match_the_session(solved, speaker_dir, tmp_path):
+    out, _ = solved
+    rec = read_markers(speaker_dir / "recording" / "markers.c3d")
+    renamed = MarkerData(positions=rec.positions, names=tuple(n.lower() for n in rec.names), rate_hz=rec.rate_hz)
+    path = write_markers(renamed, tmp_path / "other.trc")
+    with pytest.raises(FacevisError, match="other.trc: markers .* are not in the file"):
+        solve_session(load_session(speaker_dir), out, markers=path, time_series=False)
+
+
+def test_every_marker_missing(solved, speaker_dir, tmp_path):
+    out, _ = solved
+    rec = read_markers(speaker_dir / "recording" / "markers.c3d")
+    gone = MarkerData(positions=np.full_like(rec.positions, np.nan), names=rec.names, rate_hz=rec.rate_hz)
+    path = write_markers(gone, tmp_path / "gone.csv")
+    with pytest.raises(FacevisError, match="gone.csv"):
+        solve_session(load_session(speaker_dir), out, markers=path, time_series=False)
+
+
+def test_a_basis_mesh_of_another_topology(solved, speaker_dir, tmp_path):
+    out, _ = solved
+    bad = tmp_path / "out"
+    shutil.copytree(out / "fit", bad / "fit")
+    m = pv.read(bad / "fit" / "o.vtp")
+    m.extract_cells(np.arange(m.n_cells - 10)).extract_surface(algorithm="dataset_surface").save(bad / "fit" / "o.vtp")
+    with pytest.raises(FacevisError, match="o.vtp: basis mesh of another topology"):
+        solve_session(load_session(speaker_dir), bad, time_series=False)
