@@ -177,6 +177,60 @@ def fran(root):
     plt.close(fig)
 
 
+def lip_closures(session):
+    """The lip gap over the sentence: measured, plain blend, and corrected without the lip markers."""
+    import csv
+    import tempfile
+
+    import pyvista as pv
+
+    from facevis.markers import read_markers
+    from facevis.solve import solve_session
+    from facevis.synthesis import local_correction
+    from facevis.weights import blend, read_weights_csv
+
+    with tempfile.TemporaryDirectory() as tmp:
+        solve_session(session, tmp, time_series=False)
+        times, weights, shapes = read_weights_csv(Path(tmp) / "solve" / "weights.csv")
+        head = read_markers(Path(tmp) / "solve" / "markers_head.trc")
+        meshes = [pv.read(Path(tmp) / "solve" / "basis" / f"{s}.vtp") for s in shapes]
+    names = list(head.names)
+    u, lo = names.index("ULC"), names.index("LLC")
+    mesh_names = list(meshes[0].field_data["marker_names"])
+    nodes = np.array([int(np.nonzero(meshes[0].point_data["marker"] == mesh_names.index(n))[0][0]) for n in names])
+    basis = np.stack([np.asarray(m.points) for m in meshes])
+    meas = np.asarray(head.positions)
+    others = np.ones(len(names), bool)
+    others[[u, lo]] = False
+    plain, corr = [], []
+    for f in range(len(times)):
+        p = blend(basis, weights[f])
+        plain.append(np.linalg.norm(p[nodes[u]] - p[nodes[lo]]))
+        c = local_correction(p, nodes[others], meas[f][others])
+        corr.append(np.linalg.norm(c[nodes[u]] - c[nodes[lo]]))
+    mgap = np.linalg.norm(meas[:, u] - meas[:, lo], axis=1)
+    with open(session.truth / "phonemes.csv", newline="") as fh:
+        phon = [(r["phoneme"], float(r["start_s"]), float(r["end_s"])) for r in csv.DictReader(fh)]
+    fig, ax = plt.subplots(figsize=(10, 4.0), dpi=150)
+    for ph, a, b in phon:
+        if ph in ("b", "m"):
+            ax.axvspan(a, b, color="0.88")
+            ax.text((a + b) / 2, 0.6, f"/{ph}/", ha="center", fontsize=9)
+    ax.plot(times, mgap, color="black", lw=1.6, label="measured (markers)")
+    ax.plot(times, plain, color="tab:red", lw=1.2, label="synthesized: blend of the 8 basis shapes")
+    ax.plot(times, corr, color="tab:blue", lw=1.2, ls="--",
+            label="synthesized + local correction (lip markers left out)")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("ULC-LLC distance (mm)")
+    ax.set_xlim(times[0], times[-1])
+    ax.set_ylim(0, None)
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3, frameon=False)
+    ax.set_title("lip gap of the digital speaker: the closures of /b/ and /m/", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(STATIC / "lip_gap.png")
+    plt.close(fig)
+
+
 def main():
     """Write every figure into docs/_static/."""
     session = load_session(SESSION)
@@ -186,6 +240,7 @@ def main():
     fitting(session)
     fran(ROOT)
     fit_heatmaps(session)
+    lip_closures(session)
 
 
 def _shrink(src, dst, factor):
