@@ -105,3 +105,19 @@ def test_a_basis_mesh_of_another_topology(solved, speaker_dir, tmp_path):
     m.extract_cells(np.arange(m.n_cells - 10)).extract_surface(algorithm="dataset_surface").save(bad / "fit" / "o.vtp")
     with pytest.raises(FacevisError, match="o.vtp: basis mesh of another topology"):
         solve_session(load_session(speaker_dir), bad, time_series=False)
+
+
+def test_too_few_face_markers_in_the_session(solved, speaker_dir, tmp_path):
+    out, _ = solved
+    root = tmp_path / "s"
+    root.mkdir()
+    for sub in ("scans", "marks", "generic", "recording", "truth"):
+        (root / sub).symlink_to(speaker_dir / sub)
+    text = (speaker_dir / "session.toml").read_text()
+    start = text.index("face = [")
+    end = text.index("\n", text.index("registration_exclude"))
+    markers = 'face = ["ULC", "LLC"]\nhead = ["HFC", "HFR", "HFL", "HTR", "HTL"]\nregistration_exclude = []'
+    text = text[:start] + markers + text[end:]
+    (root / "session.toml").write_text(text)
+    with pytest.raises(FacevisError, match="at least 3 face markers"):
+        solve_session(load_session(root), out, time_series=False)
