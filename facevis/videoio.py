@@ -1,13 +1,23 @@
-"""Video files through PyAV (FFmpeg): H.264 + AAC MP4 writing, streamed, and probing.
+"""Video files through PyAV (FFmpeg): reading on the recording clock, probing, and H.264 + AAC MP4 writing.
 
-Frame ``n`` of a video written here is shown at ``n / fps`` seconds of the
-video's own clock; the audio track starts at 0 on the same clock.  Audio is
-resampled to an AAC rate (48 kHz by default) with a polyphase filter.
+Two clocks meet here.  A video's own clock puts frame ``k`` at ``k / fps``
+seconds.  The recording (marker) clock is the one every other stage uses; a
+session's manifest gives the marker-clock time of the first video frame,
+``[video] start_time_s``, so frame ``k`` is at ``start_time_s + k / fps`` on
+the marker clock (:class:`VideoSource`).  Constant-frame-rate video is
+assumed (the rate is the stream's average rate).
+
+Frame ``n`` of a video written here (:class:`VideoWriter`) is shown at
+``n / fps`` seconds of the video's own clock; the audio track starts at 0 on
+the same clock.  Audio is resampled to an AAC rate (48 kHz by default) with a
+polyphase filter.
 """
 
 from __future__ import annotations
 
 import contextlib
+import logging
+import math
 import os
 from fractions import Fraction
 from pathlib import Path
@@ -17,7 +27,12 @@ import numpy as np
 from ._atomic import AtomicFile
 from .errors import FileFormatError, InputError
 
-__all__ = ["VideoWriter", "probe_video", "read_video_frames"]
+__all__ = ["VideoSource", "VideoWriter", "probe_video", "read_video_audio", "read_video_frames", "video_info"]
+
+log = logging.getLogger(__name__)
+
+#: A forward jump of more than this many frames seeks instead of decoding through.
+SEEK_AHEAD_FRAMES = 90
 
 _AAC_RATES = (8000, 11025, 12000, 16000, 22050, 24000, 32000, 44100, 48000)
 
@@ -157,22 +172,49 @@ class VideoWriter:
         return False
 
 
-def probe_video(path: str | os.PathLike) -> dict:
+def video_info(path: str | os.PathLike) -> dict:
     """Facts about a video file.
 
-    Keys: ``fps``, ``n_frames``, ``width``, ``height``, ``duration_s``,
-    ``codec``, ``has_audio``, ``audio_rate_hz``, ``audio_duration_s``.
+    Parameters
+    ----------
+    path : path-like
+        Any file FFmpeg reads with at least one video stream.
 
-    ``n_frames`` is counted by demuxing (exact), not taken from the header.
+    Returns
+    -------
+    dict
+        ``fps`` (float, the stream's average rate), ``n_frames`` (counted by
+        demuxing, exact, not taken from the header), ``width``, ``height``
+        (pixels), ``duration_s`` (``n_frames / fps``), ``codec`` (FFmpeg's
+        decoder name), ``has_audio``, ``audio_rate_hz`` (None without audio),
+        ``audio_duration_s`` (decoded samples over the rate; None without
+        audio).
+
+    Raises
+    ------
+    FileFormatError
+        When the file is missing, not a video FFmpeg reads, or has no video
+        stream.
+
+    Examples
+    --------
+    >>> from pathlib import Path
+    >>> import facevis
+    >>> video = Path(facevis.__file__).resolve().parents[1] / "sample_data/digital_speaker/recording/video.mp4"
+    >>> info = video_info(video)
+    >>> info["n_frames"], info["fps"], (info["width"], info["height"]), info["has_audio"]
+    (156, 30.0, (640, 480), True)
     """
     import av
 
+    if not os.path.isfile(path):
+        raise FileFormatError(path, "video file not found")
     try:
         with av.open(os.fspath(path)) as c:
             if not c.streams.video:
                 raise FileFormatError(path, "has no video stream")
             vs = c.streams.video[0]
-            fps = float(vs.average_rate) if vs.average_rate else float(vs.guessed_rate)
+            fps = _stream_fps(vs, path)
             a = c.streams.audio[0] if c.streams.audio else None
             n = 0
             audio_samples = 0
@@ -186,13 +228,27 @@ def probe_video(path: str | os.PathLike) -> dict:
                     audio_samples += sum(fr.samples for fr in packet.decode())
             info = {
                 "fps": fps, "n_frames": n, "width": vs.codec_context.width, "height": vs.codec_context.height,
-                "duration_s": n / fps if fps else 0.0, "codec": vs.codec_context.name,
+                "duration_s": n / fps, "codec": vs.codec_context.name,
                 "has_audio": a is not None, "audio_rate_hz": int(a.rate) if a is not None else None,
                 "audio_duration_s": audio_samples / a.rate if a is not None else None,
             }
     except av.error.FFmpegError as exc:
         raise FileFormatError(path, f"not a readable video ({exc})") from None
+    if n == 0:
+        raise FileFormatError(path, "the video stream holds no frames")
     return info
+
+
+#: The same function under its first name.
+probe_video = video_info
+
+
+def _stream_fps(vs, path) -> float:
+    rate = vs.average_rate or vs.guessed_rate
+    fps = float(rate) if rate else 0.0
+    if not (math.isfinite(fps) and fps > 0):
+        raise FileFormatError(path, "the video stream has no frame rate")
+    return fps
 
 
 def read_video_frames(path: str | os.PathLike, indices=None):
@@ -209,3 +265,261 @@ def read_video_frames(path: str | os.PathLike, indices=None):
                     break
     except av.error.FFmpegError as exc:
         raise FileFormatError(path, f"not a readable video ({exc})") from None
+
+
+def read_video_audio(path: str | os.PathLike) -> tuple[np.ndarray, int]:
+    """The first audio track of a video, decoded and mixed down to mono.
+
+    Parameters
+    ----------
+    path : path-like
+        A video (or audio) file FFmpeg reads.
+
+    Returns
+    -------
+    samples : ndarray of float64, shape (n,)
+        Mono samples in [-1, 1] (channels mixed by FFmpeg's resampler), the
+        first one at the video's time 0.
+    rate : int
+        Sample rate in Hz (the track's own; not resampled).
+
+    Raises
+    ------
+    FileFormatError
+        When the file is not readable or has no audio track.
+    """
+    import av
+
+    if not os.path.isfile(path):
+        raise FileFormatError(path, "video file not found")
+    chunks = []
+    try:
+        with av.open(os.fspath(path)) as c:
+            if not c.streams.audio:
+                raise FileFormatError(path, "has no audio track")
+            a = c.streams.audio[0]
+            rate = int(a.rate)
+            resampler = av.AudioResampler(format="flt", layout="mono", rate=rate)
+            for frame in c.decode(a):
+                for out in resampler.resample(frame):
+                    chunks.append(out.to_ndarray().reshape(-1))
+            for out in resampler.resample(None):
+                chunks.append(out.to_ndarray().reshape(-1))
+    except av.error.FFmpegError as exc:
+        raise FileFormatError(path, f"not a readable video ({exc})") from None
+    samples = np.concatenate(chunks).astype(np.float64) if chunks else np.zeros(0)
+    return samples, rate
+
+
+class VideoSource:
+    """A video opened for reading, its frames mapped to the recording (marker) clock.
+
+    Frame ``k`` is at marker-clock time ``start_time_s + k / fps``.  Frames
+    are decoded in order and one at a time (:meth:`frames` is an iterator), so
+    memory does not grow with the number of frames; the decoder seeks only
+    when asked for an earlier frame or one more than
+    :data:`SEEK_AHEAD_FRAMES` ahead.
+
+    Parameters
+    ----------
+    path : path-like
+        Any video FFmpeg reads (any codec, frame rate and resolution);
+        constant frame rate is assumed.
+    start_time_s : float, optional
+        Marker-clock time of frame 0 in seconds (a session's
+        ``video_start_s``; default 0).
+
+    Attributes
+    ----------
+    path : Path
+    fps : float
+    n_frames : int
+    width, height : int
+    duration_s : float
+        ``n_frames / fps``.
+    start_time_s : float
+    end_time_s : float
+        ``start_time_s + duration_s``, the end of the last frame's period.
+
+    Raises
+    ------
+    FileFormatError
+        When the file is missing or not a readable video.
+
+    Examples
+    --------
+    >>> from pathlib import Path
+    >>> import facevis
+    >>> video = Path(facevis.__file__).resolve().parents[1] / "sample_data/digital_speaker/recording/video.mp4"
+    >>> with VideoSource(video, start_time_s=-0.1) as src:
+    ...     k, rgb = src.frame_at(1.0)
+    >>> k, rgb.shape
+    (33, (480, 640, 3))
+    """
+
+    def __init__(self, path: str | os.PathLike, *, start_time_s: float = 0.0):
+        try:
+            start = float(start_time_s)
+        except (TypeError, ValueError):
+            raise InputError(f"{path}: start_time_s must be a number, got {start_time_s!r}") from None
+        if not math.isfinite(start):
+            raise InputError(f"{path}: start_time_s must be finite, got {start_time_s!r}")
+        self.path = Path(path)
+        info = video_info(self.path)
+        self.fps = float(info["fps"])
+        self.n_frames = int(info["n_frames"])
+        self.width = int(info["width"])
+        self.height = int(info["height"])
+        self.codec = info["codec"]
+        self.duration_s = self.n_frames / self.fps
+        self.start_time_s = start
+        self._container = None
+        self._decoder = None
+        self._next = 0  # index of the frame the decoder yields next
+        self._first_pts = None
+
+    @classmethod
+    def from_session(cls, session) -> VideoSource:
+        """The video of a :class:`~facevis.session.Session`, on its marker clock."""
+        if session.video is None:
+            raise FileFormatError(session.manifest, "the session has no [video] file")
+        return cls(session.video, start_time_s=session.video_start_s)
+
+    @property
+    def end_time_s(self) -> float:
+        """Marker-clock time at the end of the last frame's period."""
+        return self.start_time_s + self.duration_s
+
+    def __repr__(self) -> str:
+        return (f"VideoSource({str(self.path)!r}, {self.width}x{self.height}, fps={self.fps:g}, "
+                f"n_frames={self.n_frames}, start_time_s={self.start_time_s:g})")
+
+    def time_of(self, k):
+        """Marker-clock time of frame ``k`` (int or array): ``start_time_s + k / fps``."""
+        t = self.start_time_s + np.asarray(k, dtype=np.float64) / self.fps
+        return float(t) if t.ndim == 0 else t
+
+    def frame_index(self, t):
+        """The nearest frame to marker-clock time ``t`` (float or array).
+
+        Raises
+        ------
+        FileFormatError
+            When a time is not within the video (half a frame before frame 0
+            up to half a frame after the last frame), naming the file, the
+            time and the span the video covers.
+        """
+        ts = np.asarray(t, dtype=np.float64)
+        if not np.all(np.isfinite(ts)):
+            raise InputError(f"{self.path}: times must be finite")
+        k = np.floor((ts - self.start_time_s) * self.fps + 0.5 + 1e-9).astype(np.int64)
+        bad = (k < 0) | (k >= self.n_frames)
+        if np.any(bad):
+            tb = float(np.atleast_1d(ts)[np.flatnonzero(np.atleast_1d(bad))[0]])
+            first, last = self.time_of(0), self.time_of(self.n_frames - 1)
+            hint = " (the video is shorter than the recording?)" if tb > last else \
+                " (the video starts after the recording?)"
+            raise FileFormatError(self.path, f"time {tb:.4f} s is outside the video, whose {self.n_frames} frames "
+                                             f"cover {first:.4f} .. {last:.4f} s on the marker clock{hint}")
+        return int(k) if k.ndim == 0 else k
+
+    def frame_at(self, t: float) -> tuple[int, np.ndarray]:
+        """``(k, rgb)``: the index and ``(height, width, 3)`` uint8 RGB of the frame nearest to time ``t``."""
+        k = self.frame_index(float(t))
+        return k, self._read(k)
+
+    def frame(self, k: int) -> np.ndarray:
+        """The ``(height, width, 3)`` uint8 RGB of frame ``k``."""
+        k = int(k)
+        if not 0 <= k < self.n_frames:
+            raise FileFormatError(self.path, f"frame {k} is outside the video (frames 0 .. {self.n_frames - 1})")
+        return self._read(k)
+
+    def frames(self, times=None):
+        """Iterate ``(k, rgb)`` over the frames nearest to ``times`` (all frames if None), decoding as it goes.
+
+        Every time is checked before any frame is decoded, so a time outside
+        the video fails at once.  Repeated frames are decoded once.
+        """
+        ks = np.arange(self.n_frames) if times is None else np.atleast_1d(self.frame_index(times))
+        return self._iter(ks)
+
+    def _iter(self, ks):
+        last_k, last = None, None
+        for k in ks:
+            k = int(k)
+            if k != last_k:
+                last_k, last = k, self._read(k)
+            yield k, last
+
+    # -- decoding -----------------------------------------------------------------------------
+
+    def _open(self):
+        import av
+
+        try:
+            self._container = av.open(os.fspath(self.path))
+        except av.error.FFmpegError as exc:
+            raise FileFormatError(self.path, f"not a readable video ({exc})") from None
+        self._stream = self._container.streams.video[0]
+        self._stream.thread_type = "AUTO"
+        self._decoder = self._container.decode(self._stream)
+        self._next = 0
+
+    def _index_of(self, frame) -> int:
+        if frame.pts is None or self._first_pts is None:
+            return self._next
+        return int(round(float((frame.pts - self._first_pts) * self._stream.time_base) * self.fps))
+
+    def _seek(self, k: int):
+        self.close()
+        self._open()
+        if k == 0 or self._first_pts is None:
+            return
+        target = self._first_pts + int(k / self.fps / float(self._stream.time_base))
+        self._container.seek(target, stream=self._stream, backward=True, any_frame=False)
+        self._decoder = self._container.decode(self._stream)
+        self._next = None  # known after the next decoded frame
+
+    def _read(self, k: int) -> np.ndarray:
+        import av
+
+        if self._container is None:
+            self._open()
+        elif self._next is not None and (k < self._next or k > self._next + SEEK_AHEAD_FRAMES):
+            self._seek(k)
+        try:
+            while True:
+                try:
+                    frame = next(self._decoder)
+                except StopIteration:
+                    raise FileFormatError(self.path, f"frame {k} could not be decoded (the stream ended early)") \
+                        from None
+                if self._first_pts is None:
+                    self._first_pts = frame.pts
+                index = self._index_of(frame) if self._next is None else self._next
+                self._next = index + 1
+                if index > k:  # a seek landed past the frame: start again from the beginning
+                    log.debug("%s: seek to frame %d landed on %d; decoding from the start", self.path, k, index)
+                    self.close()
+                    self._open()
+                    continue
+                if index == k:
+                    return frame.to_ndarray(format="rgb24")
+        except av.error.FFmpegError as exc:
+            raise FileFormatError(self.path, f"frame {k} could not be decoded ({exc})") from None
+
+    def close(self) -> None:
+        """Close the decoder (it reopens when a frame is asked for)."""
+        if self._container is not None:
+            with contextlib.suppress(Exception):
+                self._container.close()
+        self._container = None
+        self._decoder = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        self.close()
+        return False

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from facevis import FacevisError
-from facevis.videoio import VideoWriter, probe_video, read_video_frames
+from facevis.videoio import VideoSource, VideoWriter, probe_video, read_video_audio, read_video_frames, video_info
 
 
 def test_video_with_audio_round_trip(tmp_path):
@@ -46,3 +46,115 @@ def test_probe_of_a_non_video_names_the_file(tmp_path):
     bad.write_bytes(b"not a video at all")
     with pytest.raises(FacevisError, match="x.mp4"):
         probe_video(bad)
+
+
+# --------------------------------------------------------------------------------------------
+# Reading on the recording clock
+# --------------------------------------------------------------------------------------------
+
+@pytest.fixture
+def sample_video(speaker_dir):
+    return speaker_dir / "recording" / "video.mp4"
+
+
+def test_video_info_keys_of_the_sample(sample_video):
+    info = video_info(sample_video)
+    assert {"fps", "n_frames", "width", "height", "duration_s", "has_audio", "audio_rate_hz", "codec"} <= set(info)
+    assert (info["n_frames"], info["fps"], info["width"], info["height"]) == (156, 30.0, 640, 480)
+    assert info["duration_s"] == pytest.approx(5.2) and info["has_audio"] and info["audio_rate_hz"] == 48000
+    assert probe_video is video_info
+
+
+def test_frame_k_is_at_start_plus_k_over_fps(sample_video):
+    with VideoSource(sample_video, start_time_s=-0.1) as src:
+        assert (src.n_frames, src.fps, src.width, src.height) == (156, 30.0, 640, 480)
+        assert src.time_of(0) == pytest.approx(-0.1) and src.time_of(33) == pytest.approx(1.0)
+        np.testing.assert_allclose(src.time_of(np.arange(156)), -0.1 + np.arange(156) / 30)
+        ks = np.arange(156)
+        np.testing.assert_array_equal(src.frame_index(src.time_of(ks)), ks)
+        # nearest frame: a little less than half a frame either side
+        assert src.frame_index(1.0 + 0.49 / 30) == 33 and src.frame_index(1.0 - 0.49 / 30) == 33
+        assert src.end_time_s == pytest.approx(5.1)
+
+
+def test_sequential_frames_match_read_video_frames(sample_video):
+    video = sample_video
+    reference = list(read_video_frames(video))
+    with VideoSource(video) as src:
+        got = list(src.frames())
+    assert [k for k, _ in got] == list(range(156)) == [k for k, _ in reference]
+    for (_, a), (_, b) in zip(got, reference, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_random_access_and_backward_jumps_match_sequential_decoding(sample_video):
+    video = sample_video
+    reference = dict(read_video_frames(video))
+    order = [150, 3, 3, 77, 76, 0, 155, 40, 41, 42, 140]
+    with VideoSource(video, start_time_s=2.0) as src:
+        for k, rgb in src.frames(src.time_of(np.array(order))):
+            np.testing.assert_array_equal(rgb, reference[k])
+        k, rgb = src.frame_at(2.0 + 10 / 30)
+        assert k == 10
+        np.testing.assert_array_equal(rgb, reference[10])
+
+
+def test_frames_stream_one_at_a_time(sample_video):
+    """The iterator holds only the current frame: peak memory stays near a few frames."""
+    import tracemalloc
+
+    with VideoSource(sample_video) as src:
+        tracemalloc.start()
+        for _ in src.frames():
+            pass
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+    assert peak < 10 * 640 * 480 * 3  # all 156 frames would be 144 MB
+
+
+@pytest.mark.parametrize("t, hint", [(5.2, "shorter than the recording"), (-0.2, "starts after")])
+def test_times_outside_the_video_name_the_file(t, hint, sample_video):
+    with VideoSource(sample_video, start_time_s=-0.1) as src:
+        with pytest.raises(FacevisError, match="video.mp4.*outside the video") as err:
+            src.frame_at(t)
+        assert hint in str(err.value)
+        with pytest.raises(FacevisError, match="outside"):
+            src.frames([0.0, 1.0, t])  # checked before any decoding
+
+
+def test_unreadable_or_missing_video_is_a_clear_error(tmp_path):
+    bad = tmp_path / "broken.mp4"
+    bad.write_bytes(b"\x00" * 1000)
+    with pytest.raises(FacevisError, match="broken.mp4"):
+        VideoSource(bad)
+    with pytest.raises(FacevisError, match="not found"):
+        VideoSource(tmp_path / "none.mp4")
+
+
+def test_any_frame_rate_and_size_reads_back(tmp_path):
+    out = tmp_path / "odd.mp4"
+    with VideoWriter(out, fps=25, size=(50, 30)) as w:
+        for k in range(12):
+            w.write(np.full((30, 50, 3), 20 * k, np.uint8))
+    with VideoSource(out, start_time_s=1.0) as src:
+        assert (src.fps, src.n_frames, src.width, src.height) == (25.0, 12, 50, 30)
+        k, rgb = src.frame_at(1.0 + 7 / 25)
+        assert k == 7 and abs(rgb.mean() - 140) < 3
+
+
+def test_audio_of_a_video_is_mono_float_at_its_rate(tmp_path):
+    rate = 16000
+    tone = 0.5 * np.sin(2 * np.pi * 440 * np.arange(rate) / rate)
+    out = tmp_path / "tone.mp4"
+    with VideoWriter(out, fps=10, size=(32, 32), audio=tone, audio_rate=rate, aac_rate=16000) as w:
+        for _ in range(10):
+            w.write(np.zeros((32, 32, 3), np.uint8))
+    samples, got_rate = read_video_audio(out)
+    assert got_rate == 16000 and samples.ndim == 1 and samples.dtype == np.float64
+    assert abs(samples.size / got_rate - 1.0) < 0.1
+    assert np.sqrt(np.mean(samples[2000:14000] ** 2)) == pytest.approx(0.5 / np.sqrt(2), rel=0.1)
+    silent = tmp_path / "silent.mp4"
+    with VideoWriter(silent, fps=10, size=(32, 32)) as w:
+        w.write(np.zeros((32, 32, 3), np.uint8))
+    with pytest.raises(FacevisError, match="no audio"):
+        read_video_audio(silent)
