@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["solve_session"]
+__all__ = ["read_head_poses", "solve_session", "write_head_poses"]
 
 log = logging.getLogger(__name__)
 
@@ -34,6 +34,39 @@ def _basis_markers(mesh, names, path) -> np.ndarray:
     if missing:
         raise InputError(f"{path}: markers {missing} have no node on the basis mesh")
     return pts
+
+
+def write_head_poses(path, times, R, t) -> Path:
+    """Write per-frame lab-from-head poses (``p_lab = R p_head + t``) as CSV: time, rotation vector, translation."""
+    from scipy.spatial.transform import Rotation
+
+    from ._atomic import atomic_path
+
+    R = np.asarray(R, dtype=np.float64)
+    ok = np.isfinite(R).all(axis=(1, 2))
+    rv = np.full((len(R), 3), np.nan)
+    if ok.any():
+        rv[ok] = Rotation.from_matrix(R[ok]).as_rotvec()
+    lines = ["time_s,rx,ry,rz,tx_mm,ty_mm,tz_mm"]
+    for k in range(len(R)):
+        vals = [times[k], *rv[k], *np.asarray(t[k], dtype=np.float64)]
+        lines.append(",".join("" if not np.isfinite(v) else f"{v:.9g}" for v in vals))
+    with atomic_path(path) as tmp:
+        tmp.write_text("\n".join(lines) + "\n")
+    return Path(path)
+
+
+def read_head_poses(path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Read :func:`write_head_poses`: ``(times, R (n, 3, 3), t (n, 3))``, NaN where no pose."""
+    from scipy.spatial.transform import Rotation
+
+    data = np.genfromtxt(path, delimiter=",", skip_header=1, missing_values="", filling_values=np.nan)
+    data = np.atleast_2d(data)
+    R = np.full((len(data), 3, 3), np.nan)
+    ok = np.isfinite(data[:, 1:4]).all(axis=1)
+    if ok.any():
+        R[ok] = Rotation.from_rotvec(data[ok, 1:4]).as_matrix()
+    return data[:, 0], R, data[:, 4:7]
 
 
 def _json_ready(obj):
@@ -180,6 +213,7 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
     times = np.asarray(face.times)
     weights_to_csv(solve_dir / "weights.csv", times, sol.weights, list(session.shapes))
     write_markers(face, solve_dir / "markers_head.trc")
+    write_head_poses(solve_dir / "head_pose.csv", times, hm.R, hm.t)
 
     blend = BlendShapes()
     for name in session.shapes:

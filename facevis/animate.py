@@ -1,0 +1,295 @@
+"""The animation: the synthesized face rendered frame by frame into an MP4 with the recording's audio.
+
+Clock: video frame ``n`` of an animation shows marker-clock time
+``start + n / fps`` where ``start`` is the time of the first marker frame;
+the audio is placed on the same clock (a WAV that starts at
+``session.audio_start_s`` is shifted accordingly and padded with silence)
+and resampled by :class:`facevis.videoio.VideoWriter`.  Weights and head
+poses are taken at the nearest marker frame (60 fps animations of 60 Hz
+markers: exactly the frames).  Rendering is streamed: one frame is in
+memory at a time.
+
+The face is drawn with the neutral scan's colour map through the basis
+mesh's texture coordinates (the basis meshes share them), seen from the
+session's video camera when there is one (so it can be laid beside the
+video), else from the front of the head frame.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ._gl import ensure_offscreen
+from ._progress import progress
+from .errors import InputError
+
+__all__ = ["AnimationData", "load_animation", "render_animation", "render_compare"]
+
+BACKGROUND = (0.16, 0.18, 0.22)
+
+
+class AnimationData:
+    """What the renderers need, loaded from a solve folder: basis, weights, head poses, markers."""
+
+    def __init__(self, session, solve_dir: str | os.PathLike):
+        import pyvista as pv
+
+        from .markers import read_markers
+        from .solve import read_head_poses
+        from .weights import read_weights_csv
+
+        solve_dir = Path(solve_dir)
+        for name in ("weights.csv", "head_pose.csv", "markers_head.trc"):
+            if not (solve_dir / name).is_file():
+                raise InputError(f"{solve_dir / name}: missing; run 'facevis solve' first")
+        self.times, self.weights, self.shapes = read_weights_csv(solve_dir / "weights.csv")
+        _, self.R, self.t = read_head_poses(solve_dir / "head_pose.csv")
+        self.markers = read_markers(solve_dir / "markers_head.trc")
+        self.basis_meshes = [pv.read(solve_dir / "basis" / f"{s}.vtp") for s in self.shapes]
+        self.basis = np.stack([np.asarray(m.points, dtype=np.float64) for m in self.basis_meshes])
+        self.session = session
+        names = [str(n) for n in np.asarray(self.basis_meshes[0].field_data["marker_names"]).ravel()]
+        marker = np.asarray(self.basis_meshes[0].point_data["marker"])
+        self.marker_nodes = np.array([int(np.nonzero(marker == names.index(n))[0][0]) for n in self.markers.names])
+        self.texture = session.read_scan(session.shapes[0]).texture
+
+    def frame(self, t: float) -> int:
+        """Marker frame nearest time ``t``."""
+        return int(np.argmin(np.abs(self.times - t)))
+
+    def points(self, k: int, *, frame: str = "lab") -> np.ndarray:
+        """Synthesized mesh points of marker frame ``k`` (``"head"`` or ``"lab"`` frame)."""
+        from .rigid import apply_rigid
+        from .weights import blend
+
+        w = np.nan_to_num(self.weights[k])
+        p = blend(self.basis, w)
+        if frame == "head":
+            return p
+        if not np.all(np.isfinite(self.R[k])):
+            return np.full_like(p, np.nan)
+        return apply_rigid(self.R[k], self.t[k], p)
+
+    def measured_lab(self, k: int) -> np.ndarray:
+        """Measured face markers of frame ``k`` in the lab frame."""
+        from .rigid import apply_rigid
+
+        return apply_rigid(self.R[k], self.t[k], np.asarray(self.markers.positions[k]))
+
+
+def load_animation(session, solve_dir) -> AnimationData:
+    """Load :class:`AnimationData` from ``solve_dir`` (the ``solve`` folder of a run)."""
+    return AnimationData(session, solve_dir)
+
+
+def _audio_on_marker_clock(session, t0: float, duration: float):
+    """The session's audio from marker time ``t0`` for ``duration`` s, as (samples, rate), or (None, None)."""
+    from .audio import read_wav
+
+    if session.audio is None:
+        return None, None
+    samples, rate = read_wav(session.audio)
+    if samples.ndim > 1:
+        samples = samples.mean(axis=1)
+    n = int(round(duration * rate))
+    start = int(round((t0 - session.audio_start_s) * rate))
+    out = np.zeros(n)
+    lo, hi = max(start, 0), min(start + n, samples.size)
+    if hi > lo:
+        out[lo - start:hi - start] = samples[lo:hi]
+    return out, rate
+
+
+def _plotter(size, shape=(1, 1)):
+    import pyvista as pv
+
+    ensure_offscreen()
+    theme = pv.themes.Theme()
+    theme.multi_samples = 0  # multisampling costs about 4x on llvmpipe
+    return pv.Plotter(off_screen=True, window_size=list(size), theme=theme, shape=shape, border=False)
+
+
+def _face_actor(plotter, data: AnimationData):
+    import pyvista as pv
+
+    from .texture import texture_to_image
+
+    mesh = data.basis_meshes[0].copy(deep=True)
+    tex = pv.Texture(texture_to_image(data.texture))
+    tex.interpolate = True
+    plotter.add_mesh(mesh, texture=tex, smooth_shading=True, ambient=0.25, diffuse=0.8, specular=0.05)
+    return mesh
+
+
+def _set_points(mesh, pts):
+    mesh.points = pts
+    mesh.compute_normals(inplace=True, cell_normals=False, split_vertices=False, consistent_normals=False,
+                         auto_orient_normals=False)
+
+
+def _camera_or_front(plotter, data: AnimationData, camera):
+    """Look through the session's camera (lab frame) or, without one, at the face in the head frame."""
+    if camera is not None:
+        camera.apply_to_plotter(plotter, clipping_range=(100.0, 1e4))
+        return "lab"
+    # the head frame is the lab frame at the reference pose: the face looks toward the lab's -Y there
+    # (for the digital speaker: X to the speaker's left, Z up), so the camera stands on -Y
+    c = np.nanmean(data.points(0, frame="head"), axis=0)
+    plotter.camera_position = [tuple(c + [0.0, -700.0, 0.0]), tuple(c), (0.0, 0.0, 1.0)]
+    plotter.camera.view_angle = 22.0
+    return "head"
+
+
+def render_animation(session, solve_dir, path, *, fps: float | None = None, size=(640, 480), audio: bool = True,
+                     show_progress=None) -> dict:
+    """Render the synthesized face to an MP4 (H.264, AAC audio) on the marker clock.
+
+    Parameters
+    ----------
+    session : Session
+    solve_dir : path-like
+        The ``solve`` folder of a run.
+    path : path-like
+        The ``.mp4`` to write (atomically).
+    fps : float, optional
+        Frame rate; default the marker rate (60 fps for 60 Hz markers).
+    size : (width, height)
+        Frame size; with a session camera, its size (the camera's intrinsics).
+    audio : bool
+        Include the session's audio on the same clock.
+
+    Returns
+    -------
+    dict
+        ``n_frames``, ``fps``, ``duration_s``, ``start_time_s``, ``has_audio``.
+    """
+    from .camera import read_camera
+    from .videoio import VideoWriter
+
+    data = load_animation(session, solve_dir)
+    fps = float(data.markers.rate_hz if fps is None else fps)
+    camera = read_camera(session.camera) if session.camera is not None else None
+    if camera is not None:
+        size = (camera.width, camera.height)
+    t0 = float(data.times[0])
+    duration = float(data.times.size / data.markers.rate_hz)
+    n = int(round(duration * fps))
+    samples, rate = _audio_on_marker_clock(session, t0, n / fps) if audio else (None, None)
+    plotter = _plotter(size)
+    try:
+        plotter.set_background(BACKGROUND)
+        mesh = _face_actor(plotter, data)
+        frame_kind = _camera_or_front(plotter, data, camera)
+        with VideoWriter(path, fps=fps, size=size, audio=samples, audio_rate=rate) as writer:
+            for i in progress(range(n), desc="animation", enable=show_progress):
+                k = data.frame(t0 + i / fps)
+                _set_points(mesh, data.points(k, frame=frame_kind))
+                plotter.render()
+                writer.write(np.ascontiguousarray(np.asarray(plotter.screenshot(return_img=True))[:, :, :3]))
+    finally:
+        plotter.close()
+    return {"n_frames": n, "fps": fps, "duration_s": n / fps, "start_time_s": t0, "has_audio": samples is not None}
+
+
+def _label(plotter, text, position="upper_left", size=10):
+    return plotter.add_text(text, position=position, font_size=size, color="white")
+
+
+def render_compare(session, solve_dir, path, *, field_fn=None, vmax: float = 3.0, show_progress=None) -> dict:
+    """Side by side, per video frame: [original video | synthesized face from the same camera | error heatmap].
+
+    The output runs at the video's frame rate and size per panel, over the
+    part of the video that lies within the recording; frame ``k`` of the
+    video (marker time ``video_start_s + k / fps``) is shown beside the
+    synthesized face of the nearest marker frame.  ``field_fn(data, k)``
+    gives the per-vertex error (mm) drawn on the third panel (default: the
+    distance of each vertex to the measured markers' local correction, i.e.
+    how far the blend is from meeting the markers, spread by
+    :func:`facevis.synthesis.local_correction`).  Time stamps and labels on
+    every panel; the recording's audio on the same clock.
+    """
+    import pyvista as pv
+
+    from .camera import read_camera
+    from .videoio import VideoWriter, probe_video, read_video_frames
+
+    if session.video is None or session.camera is None:
+        raise InputError(f"{session.manifest}: [video] needs a file and a camera for the side-by-side comparison")
+    data = load_animation(session, solve_dir)
+    camera = read_camera(session.camera)
+    info = probe_video(session.video)
+    fps = info["fps"]
+    w, h = info["width"], info["height"]
+    if (w, h) != (camera.width, camera.height):
+        raise InputError(f"{session.camera}: camera is {camera.width} x {camera.height} but the video "
+                         f"{session.video} is {w} x {h}")
+    vt = session.video_start_s + np.arange(info["n_frames"]) / fps
+    inside = np.nonzero((vt >= data.times[0]) & (vt <= data.times[-1]))[0]
+    if inside.size == 0:
+        raise InputError(f"{session.video}: no video frame lies within the recording "
+                         f"({data.times[0]:.2f}..{data.times[-1]:.2f} s)")
+    if field_fn is None:
+        field_fn = _correction_field
+    samples, rate = _audio_on_marker_clock(session, float(vt[inside[0]]), inside.size / fps)
+    plotter = _plotter((3 * w, h), shape=(1, 3))
+    try:
+        # panel 0: the video frame as an image in a parallel projection
+        plotter.subplot(0, 0)
+        grid = pv.ImageData(dimensions=(w, h, 1))
+        grid.point_data["rgb"] = np.zeros((w * h, 3), np.uint8)
+        plotter.add_mesh(grid, scalars="rgb", rgb=True, lighting=False, show_scalar_bar=False)
+        plotter.camera.parallel_projection = True
+        plotter.camera_position = [((w - 1) / 2, (h - 1) / 2, 1000.0), ((w - 1) / 2, (h - 1) / 2, 0.0), (0, 1, 0)]
+        plotter.camera.parallel_scale = h / 2
+        _label(plotter, "original video")
+        t_text0 = _label(plotter, "", position="lower_left")
+        # panel 1: the synthesized face from the video camera
+        plotter.subplot(0, 1)
+        plotter.set_background(BACKGROUND)
+        face = _face_actor(plotter, data)
+        camera.apply_to_plotter(plotter, clipping_range=(100.0, 1e4))
+        _label(plotter, "synthesized (same camera)")
+        t_text1 = _label(plotter, "", position="lower_left")
+        # panel 2: the error heatmap
+        plotter.subplot(0, 2)
+        plotter.set_background(BACKGROUND)
+        heat = data.basis_meshes[0].copy(deep=True)
+        heat.point_data["error_mm"] = np.zeros(heat.n_points)
+        plotter.add_mesh(heat, scalars="error_mm", cmap="magma", clim=[0.0, vmax], nan_color="lightgrey",
+                         above_color="white", smooth_shading=True,
+                         scalar_bar_args={"title": "error (mm)", "color": "white", "vertical": True,
+                                          "position_x": 0.85, "position_y": 0.15, "height": 0.7, "width": 0.06})
+        camera.apply_to_plotter(plotter, clipping_range=(100.0, 1e4))
+        _label(plotter, "marker-based error")
+        t_text2 = _label(plotter, "", position="lower_left")
+        frames = read_video_frames(session.video, inside)
+        with VideoWriter(path, fps=fps, size=(3 * w, h), audio=samples, audio_rate=rate) as writer:
+            for kv, rgb in progress(frames, total=inside.size, desc="compare", enable=show_progress):
+                k = data.frame(float(vt[kv]))
+                grid.point_data["rgb"][:] = rgb[::-1].reshape(-1, 3)  # image rows run top-down, VTK's up
+                grid.GetPointData().GetArray("rgb").Modified()
+                pts = data.points(k, frame="lab")
+                _set_points(face, pts)
+                heat.points = pts
+                heat.point_data["error_mm"][:] = field_fn(data, k)
+                heat.GetPointData().GetArray("error_mm").Modified()
+                stamp = f"t = {vt[kv]:.3f} s (video frame {kv}, marker frame {k})"
+                for txt in (t_text0, t_text1, t_text2):
+                    txt.SetText(0, stamp)
+                plotter.render()
+                writer.write(np.ascontiguousarray(np.asarray(plotter.screenshot(return_img=True))[:, :, :3]))
+    finally:
+        plotter.close()
+    return {"n_frames": int(inside.size), "fps": fps, "size": [3 * w, h], "has_audio": samples is not None}
+
+
+def _correction_field(data: AnimationData, k: int) -> np.ndarray:
+    """Length of the local-correction displacement at every vertex: how far the blend is from the markers."""
+    from .synthesis import local_correction
+
+    p = data.points(k, frame="head")
+    meas = np.asarray(data.markers.positions[k])
+    return np.linalg.norm(local_correction(p, data.marker_nodes, meas) - p, axis=1)

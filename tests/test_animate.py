@@ -1,0 +1,61 @@
+"""The animation MP4 and the side-by-side comparison: streams, frame counts, audio on the same clock, geometry."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from facevis import FacevisError
+from facevis.animate import render_animation, render_compare
+from facevis.session import load_session
+from facevis.videoio import probe_video, read_video_frames
+from facevis_apps.cli import main
+
+
+@pytest.fixture(scope="module")
+def run(speaker_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("anim")
+    assert main(["solve", str(speaker_dir), "--out", str(out)]) == 0
+    return load_session(speaker_dir), out
+
+
+def test_animation_has_video_and_audio_on_one_clock(run, tmp_path):
+    session, out = run
+    info = render_animation(session, out / "solve", tmp_path / "animation.mp4")
+    p = probe_video(tmp_path / "animation.mp4")
+    assert p["has_audio"] and p["codec"] == "h264" and p["fps"] == pytest.approx(60.0)
+    assert abs(p["n_frames"] - 5.0 * 60) <= 1 and info["n_frames"] == p["n_frames"]
+    assert abs(p["audio_duration_s"] - p["duration_s"]) <= 1 / 60 + 1e-3  # within one frame (AAC pads a little)
+    _, frame = next(read_video_frames(tmp_path / "animation.mp4", [70]))
+    centre = frame[140:340, 220:420].astype(int)
+    assert centre.std() > 20 and (centre[..., 0] > centre[..., 2] + 30).mean() > 0.3  # a skin-coloured face
+
+
+def test_compare_lays_video_synthesis_and_error_side_by_side(run, tmp_path):
+    session, out = run
+    info = render_compare(session, out / "solve", tmp_path / "compare.mp4")
+    p = probe_video(tmp_path / "compare.mp4")
+    assert (p["width"], p["height"]) == (3 * 640, 480) and p["has_audio"]
+    assert p["n_frames"] == info["n_frames"] and abs(p["audio_duration_s"] - p["duration_s"]) <= 1 / 30 + 1e-3
+    _, frame = next(read_video_frames(tmp_path / "compare.mp4", [40]))
+    video_panel = frame[:, :640].astype(int)
+    _, original = next(read_video_frames(session.video, [43]))
+    # the first panel is the original frame (labels aside): compare the face region
+    assert np.abs(video_panel[60:420, 120:520] - original[60:420, 120:520].astype(int)).mean() < 8
+    for k in (1, 2):
+        assert frame[:, 640 * k:640 * (k + 1)].std() > 15  # the synthesized face and the heatmap are drawn
+
+
+def test_compare_needs_a_video_and_a_camera(run, tmp_path):
+    session, out = run
+    from dataclasses import replace
+
+    with pytest.raises(FacevisError, match="needs a file and a camera"):
+        render_compare(replace(session, video=None), out / "solve", tmp_path / "c.mp4")
+    assert not (tmp_path / "c.mp4").exists()
+
+
+def test_missing_solve_output_is_named(run, tmp_path):
+    session, _ = run
+    with pytest.raises(FacevisError, match="weights.csv: missing"):
+        render_animation(session, tmp_path, tmp_path / "a.mp4")
