@@ -1,0 +1,118 @@
+"""``facevis camera``: estimate the video camera from 2D marker positions picked in video frames."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+from facevis import InputError
+from facevis._atomic import check_not_input
+
+log = logging.getLogger("facevis")
+
+
+def register(subparsers) -> None:
+    """Add the ``camera`` verb and its sub-verb ``calibrate``."""
+    parser = subparsers.add_parser(
+        "camera", help="estimate the video camera from 3D-2D marker correspondences",
+        description="Pinhole cameras of the video (OpenCV convention, camera JSON of docs/video_camera).")
+    sub = parser.add_subparsers(dest="camera_verb", metavar="SUBVERB", required=True)
+    cal = sub.add_parser(
+        "calibrate", help="DLT + nonlinear refinement from 2D marker positions in video frames",
+        description="Estimate the camera from a CSV of 2D marker positions in video frames (columns frame, "
+                    "marker, u, v) and the 3D markers of the recording at the same times (video frame k is at "
+                    "marker time video_start + k / fps): normalized DLT, then least-squares refinement of the "
+                    "reprojection error. Needs 6 or more correspondences, not all in one plane. Writes the "
+                    "camera JSON atomically and prints the reprojection error in pixels.")
+    cal.add_argument("source", type=Path, metavar="SESSION_OR_MARKERS",
+                     help="a session folder or its session.toml (markers, video and offset from the manifest), "
+                          "or a marker file (C3D, TRC, CSV; then --video is needed)")
+    cal.add_argument("--points2d", type=Path, required=True, metavar="CSV",
+                     help="2D marker positions: a CSV with the columns frame, marker, u, v (pixels, (0,0) the "
+                          "top-left corner of the image)")
+    cal.add_argument("--out", type=Path, required=True, metavar="JSON", help="camera JSON to write")
+    cal.add_argument("--frames", type=int, nargs="+", metavar="K",
+                     help="use only these video frames of the CSV (default: all)")
+    cal.add_argument("--markers", type=Path, metavar="FILE",
+                     help="use this marker file instead of the session's (same marker names)")
+    cal.add_argument("--video", type=Path, metavar="FILE",
+                     help="the video the points were picked in (frame rate and size; default: the session's)")
+    cal.add_argument("--video-start", type=float, metavar="S", dest="video_start",
+                     help="marker-clock time of video frame 0 in seconds (default: the session's "
+                          "[video] start_time_s, or 0 for a marker file)")
+    cal.add_argument("--square-pixels", action="store_true", help="estimate one focal length (fx = fy)")
+    cal.add_argument("--centre-principal-point", action="store_true",
+                     help="hold the principal point at the image centre (needed to render with the camera)")
+    cal.add_argument("--no-refine", action="store_true", help="keep the DLT camera (no nonlinear refinement)")
+    cal.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    cal.set_defaults(func=run_calibrate)
+
+
+def _inputs(args):
+    """Markers file, video file, video start time and the files the output must not replace."""
+    src = args.source
+    protected = [src, args.points2d]
+    if src.is_dir() or src.suffix.lower() == ".toml":
+        from facevis.session import load_session
+
+        session = load_session(src)
+        markers = args.markers or session.markers
+        if markers is None:
+            raise InputError(f"{session.manifest}: the session has no [markers] file (give --markers)")
+        video = args.video or session.video
+        if video is None:
+            raise InputError(f"{session.manifest}: the session has no [video] file (give --video)")
+        start = session.video_start_s if args.video_start is None else args.video_start
+        protected += [session.manifest] + [p for p in (session.markers, session.video, session.camera) if p]
+    else:
+        markers = args.markers or src
+        if args.video is None:
+            raise InputError(f"{src}: with a marker file, give --video (the video the 2D points were picked in)")
+        video = args.video
+        start = 0.0 if args.video_start is None else args.video_start
+    protected += [markers, video]
+    return Path(markers), Path(video), float(start), protected
+
+
+def run_calibrate(args: argparse.Namespace) -> int:
+    from facevis.camera import calibrate_dlt, marker_correspondences, read_points2d, write_camera
+    from facevis.markers import read_markers
+    from facevis.videoio import video_info
+
+    markers_path, video_path, start, protected = _inputs(args)
+    check_not_input(args.out, protected)
+    info = video_info(video_path)
+    markers = read_markers(markers_path)
+    points = read_points2d(args.points2d)
+    X, uv, pairs = marker_correspondences(markers, points, fps=info["fps"], video_start_s=start, frames=args.frames,
+                                          source=str(args.points2d))
+    if pairs["n_points"] < 6:
+        raise InputError(f"{args.points2d}: {pairs['n_points']} usable correspondences (frames within the marker "
+                         f"recording, markers present in 3D); the calibration needs at least 6")
+    camera, report = calibrate_dlt(X, uv, width=info["width"], height=info["height"], refine=not args.no_refine,
+                                   square_pixels=args.square_pixels, centre_principal_point=args.centre_principal_point)
+    write_camera(camera, args.out)
+    report = {"camera": str(args.out), "points2d": str(args.points2d), "markers": str(markers_path),
+              "video": str(video_path), "video_start_s": start, **report,
+              "n_frames_used": len(pairs["frames_used"]), "frames_outside_markers": pairs["frames_outside_markers"],
+              "points_missing_3d": pairs["points_missing_3d"],
+              "fx": camera.fx, "fy": camera.fy, "cx": camera.cx, "cy": camera.cy,
+              "center_mm": camera.center.tolist()}
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    print(f"{args.out}: camera from {report['n_points']} correspondences in {report['n_frames_used']} video frames")
+    print(f"  reprojection error  RMS {report['rms_px']:.3f} px, max {report['max_px']:.3f} px "
+          f"(DLT alone: RMS {report['dlt_rms_px']:.3f} px, max {report['dlt_max_px']:.3f} px)")
+    print(f"  fx {camera.fx:.2f}  fy {camera.fy:.2f}  cx {camera.cx:.2f}  cy {camera.cy:.2f} px; "
+          f"centre {', '.join(f'{c:.1f}' for c in camera.center)} mm")
+    if pairs["frames_outside_markers"]:
+        print(f"  skipped {len(pairs['frames_outside_markers'])} frame(s) outside the marker recording")
+    if pairs["points_missing_3d"]:
+        print(f"  skipped {pairs['points_missing_3d']} point(s) whose marker is missing in 3D")
+    if abs(camera.cx - camera.width / 2) > 1e-6 or abs(camera.cy - camera.height / 2) > 1e-6:
+        print("  note: the principal point is not the image centre; the camera projects but does not render "
+              "(use --centre-principal-point for a camera to render with)")
+    return 0
