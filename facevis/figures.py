@@ -558,14 +558,14 @@ def plot_marker_errors(times, errors, names, path: str | os.PathLike, *, held_ou
             _draw_phonemes(top, phonemes, lines=False)
             if c > 0:
                 bottom.plot(t, rms[0], color="0.5", ls="--", lw=0.7, label="marker error")
-            bottom.plot(t, r, color=OKABE_ITO[1] if c else OKABE_ITO[0], label=label if c else "RMS over markers")
-            bottom.set_ylim(0.0, 1.1 * rms_max if rms_max > 0 else 1.0)
+            bottom.plot(t, r, color=OKABE_ITO[1] if c else OKABE_ITO[0], label="held out" if c else "RMS over markers")
+            bottom.set_ylim(0.0, 1.35 * rms_max if rms_max > 0 else 1.0)
             _time_axis(bottom, extent[0], extent[1])
             _draw_phonemes(bottom, phonemes, text=False)
             if c == 0:
                 bottom.set_ylabel("RMS (mm)")
             else:
-                bottom.legend(loc="lower right", ncols=2, fontsize=6)
+                bottom.legend(loc="upper right", ncols=2, fontsize=6)
         fig.colorbar(image, ax=axes[0].tolist(), label="error (mm)", extend="max", fraction=0.03, pad=0.01)
         if title:
             fig.suptitle(title)
