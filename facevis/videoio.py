@@ -338,8 +338,6 @@ class VideoSource:
     duration_s : float
         ``n_frames / fps``.
     start_time_s : float
-    end_time_s : float
-        ``start_time_s + duration_s``, the end of the last frame's period.
 
     Raises
     ------
