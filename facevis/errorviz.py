@@ -126,7 +126,8 @@ def _add_overlays(plotter, measured, synth, labels, *, radius: float, who: str):
 
 def _add_bar(plotter, mapper, *, signed: bool, vmax: float, width_px: int, title: str, **position):
     fmt = "%+.2f" if signed else "%.2f"
-    plotter.add_scalar_bar(title=title, mapper=mapper, n_labels=5 if width_px >= 600 else 3, fmt=fmt, color="black",
+    n_labels = 5 if width_px * position.get("width", 1.0) >= 700 else 3
+    plotter.add_scalar_bar(title=title, mapper=mapper, n_labels=n_labels, fmt=fmt, color="black",
                            vertical=False, title_font_size=13, label_font_size=11, above_label=f"> {vmax:g}",
                            below_label=f"< {-vmax:g}" if signed else None, unconstrained_font_size=True, **position)
 
