@@ -19,8 +19,8 @@ from facevis import FacevisError, __version__
 
 #: Verb modules, in the order ``facevis --help`` lists them.
 VERB_MODULES: tuple[str, ...] = (
-    "cmd_run", "cmd_session", "cmd_fit", "cmd_solve", "cmd_scan", "cmd_markers", "cmd_sample", "cmd_video",
-    "cmd_camera",
+    "cmd_run", "cmd_session", "cmd_fit", "cmd_solve", "cmd_figures", "cmd_scan", "cmd_markers", "cmd_video",
+    "cmd_camera", "cmd_sample",
 )
 
 log = logging.getLogger("facevis")
@@ -48,8 +48,10 @@ def main(argv: list[str] | None = None) -> int:
     """Run the ``facevis`` command; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.debug else logging.INFO,
+    # facevis reports at INFO; other libraries (fontTools, VTK's Python layer ...) only warn, unless --debug
+    logging.basicConfig(level=logging.DEBUG if args.debug else logging.WARNING,
                         format="%(message)s" if not args.debug else "%(levelname)s %(name)s: %(message)s")
+    logging.getLogger("facevis").setLevel(logging.DEBUG if args.debug else logging.INFO)
     try:
         return int(args.func(args) or 0)
     except FacevisError as exc:

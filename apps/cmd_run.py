@@ -14,12 +14,12 @@ log = logging.getLogger("facevis")
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
-        "run", help="run the pipeline on a session (today: summary, scan overview, fitting, solving)",
-        description="Run every available stage on a session and write the results into DIR. Today that is: "
-                    "validate and summarize the session (DIR/session.json), render the basis scans, textured, "
-                    "front view, in one labelled grid (DIR/scans.png), fit the generic mesh to every scan "
-                    "(DIR/fit/, as 'facevis fit') and solve the blend weights and the animation (DIR/solve/, as "
-                    "'facevis solve'). Evaluation, video and figures join as they are built.")
+        "run", help="the whole pipeline: fit, solve, animate, compare, figures, report",
+        description="Run every stage on a session into DIR: DIR/session.json and DIR/scans.png (the session and its "
+                    "basis scans), DIR/fit/ (as 'facevis fit'), DIR/solve/ (as 'facevis solve'), DIR/animation.mp4 "
+                    "(the synthesized face with the audio, at the marker rate), DIR/compare.mp4 ([video | synthesized "
+                    "| error] side by side, when the session has a video and a camera), DIR/figures/ (as 'facevis "
+                    "figures'), DIR/report.json (every number) and DIR/report.html (one self-contained page).")
     parser.add_argument("session", type=Path, metavar="SESSION", help="a session folder or its session.toml")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     parser.add_argument("--fit-method", dest="fit_method", choices=("beier-neely", "tps"), default="beier-neely",
@@ -27,19 +27,24 @@ def register(subparsers) -> None:
     add_solve_options(parser)
     parser.add_argument("--tolerance", type=float, default=None, metavar="MM", help="heatmap tolerance band")
     parser.add_argument("--no-crosscheck", action="store_true", help="skip the pymeshlab cross-check of the fit")
+    parser.add_argument("--times", type=float, nargs="+", default=None, metavar="S",
+                        help="marker-clock times of the frame grid figure (default 0.00 1.17 2.43 3.20)")
+    parser.add_argument("--no-video", action="store_true", help="skip animation.mp4 and compare.mp4")
+    parser.add_argument("--overlay", action="store_true",
+                        help="in compare.mp4, project the synthesized wireframe and markers onto the video frames")
     parser.add_argument("--progress", action="store_true", default=None, help="show progress bars")
     parser.set_defaults(func=run)
 
 
 def run(args) -> int:
     from facevis._atomic import atomic_path
+    from facevis.fitquality import format_report_table
+    from facevis.pipeline import run_pipeline
     from facevis.render import render_scan_grid
     from facevis.scanio import scan_to_mesh
     from facevis.session import load_session
 
-    from .cmd_fit import fit
     from .cmd_session import describe, format_text
-    from .cmd_solve import solve
 
     t0 = time.perf_counter()
     session = load_session(args.session)
@@ -51,13 +56,30 @@ def run(args) -> int:
     items = [(name, scan_to_mesh(session.read_scan(name))) for name in session.shapes]
     render_scan_grid(items, path=args.out / "scans.png")
     log.info("wrote %s and %s", args.out / "session.json", args.out / "scans.png")
-    if session.generic_mesh is not None and all(e.marks is not None for e in session.scans.values()):
+    if session.generic_mesh is None or any(e.marks is None for e in session.scans.values()):
+        log.info("no generic mesh or marks in the session: the rest of the pipeline is skipped")
+        return 0
+    if session.markers is None and args.markers is None:
+        log.info("no markers in the session: only the fit runs")
+        from .cmd_fit import fit
+
         fit(session, args.out, args, method=args.fit_method)
-        if session.markers is not None or args.markers is not None:
-            solve(session, args.out, args)
-        else:
-            log.info("no markers in the session: solving skipped")
-    else:
-        log.info("no generic mesh or marks in the session: fitting and solving skipped")
-    log.info("run finished in %.1f s", time.perf_counter() - t0)
+        return 0
+    solve_options = {"markers": args.markers, "method": args.method, "bounds": args.bounds, "ridge": args.ridge,
+                     "smooth": args.smooth, "registration": args.registration, "fill_gaps": args.fill_gaps,
+                     "correction": args.correct}
+    report = run_pipeline(session, args.out, fit_method=args.fit_method, crosscheck=not args.no_crosscheck,
+                          solve_options=solve_options, times=args.times, video=not args.no_video, overlay=args.overlay,
+                          show_progress=args.progress)
+    print(format_report_table(report["fit"]["scans"]), flush=True)
+    s = report["solve"]
+    msg = (f"solve ({s['method']}): marker RMS {s['marker_rms_mm']:.2f} mm, held-out RMS {s['held_out']['rms']:.2f} mm")
+    if s.get("truth"):
+        tr = s["truth"]
+        msg += (f"; against the truth: surface RMS {tr['surface']['rms_mm']:.2f} mm, lip gap at /b/ /m/ off by "
+                f"{tr['closure_max_abs_difference_mm']['blend']:.2f} mm (blend), "
+                f"{tr['closure_max_abs_difference_mm']['corrected_held_out']:.2f} mm (corrected)")
+    log.info(msg)
+    log.info("wrote %s: fit/, solve/, animation.mp4%s, figures/, report.json, report.html (%.1f s)", args.out,
+             ", compare.mp4" if (args.out / "compare.mp4").is_file() else "", time.perf_counter() - t0)
     return 0

@@ -9,8 +9,9 @@ poses are taken at the nearest marker frame (60 fps animations of 60 Hz
 markers: exactly the frames).  Rendering is streamed: one frame is in
 memory at a time.
 
-The face is drawn with the neutral scan's colour map through the basis
-mesh's texture coordinates (the basis meshes share them), seen from the
+The face is drawn with the neutral scan's colour map (its void samples
+given the colour of the nearest valid one) through the basis mesh's
+texture coordinates (the basis meshes share them), seen from the
 session's video camera when there is one (so it can be laid beside the
 video), else from the front of the head frame.
 """
@@ -26,7 +27,8 @@ from ._gl import ensure_offscreen
 from ._progress import progress
 from .errors import InputError
 
-__all__ = ["AnimationData", "load_animation", "render_animation", "render_compare"]
+__all__ = ["AnimationData", "animation_scale", "draw_overlay", "load_animation", "marker_field", "render_animation",
+           "render_compare", "render_frames"]
 
 BACKGROUND = (0.16, 0.18, 0.22)
 
@@ -54,7 +56,8 @@ class AnimationData:
         names = [str(n) for n in np.asarray(self.basis_meshes[0].field_data["marker_names"]).ravel()]
         marker = np.asarray(self.basis_meshes[0].point_data["marker"])
         self.marker_nodes = np.array([int(np.nonzero(marker == names.index(n))[0][0]) for n in self.markers.names])
-        self.texture = session.read_scan(session.shapes[0]).texture
+        scan = session.read_scan(session.shapes[0])
+        self.texture = _fill_void_texture(scan.texture, scan.valid) if scan.texture is not None else None
 
     def frame(self, t: float) -> int:
         """Marker frame nearest time ``t``."""
@@ -78,6 +81,16 @@ class AnimationData:
         from .rigid import apply_rigid
 
         return apply_rigid(self.R[k], self.t[k], np.asarray(self.markers.positions[k]))
+
+
+def _fill_void_texture(texture, valid):
+    """The colour map with every void sample given the colour of the nearest valid one (no black holes)."""
+    from scipy.ndimage import distance_transform_edt
+
+    if valid.all() or not valid.any():
+        return texture
+    _, (ii, jj) = distance_transform_edt(~valid, return_indices=True)
+    return texture[ii, jj]
 
 
 def load_animation(session, solve_dir) -> AnimationData:
@@ -118,6 +131,9 @@ def _face_actor(plotter, data: AnimationData):
     from .texture import texture_to_image
 
     mesh = data.basis_meshes[0].copy(deep=True)
+    if data.texture is None:
+        plotter.add_mesh(mesh, color=(0.85, 0.7, 0.6), smooth_shading=True, ambient=0.25, diffuse=0.8)
+        return mesh
     tex = pv.Texture(texture_to_image(data.texture))
     tex.interpolate = True
     plotter.add_mesh(mesh, texture=tex, smooth_shading=True, ambient=0.25, diffuse=0.8, specular=0.05)
@@ -194,22 +210,59 @@ def render_animation(session, solve_dir, path, *, fps: float | None = None, size
     return {"n_frames": n, "fps": fps, "duration_s": n / fps, "start_time_s": t0, "has_audio": samples is not None}
 
 
+def render_frames(session, solve_dir, times, *, size=(640, 480)) -> list[np.ndarray]:
+    """Images of the synthesized face at marker-clock ``times`` (the nearest frames), from the session camera."""
+    from .camera import read_camera
+
+    data = load_animation(session, solve_dir)
+    camera = read_camera(session.camera) if session.camera is not None else None
+    if camera is not None:
+        size = (camera.width, camera.height)
+    for t in times:
+        if not data.times[0] - 1e-9 <= t <= data.times[-1] + 1e-9:
+            raise InputError(f"time {t} s lies outside the recording ({data.times[0]:.2f}..{data.times[-1]:.2f} s)")
+    plotter = _plotter(size)
+    images = []
+    try:
+        plotter.set_background(BACKGROUND)
+        mesh = _face_actor(plotter, data)
+        kind = _camera_or_front(plotter, data, camera)
+        for t in times:
+            _set_points(mesh, data.points(data.frame(t), frame=kind))
+            plotter.render()
+            images.append(np.asarray(plotter.screenshot(return_img=True))[:, :, :3].copy())
+    finally:
+        plotter.close()
+    return images
+
+
 def _label(plotter, text, position="upper_left", size=10):
     return plotter.add_text(text, position=position, font_size=size, color="white")
 
 
-def render_compare(session, solve_dir, path, *, field_fn=None, vmax: float = 3.0, show_progress=None) -> dict:
+def render_compare(session, solve_dir, path, *, field_fn=None, vmax: float | None = None, overlay: bool = False,
+                   max_frames: int | None = None, show_progress=None) -> dict:
     """Side by side, per video frame: [original video | synthesized face from the same camera | error heatmap].
 
     The output runs at the video's frame rate and size per panel, over the
     part of the video that lies within the recording; frame ``k`` of the
     video (marker time ``video_start_s + k / fps``) is shown beside the
     synthesized face of the nearest marker frame.  ``field_fn(data, k)``
-    gives the per-vertex error (mm) drawn on the third panel (default: the
-    distance of each vertex to the measured markers' local correction, i.e.
-    how far the blend is from meeting the markers, spread by
-    :func:`facevis.synthesis.local_correction`).  Time stamps and labels on
-    every panel; the recording's audio on the same clock.
+    gives the per-vertex error (mm) drawn on the third panel (default
+    :func:`marker_field`: the marker residuals spread over the face by
+    :func:`facevis.errorfield.marker_error_field`, grey where no marker
+    reaches), on one colour scale for the whole video (``vmax``, default
+    :func:`animation_scale`).  With ``overlay`` the first panel also shows
+    the synthesized wireframe and marker nodes (red) and the measured
+    markers (white) projected through the camera.  Time stamps and labels
+    on every panel; the recording's audio on the same clock.  ``max_frames``
+    stops after that many frames (for previews and benchmarks).
+
+    Raises
+    ------
+    InputError
+        No video or camera in the session, a camera of another size than
+        the video, or a video that does not cover the recording.
     """
     import pyvista as pv
 
@@ -227,20 +280,27 @@ def render_compare(session, solve_dir, path, *, field_fn=None, vmax: float = 3.0
         raise InputError(f"{session.camera}: camera is {camera.width} x {camera.height} but the video "
                          f"{session.video} is {w} x {h}")
     vt = session.video_start_s + np.arange(info["n_frames"]) / fps
+    if vt[0] > data.times[0] + 1.0 / fps or vt[-1] < data.times[-1] - 1.0 / fps:
+        raise InputError(f"{session.video}: the video covers {vt[0]:.2f}..{vt[-1]:.2f} s of the marker clock, "
+                         f"shorter than the recording ({data.times[0]:.2f}..{data.times[-1]:.2f} s)")
     inside = np.nonzero((vt >= data.times[0]) & (vt <= data.times[-1]))[0]
-    if inside.size == 0:
-        raise InputError(f"{session.video}: no video frame lies within the recording "
-                         f"({data.times[0]:.2f}..{data.times[-1]:.2f} s)")
+    if max_frames is not None:
+        inside = inside[:max_frames]
     if field_fn is None:
-        field_fn = _correction_field
+        field_fn = marker_field
+    if vmax is None:
+        vmax = animation_scale(data)
     samples, rate = _audio_on_marker_clock(session, float(vt[inside[0]]), inside.size / fps)
     plotter = _plotter((3 * w, h), shape=(1, 3))
     try:
-        # panel 0: the video frame as an image in a parallel projection
+        # panel 0: the video frame, a texture on one quad, in a parallel projection (cheap to draw)
         plotter.subplot(0, 0)
-        grid = pv.ImageData(dimensions=(w, h, 1))
-        grid.point_data["rgb"] = np.zeros((w * h, 3), np.uint8)
-        plotter.add_mesh(grid, scalars="rgb", rgb=True, lighting=False, show_scalar_bar=False)
+        image = pv.ImageData(dimensions=(w, h, 1))
+        image.point_data["rgb"] = np.zeros((w * h, 3), np.uint8)
+        quad = pv.Plane(center=((w - 1) / 2, (h - 1) / 2, 0.0), direction=(0, 0, 1), i_size=w, j_size=h,
+                        i_resolution=1, j_resolution=1)
+        video_tex = pv.Texture(image)
+        plotter.add_mesh(quad, texture=video_tex, lighting=False, show_scalar_bar=False)
         plotter.camera.parallel_projection = True
         plotter.camera_position = [((w - 1) / 2, (h - 1) / 2, 1000.0), ((w - 1) / 2, (h - 1) / 2, 0.0), (0, 1, 0)]
         plotter.camera.parallel_scale = h / 2
@@ -258,19 +318,22 @@ def render_compare(session, solve_dir, path, *, field_fn=None, vmax: float = 3.0
         plotter.set_background(BACKGROUND)
         heat = data.basis_meshes[0].copy(deep=True)
         heat.point_data["error_mm"] = np.zeros(heat.n_points)
-        plotter.add_mesh(heat, scalars="error_mm", cmap="magma", clim=[0.0, vmax], nan_color="lightgrey",
-                         above_color="white", smooth_shading=True,
+        plotter.add_mesh(heat, scalars="error_mm", cmap="viridis", clim=[0.0, vmax], nan_color="lightgrey",
+                         above_color="magenta", smooth_shading=True,
                          scalar_bar_args={"title": "error (mm)", "color": "white", "vertical": True,
                                           "position_x": 0.85, "position_y": 0.15, "height": 0.7, "width": 0.06})
         camera.apply_to_plotter(plotter, clipping_range=(100.0, 1e4))
-        _label(plotter, "marker-based error")
+        _label(plotter, "marker-based error (grey: no marker near)")
         t_text2 = _label(plotter, "", position="lower_left")
         frames = read_video_frames(session.video, inside)
         with VideoWriter(path, fps=fps, size=(3 * w, h), audio=samples, audio_rate=rate) as writer:
             for kv, rgb in progress(frames, total=inside.size, desc="compare", enable=show_progress):
                 k = data.frame(float(vt[kv]))
-                grid.point_data["rgb"][:] = rgb[::-1].reshape(-1, 3)  # image rows run top-down, VTK's up
-                grid.GetPointData().GetArray("rgb").Modified()
+                if overlay:
+                    rgb = draw_overlay(rgb, camera, data, k)
+                image.point_data["rgb"][:] = rgb[::-1].reshape(-1, 3)  # image rows run top-down, VTK's up
+                image.GetPointData().GetArray("rgb").Modified()
+                image.Modified()
                 pts = data.points(k, frame="lab")
                 _set_points(face, pts)
                 heat.points = pts
@@ -286,10 +349,62 @@ def render_compare(session, solve_dir, path, *, field_fn=None, vmax: float = 3.0
     return {"n_frames": int(inside.size), "fps": fps, "size": [3 * w, h], "has_audio": samples is not None}
 
 
-def _correction_field(data: AnimationData, k: int) -> np.ndarray:
-    """Length of the local-correction displacement at every vertex: how far the blend is from the markers."""
-    from .synthesis import local_correction
+def _edges(faces) -> np.ndarray:
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    return np.unique(np.sort(e, axis=1), axis=0)
+
+
+def _disc(img, uv, radius, color):
+    h, w = img.shape[:2]
+    r = int(np.ceil(radius))
+    dy, dx = np.mgrid[-r:r + 1, -r:r + 1]
+    inside = dx * dx + dy * dy <= radius * radius
+    for u, v in uv[np.all(np.isfinite(uv), axis=1)]:
+        x = np.floor(u).astype(int) + dx[inside]
+        y = np.floor(v).astype(int) + dy[inside]
+        ok = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+        img[y[ok], x[ok]] = color
+
+
+def draw_overlay(image, camera, data: AnimationData, k: int) -> np.ndarray:
+    """The video frame with the synthesized wireframe (thin, translucent), marker nodes and measured markers.
+
+    Everything is projected through ``camera`` (lab frame); the lines are
+    sampled every half pixel, so no drawing library is needed.
+    """
+    img = np.array(image, copy=True)
+    pts = data.points(k, frame="lab")
+    if not np.all(np.isfinite(pts)):
+        return img
+    uv = camera.project(pts)
+    edges = _edges(data.basis_meshes[0].regular_faces)
+    a, b = uv[edges[:, 0]], uv[edges[:, 1]]
+    n = np.clip(np.ceil(2 * np.linalg.norm(b - a, axis=1)).astype(int), 1, 400)
+    s = np.repeat(np.arange(len(edges)), n)
+    f = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(n, n)
+    line = a[s] + f[:, None] * (b[s] - a[s])
+    x, y = np.floor(line[:, 0]).astype(int), np.floor(line[:, 1]).astype(int)
+    ok = (x >= 0) & (x < img.shape[1]) & (y >= 0) & (y < img.shape[0])
+    img[y[ok], x[ok]] = (0.5 * img[y[ok], x[ok]] + 0.5 * np.array([255, 255, 160])).astype(np.uint8)
+    _disc(img, camera.project(data.measured_lab(k)), 3.0, np.array([255, 255, 255], np.uint8))
+    _disc(img, uv[data.marker_nodes], 2.0, np.array([230, 40, 40], np.uint8))
+    return img
+
+
+def marker_field(data: AnimationData, k: int, *, radius: float = 20.0) -> np.ndarray:
+    """The marker-based error field of frame ``k`` (mm, NaN where no marker reaches; :mod:`facevis.errorfield`)."""
+    from .errorfield import marker_error_field
 
     p = data.points(k, frame="head")
-    meas = np.asarray(data.markers.positions[k])
-    return np.linalg.norm(local_correction(p, data.marker_nodes, meas) - p, axis=1)
+    synth = p[data.marker_nodes]
+    residual = np.linalg.norm(synth - np.asarray(data.markers.positions[k]), axis=1)
+    return marker_error_field(p, synth, residual, radius=radius)[0]
+
+
+def animation_scale(data: AnimationData, *, percentile: float = 99.0) -> float:
+    """One colour scale (mm) for a whole animation: the ``percentile`` of every marker residual, rounded up."""
+    from .errorfield import fixed_scale
+    from .weights import blend
+
+    synth = blend(data.basis[:, data.marker_nodes], np.nan_to_num(data.weights))
+    return fixed_scale(np.linalg.norm(synth - np.asarray(data.markers.positions), axis=2), percentile=percentile)

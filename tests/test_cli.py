@@ -50,7 +50,7 @@ def test_run_writes_the_scan_overview(speaker_dir, tmp_path, capsys):
     import OpenImageIO as oiio
 
     out = tmp_path / "demo"
-    assert main(["run", str(speaker_dir), "--out", str(out)]) == 0
+    assert main(["run", str(speaker_dir), "--out", str(out), "--no-video", "--no-crosscheck"]) == 0
     assert "session digital_speaker" in capsys.readouterr().out
     img = oiio.ImageBuf(str(out / "scans.png")).get_pixels(oiio.UINT8)
     assert img.shape == (880, 1440, 3)

@@ -1,0 +1,217 @@
+"""The whole run and the figure set: fit, solve, animate, compare, figures, report.
+
+:func:`run_pipeline` is ``facevis run``: every stage on a session into one
+folder (documented in ``docs/run.rst``); :func:`make_figures` is
+``facevis figures``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["marker_errors", "make_figures", "run_pipeline"]
+
+log = logging.getLogger(__name__)
+
+
+def marker_errors(solve_dir, *, held_out: bool = True):
+    """Per-frame, per-marker errors of a solve: the fit residuals and the leave-one-marker-out errors.
+
+    Returns ``(times, names, errors (n_frames, m), held (n_frames, m) or None)`` in mm.
+    """
+    import pyvista as pv
+
+    from .markers import read_markers
+    from .registration import basis_marker_positions
+    from .weights import blend, held_out_errors, read_weights_csv
+
+    solve_dir = Path(solve_dir)
+    times, weights, shapes = read_weights_csv(solve_dir / "weights.csv")
+    head = read_markers(solve_dir / "markers_head.trc")
+    names = list(head.names)
+    basis = np.stack([basis_marker_positions(pv.read(solve_dir / "basis" / f"{s}.vtp"), names) for s in shapes])
+    measured = np.asarray(head.positions)
+    synth = blend(basis, np.nan_to_num(weights))
+    errors = np.linalg.norm(synth - measured, axis=2)
+    errors[~np.isfinite(weights).all(axis=1)] = np.nan
+    report = json.loads((solve_dir / "report.json").read_text()) if (solve_dir / "report.json").is_file() else {}
+    held = None
+    if held_out:
+        s = report.get("settings", {}) or {}
+        held = held_out_errors(basis, measured, method=report.get("method", "lstsq"),
+                               ridge=s.get("ridge", 0.0) or 0.0, smooth=s.get("smooth", 0.0) or 0.0,
+                               smooth_order=s.get("smooth_order", 2) or 2, rate_hz=head.rate_hz)
+    return times, names, errors, held, synth, measured
+
+
+def _error_figures(session, solve_dir, fig_dir, phonemes) -> dict[str, Path]:
+    """The error figures: the marker-based heatmap of the worst-fitted frame, and the estimate against the truth.
+
+    The frame is the worst-fitted one at a lip closure when the timeline is
+    known (the digital speaker), else over the whole recording; on the
+    digital speaker the estimate is also held against the true error.
+    """
+    from .animate import animation_scale, load_animation, marker_field
+    from .errorviz import render_error_comparison, render_error_heatmap
+
+    data = load_animation(session, solve_dir)
+    synth_all = data.basis[:, data.marker_nodes]
+    from .weights import blend
+
+    res = np.linalg.norm(blend(synth_all, np.nan_to_num(data.weights)) - np.asarray(data.markers.positions), axis=2)
+    rms = np.sqrt(np.nanmean(res**2, axis=1))
+    window = np.zeros(len(data.times), bool)
+    for ph, a, b in phonemes or []:
+        if ph in ("b", "m"):
+            window |= (data.times >= a) & (data.times <= b)
+    pick = np.where(window & np.isfinite(rms), rms, -np.inf) if window.any() else np.where(np.isfinite(rms), rms, -1)
+    k = int(np.argmax(pick))
+    vmax = animation_scale(data)
+    mesh = data.basis_meshes[0].copy(deep=True)
+    mesh.points = data.points(k, frame="head")
+    figs = {}
+    render_error_heatmap(mesh, marker_field(data, k), markers_measured=np.asarray(data.markers.positions[k]),
+                         markers_synth=mesh.points[data.marker_nodes], labels=list(data.markers.names), vmax=vmax,
+                         title=f"marker-based error at t = {data.times[k]:.2f} s", window_size=(1200, 1500),
+                         path=fig_dir / "error_heatmap.png")
+    figs[f"Marker-based error field at t = {data.times[k]:.2f} s (white: measured markers, black: synthesized)"] = (
+        fig_dir / "error_heatmap.png")
+    if session.truth is not None and (session.truth / "model.json").is_file():
+        from .errorfield import speaker_error_frames
+
+        e = speaker_error_frames(session, solve_dir, frames=[k])[0]
+        render_error_comparison(e["mesh"], e["estimate"], e["held_out"], e["truth"],
+                                markers_measured=e["markers_measured"], markers_synth=e["markers_synth"],
+                                vmax=vmax, path=fig_dir / "error_comparison.png",
+                                title=f"the marker-based estimate against the truth, t = {e['time_s']:.2f} s")
+        figs["Error estimate, held-out estimate and true error (digital speaker)"] = fig_dir / "error_comparison.png"
+    return figs
+
+
+def make_figures(session, out: str | os.PathLike, *, times=None, show_progress=None) -> dict[str, Path]:
+    """The figure set of a solved run in ``out/figures/`` (PNG at 300 dpi; plots also as PDF).
+
+    ``out`` must hold ``solve/`` (and ``fit/`` for the fit heatmaps).  ``times``
+    are the marker-clock times of the frame grid (default the paper's
+    0.00, 1.17, 2.43, 3.20 s).  Returns caption -> PNG path.
+    """
+    from .animate import render_frames
+    from .audio import read_wav
+    from .figures import (
+        PAPER_TIMES_S,
+        frame_grid,
+        plot_lip_gap,
+        plot_marker_errors,
+        plot_waveform,
+        plot_weights,
+        read_phonemes,
+    )
+    from .videoio import VideoSource
+    from .weights import read_weights_csv
+
+    out = Path(out)
+    solve_dir = out / "solve"
+    if not (solve_dir / "weights.csv").is_file():
+        raise InputError(f"{solve_dir}: no solve here; run 'facevis solve' (or 'facevis run') first")
+    fig_dir = out / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    times_grid = list(PAPER_TIMES_S if times is None else times)
+    t_rec, _, _ = read_weights_csv(solve_dir / "weights.csv")
+    bad = [tt for tt in times_grid if not t_rec[0] - 1e-9 <= tt <= t_rec[-1] + 1e-9]
+    if bad:
+        raise InputError(f"times {bad} s lie outside the recording ({t_rec[0]:.2f}..{t_rec[-1]:.2f} s)")
+    phonemes = None
+    if session.truth is not None and (session.truth / "phonemes.csv").is_file():
+        phonemes = read_phonemes(session.truth / "phonemes.csv")
+    figs: dict[str, Path] = {}
+
+    def both(fn, name, *args, **kw):
+        for ext in (".png", ".pdf"):
+            fn(*args, fig_dir / f"{name}{ext}", **kw)
+        return fig_dir / f"{name}.png"
+
+    if session.audio is not None:
+        samples, rate = read_wav(session.audio)
+        figs["Audio waveform (Fig. 9)"] = both(plot_waveform, "waveform", samples, rate,
+                                               start_time_s=session.audio_start_s, phonemes=phonemes)
+    t, w, shapes = read_weights_csv(solve_dir / "weights.csv")
+    figs["Blend weights of the basis shapes (Fig. 10)"] = both(plot_weights, "weights", t, w, list(shapes),
+                                                                phonemes=phonemes)
+    t, names, err, held, synth, measured = marker_errors(solve_dir)
+    figs["Marker error over time, fit and held out"] = both(plot_marker_errors, "marker_errors", t, err, names,
+                                                             held_out=held, phonemes=phonemes)
+    if "ULC" in names and "LLC" in names:
+        u, lo = names.index("ULC"), names.index("LLC")
+        figs["Lip gap: measured and synthesized"] = both(
+            plot_lip_gap, "lip_gap", t, np.linalg.norm(measured[:, u] - measured[:, lo], axis=1),
+            np.linalg.norm(synth[:, u] - synth[:, lo], axis=1), phonemes=phonemes)
+    if session.video is not None:
+        video = VideoSource.from_session(session)
+        originals = [video.frame_at(tt)[1] for tt in times_grid]
+        synthesized = render_frames(session, solve_dir, times_grid)
+        frame_grid(originals, synthesized, times_grid, fig_dir / "frames.png")
+        figs["Original frames against synthesized ones (Fig. 11)"] = fig_dir / "frames.png"
+    figs.update(_error_figures(session, solve_dir, fig_dir, phonemes))
+    if (out / "fit" / "heatmaps.png").is_file():
+        shutil.copyfile(out / "fit" / "heatmaps.png", fig_dir / "fit_heatmaps.png")
+        figs["Fit: scans coloured by their distance to the fitted meshes"] = fig_dir / "fit_heatmaps.png"
+    return figs
+
+
+def run_pipeline(session, out: str | os.PathLike, *, fit_method: str = "beier-neely", crosscheck: bool = True,
+                 solve_options: dict | None = None, times=None, video: bool = True, overlay: bool = False,
+                 show_progress=None) -> dict:
+    """Every stage on a session into ``out``: fit, solve, animate, compare, figures, report.
+
+    Writes ``out/fit/``, ``out/solve/``, ``out/animation.mp4`` (H.264 + AAC,
+    at the marker rate), ``out/compare.mp4`` (side by side with the video,
+    when the session has one; with ``overlay`` the video panel also shows the
+    projected wireframe and markers), ``out/figures/``, ``out/report.json``
+    and ``out/report.html``.  Returns the report.
+    """
+    from ._atomic import atomic_path
+    from .animate import render_animation, render_compare
+    from .fit import fit_session
+    from .report import report_numbers, write_report_html
+    from .solve import solve_session
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    timing = {}
+    t0 = time.perf_counter()
+    fit_report = fit_session(session, out, method=fit_method, crosscheck=crosscheck, show_progress=show_progress)
+    timing["fit_s"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    solve_report = solve_session(session, out, show_progress=show_progress, **(solve_options or {}))
+    timing["solve_s"] = time.perf_counter() - t1
+    extra = {"outputs": {}}
+    if video:
+        t2 = time.perf_counter()
+        extra["outputs"]["animation"] = render_animation(session, out / "solve", out / "animation.mp4",
+                                                         show_progress=show_progress)
+        timing["animation_s"] = time.perf_counter() - t2
+        if session.video is not None and session.camera is not None:
+            t3 = time.perf_counter()
+            extra["outputs"]["compare"] = render_compare(session, out / "solve", out / "compare.mp4",
+                                                         overlay=overlay, show_progress=show_progress)
+            timing["compare_s"] = time.perf_counter() - t3
+    t4 = time.perf_counter()
+    figs = make_figures(session, out, times=times, show_progress=show_progress)
+    timing["figures_s"] = time.perf_counter() - t4
+    extra["timing"] = timing
+    extra["figures"] = {k: str(v.relative_to(out)) for k, v in figs.items()}
+    report = report_numbers(fit_report, solve_report, extra=extra)
+    with atomic_path(out / "report.json") as tmp:
+        tmp.write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
+    write_report_html(report, figs, out / "report.html", title=f"facevis run: {session.name}",
+                      sentence=session.sentence or None)
+    return report

@@ -1,0 +1,76 @@
+"""facevis run: the whole pipeline on the digital speaker, and its documented outputs."""
+
+from __future__ import annotations
+
+import json
+from html.parser import HTMLParser
+
+import pytest
+
+from facevis.videoio import probe_video
+from facevis_apps.cli import main
+
+
+@pytest.fixture(scope="module")
+def run(speaker_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "demo"
+    assert main(["run", str(speaker_dir), "--out", str(out)]) == 0
+    return out
+
+
+def test_documented_outputs_exist(run):
+    for rel in ("animation.mp4", "compare.mp4", "report.json", "report.html", "scans.png", "fit/report.json",
+                "fit/heatmaps.png", "solve/weights.csv", "solve/report.json", "solve/face.pvd",
+                "figures/waveform.png", "figures/waveform.pdf", "figures/weights.png", "figures/marker_errors.png",
+                "figures/frames.png", "figures/lip_gap.png", "figures/fit_heatmaps.png"):
+        assert (run / rel).is_file(), rel
+
+
+def test_both_videos_have_sound_and_the_right_length(run):
+    a = probe_video(run / "animation.mp4")
+    c = probe_video(run / "compare.mp4")
+    assert a["has_audio"] and c["has_audio"]
+    assert abs(a["n_frames"] - a["duration_s"] * a["fps"]) <= 1 and a["fps"] == pytest.approx(60.0)
+    assert abs(a["audio_duration_s"] - a["duration_s"]) <= 1 / a["fps"] + 1e-3
+    assert (c["width"], c["height"]) == (1920, 480)
+    assert abs(c["audio_duration_s"] - c["duration_s"]) <= 1 / c["fps"] + 1e-3
+
+
+def test_figures_are_not_blank_and_print_quality(run):
+    import OpenImageIO as oiio
+
+    for name in ("waveform", "weights", "marker_errors", "frames", "lip_gap"):
+        buf = oiio.ImageBuf(str(run / "figures" / f"{name}.png"))
+        img = buf.get_pixels(oiio.UINT8).astype(float)
+        assert img.std() > 10, name
+        assert buf.spec().width >= 1800, name  # 7 inches at 300 dpi or more
+
+
+def test_report_holds_every_stage_and_the_page_is_self_contained(run):
+    report = json.loads((run / "report.json").read_text())
+    assert report["fit"]["summary"]["n_flipped_total"] == 0
+    assert report["solve"]["held_out"]["rms"] <= 1.5
+    assert "animation" in report["outputs"] and "compare" in report["outputs"]
+
+    class Refs(HTMLParser):
+        def __init__(self):
+            super().__init__()
+            self.srcs, self.hrefs, self.tables = [], [], 0
+
+        def handle_starttag(self, tag, attrs):
+            a = dict(attrs)
+            if tag == "img":
+                self.srcs.append(a.get("src", ""))
+            if tag in ("a", "link", "script") and (a.get("href") or a.get("src")):
+                self.hrefs.append(a.get("href") or a.get("src"))
+            self.tables += tag == "table"
+
+    p = Refs()
+    p.feed((run / "report.html").read_text())
+    assert len(p.srcs) >= 5 and all(s.startswith("data:image/png;base64,") for s in p.srcs)
+    assert p.hrefs == [] and p.tables >= 3
+
+
+def test_times_outside_the_recording_are_refused(run, speaker_dir, capsys):
+    assert main(["figures", str(speaker_dir), "--out", str(run), "--times", "9.0"]) == 2
+    assert "outside the recording" in capsys.readouterr().err
