@@ -199,7 +199,7 @@ def render_animation(session, solve_dir, path, *, fps: float | None = None, size
         plotter.set_background(BACKGROUND)
         mesh = _face_actor(plotter, data)
         frame_kind = _camera_or_front(plotter, data, camera)
-        with VideoWriter(path, fps=fps, size=size, audio=samples, audio_rate=rate) as writer:
+        with VideoWriter(path, fps=fps, size=size, audio=samples, audio_rate=rate, threaded=True) as writer:
             for i in progress(range(n), desc="animation", enable=show_progress):
                 k = data.frame(t0 + i / fps)
                 _set_points(mesh, data.points(k, frame=frame_kind))
@@ -241,7 +241,7 @@ def _label(plotter, text, position="upper_left", size=10):
 
 
 def render_compare(session, solve_dir, path, *, field_fn=None, vmax: float | None = None, overlay: bool = False,
-                   max_frames: int | None = None, show_progress=None) -> dict:
+                   max_frames: int | None = None, preset: str = "veryfast", show_progress=None) -> dict:
     """Side by side, per video frame: [original video | synthesized face from the same camera | error heatmap].
 
     The output runs at the video's frame rate and size per panel, over the
@@ -256,7 +256,9 @@ def render_compare(session, solve_dir, path, *, field_fn=None, vmax: float | Non
     the synthesized wireframe and marker nodes (red) and the measured
     markers (white) projected through the camera.  Time stamps and labels
     on every panel; the recording's audio on the same clock.  ``max_frames``
-    stops after that many frames (for previews and benchmarks).
+    stops after that many frames (for previews and benchmarks); ``preset`` is
+    x264's speed preset (``"veryfast"``: encoding a 1920 x 480 frame then
+    costs less than rendering it).
 
     Raises
     ------
@@ -326,7 +328,8 @@ def render_compare(session, solve_dir, path, *, field_fn=None, vmax: float | Non
         _label(plotter, "marker-based error (grey: no marker near)")
         t_text2 = _label(plotter, "", position="lower_left")
         frames = read_video_frames(session.video, inside)
-        with VideoWriter(path, fps=fps, size=(3 * w, h), audio=samples, audio_rate=rate) as writer:
+        with VideoWriter(path, fps=fps, size=(3 * w, h), audio=samples, audio_rate=rate, preset=preset,
+                         threaded=True) as writer:
             for kv, rgb in progress(frames, total=inside.size, desc="compare", enable=show_progress):
                 k = data.frame(float(vt[kv]))
                 if overlay:

@@ -63,6 +63,11 @@ class VideoWriter:
         Sample rate of ``audio``; resampled to ``aac_rate``.
     crf : int
         x264 constant rate factor (quality; lower is better).
+    preset : str
+        x264 speed preset (``"medium"``; ``"veryfast"`` for large frames).
+    threaded : bool
+        Encode in a worker thread (a queue of at most 4 frames), so that the
+        caller renders the next frame while this one is encoded.
 
     Examples
     --------
@@ -76,7 +81,7 @@ class VideoWriter:
     """
 
     def __init__(self, path, *, fps, size, audio=None, audio_rate=None, crf: int = 18, aac_rate: int = 48000,
-                 preset: str = "medium"):
+                 preset: str = "medium", threaded: bool = False):
         import av
 
         width, height = (int(v) for v in size)
@@ -91,6 +96,9 @@ class VideoWriter:
         self._file = AtomicFile(self.path)
         self._closed = False
         self.n_frames = 0
+        self._queue = None
+        self._worker = None
+        self._worker_error = None
         try:
             self._container = av.open(str(self._file.tmp), mode="w", format="mp4")
             rate = Fraction(fps).limit_denominator(1001)
@@ -107,19 +115,53 @@ class VideoWriter:
             self._abort()
             raise
 
-    def write(self, frame: np.ndarray) -> None:
-        """Append one frame, ``(height, width, 3)`` uint8 RGB."""
+        if threaded:  # encode in a worker thread, so rendering the next frame overlaps the encoding
+            import queue
+            import threading
+
+            self._queue = queue.Queue(maxsize=4)  # a few frames at most: memory stays flat
+            self._worker = threading.Thread(target=self._encode_loop, name="facevis-video-encoder", daemon=True)
+            self._worker.start()
+
+    def _encode(self, frame: np.ndarray, pts: int) -> None:
         import av
 
+        vf = av.VideoFrame.from_ndarray(frame, format="rgb24")
+        vf.pts = pts
+        for packet in self._video.encode(vf):
+            self._container.mux(packet)
+
+    def _encode_loop(self):
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            if self._worker_error is None:
+                try:
+                    self._encode(*item)
+                except BaseException as exc:  # noqa: BLE001 - handed to the writing thread
+                    self._worker_error = exc
+
+    def write(self, frame: np.ndarray) -> None:
+        """Append one frame, ``(height, width, 3)`` uint8 RGB."""
         frame = np.asarray(frame)
         if frame.shape != (self.size[1], self.size[0], 3) or frame.dtype != np.uint8:
             raise InputError(f"{self.path}: frame must be ({self.size[1]}, {self.size[0]}, 3) uint8, "
                              f"got {frame.shape} {frame.dtype}")
-        vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(frame), format="rgb24")
-        vf.pts = self.n_frames
-        for packet in self._video.encode(vf):
-            self._container.mux(packet)
+        if self._worker is not None:
+            if self._worker_error is not None:
+                raise self._worker_error
+            self._queue.put((np.array(frame, copy=True, order="C"), self.n_frames))
+        else:
+            self._encode(np.ascontiguousarray(frame), self.n_frames)
         self.n_frames += 1
+
+    def _stop_worker(self):
+        if self._worker is not None and self._worker.is_alive():
+            self._queue.put(None)
+            self._worker.join()
+        if self._worker_error is not None:
+            raise self._worker_error
 
     def _write_audio(self):
         import av
@@ -142,6 +184,7 @@ class VideoWriter:
         if self._closed:
             return
         try:
+            self._stop_worker()
             for packet in self._video.encode(None):
                 self._container.mux(packet)
             if self._audio is not None:
@@ -155,6 +198,10 @@ class VideoWriter:
 
     def _abort(self):
         self._closed = True
+        try:
+            self._stop_worker()
+        except BaseException:  # noqa: BLE001 - aborting anyway
+            pass
         container = getattr(self, "_container", None)
         if container is not None:
             with contextlib.suppress(Exception):

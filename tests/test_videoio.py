@@ -158,3 +158,27 @@ def test_audio_of_a_video_is_mono_float_at_its_rate(tmp_path):
         w.write(np.zeros((32, 32, 3), np.uint8))
     with pytest.raises(FacevisError, match="no audio"):
         read_video_audio(silent)
+
+
+def test_threaded_writer_keeps_every_frame_in_order(tmp_path):
+    from facevis.videoio import VideoWriter as Writer
+
+    out = tmp_path / "t.mp4"
+    with Writer(out, fps=30, size=(64, 48), threaded=True) as w:
+        for k in range(40):
+            w.write(np.full((48, 64, 3), 5 * k, np.uint8))
+    frames = dict(read_video_frames(out))
+    assert len(frames) == 40
+    means = [frames[k].mean() for k in range(40)]
+    assert np.all(np.diff(means) > 0)  # frames in the order written
+
+
+def test_threaded_writer_failure_leaves_nothing(tmp_path):
+    from facevis.videoio import VideoWriter as Writer
+
+    out = tmp_path / "t.mp4"
+    with pytest.raises(FacevisError, match="frame must be"):
+        with Writer(out, fps=30, size=(64, 48), threaded=True) as w:
+            w.write(np.zeros((48, 64, 3), np.uint8))
+            w.write(np.zeros((10, 64, 3), np.uint8))
+    assert list(tmp_path.iterdir()) == []
