@@ -241,7 +241,7 @@ def _label(plotter, text, position="upper_left", size=10):
 
 
 def render_compare(session, solve_dir, path, *, field_fn=None, vmax: float | None = None, overlay: bool = False,
-                   max_frames: int | None = None, preset: str = "veryfast", show_progress=None) -> dict:
+                   max_frames: int | None = None, preset: str = "ultrafast", show_progress=None) -> dict:
     """Side by side, per video frame: [original video | synthesized face from the same camera | error heatmap].
 
     The output runs at the video's frame rate and size per panel, over the
@@ -257,8 +257,8 @@ def render_compare(session, solve_dir, path, *, field_fn=None, vmax: float | Non
     markers (white) projected through the camera.  Time stamps and labels
     on every panel; the recording's audio on the same clock.  ``max_frames``
     stops after that many frames (for previews and benchmarks); ``preset`` is
-    x264's speed preset (``"veryfast"``: encoding a 1920 x 480 frame then
-    costs less than rendering it).
+    x264's speed preset (``"ultrafast"``: on 2 cores the encoder shares the
+    processors with the software renderer, so its speed is the export's).
 
     Raises
     ------
@@ -314,7 +314,6 @@ def render_compare(session, solve_dir, path, *, field_fn=None, vmax: float | Non
         face = _face_actor(plotter, data)
         camera.apply_to_plotter(plotter, clipping_range=(100.0, 1e4))
         _label(plotter, "synthesized (same camera)")
-        t_text1 = _label(plotter, "", position="lower_left")
         # panel 2: the error heatmap
         plotter.subplot(0, 2)
         plotter.set_background(BACKGROUND)
@@ -323,10 +322,11 @@ def render_compare(session, solve_dir, path, *, field_fn=None, vmax: float | Non
         plotter.add_mesh(heat, scalars="error_mm", cmap="viridis", clim=[0.0, vmax], nan_color="lightgrey",
                          above_color="magenta", smooth_shading=True,
                          scalar_bar_args={"title": "error (mm)", "color": "white", "vertical": True,
-                                          "position_x": 0.85, "position_y": 0.15, "height": 0.7, "width": 0.06})
+                                          "position_x": 0.80, "position_y": 0.15, "height": 0.7, "width": 0.08,
+                                          "title_font_size": 16, "label_font_size": 14, "n_labels": 3,
+                                          "above_label": f"> {vmax:g}", "fmt": "%.1f"})
         camera.apply_to_plotter(plotter, clipping_range=(100.0, 1e4))
         _label(plotter, "marker-based error (grey: no marker near)")
-        t_text2 = _label(plotter, "", position="lower_left")
         frames = read_video_frames(session.video, inside)
         with VideoWriter(path, fps=fps, size=(3 * w, h), audio=samples, audio_rate=rate, preset=preset,
                          threaded=True) as writer:
@@ -343,8 +343,7 @@ def render_compare(session, solve_dir, path, *, field_fn=None, vmax: float | Non
                 heat.point_data["error_mm"][:] = field_fn(data, k)
                 heat.GetPointData().GetArray("error_mm").Modified()
                 stamp = f"t = {vt[kv]:.3f} s (video frame {kv}, marker frame {k})"
-                for txt in (t_text0, t_text1, t_text2):
-                    txt.SetText(0, stamp)
+                t_text0.SetText(0, stamp)  # one time stamp for the three panels (text is rasterized per change)
                 plotter.render()
                 writer.write(np.ascontiguousarray(np.asarray(plotter.screenshot(return_img=True))[:, :, :3]))
     finally:
