@@ -1,7 +1,8 @@
-"""``facevis run``: the whole pipeline on a session (the stages that exist so far)."""
+"""``facevis run``: the whole pipeline on a session."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
 import time
@@ -32,8 +33,20 @@ def register(subparsers) -> None:
     parser.add_argument("--no-video", action="store_true", help="skip animation.mp4 and compare.mp4")
     parser.add_argument("--overlay", action="store_true",
                         help="in compare.mp4, project the synthesized wireframe and markers onto the video frames")
+    parser.add_argument("--panels", type=_panels, default=None, metavar="LIST",
+                        help="the panels of compare.mp4, comma-separated, in order, from video, face, error "
+                             "(default video,face,error: 1920 x 480 for a 640 x 480 video)")
     parser.add_argument("--progress", action="store_true", default=None, help="show progress bars")
     parser.set_defaults(func=run)
+
+
+def _panels(text: str) -> tuple[str, ...]:
+    from facevis.animate import COMPARE_PANELS
+
+    panels = tuple(p.strip() for p in text.split(",") if p.strip())
+    if not panels or len(set(panels)) != len(panels) or not set(panels) <= set(COMPARE_PANELS):
+        raise argparse.ArgumentTypeError(f"{text!r}: distinct panels from {', '.join(COMPARE_PANELS)}")
+    return panels
 
 
 def run(args) -> int:
@@ -70,7 +83,7 @@ def run(args) -> int:
                      "correction": args.correct}
     report = run_pipeline(session, args.out, fit_method=args.fit_method, crosscheck=not args.no_crosscheck,
                           solve_options=solve_options, times=args.times, video=not args.no_video, overlay=args.overlay,
-                          show_progress=args.progress)
+                          panels=args.panels, show_progress=args.progress)
     print(format_report_table(report["fit"]["scans"]), flush=True)
     s = report["solve"]
     msg = (f"solve ({s['method']}): marker RMS {s['marker_rms_mm']:.2f} mm, held-out RMS {s['held_out']['rms']:.2f} mm")

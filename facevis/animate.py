@@ -28,7 +28,7 @@ from ._progress import progress
 from .errors import InputError
 
 __all__ = ["AnimationData", "animation_scale", "draw_overlay", "load_animation", "marker_field", "render_animation",
-           "render_compare", "render_frames"]
+           "render_compare", "render_frames", "COMPARE_PANELS"]
 
 BACKGROUND = (0.16, 0.18, 0.22)
 
@@ -203,8 +203,7 @@ def render_animation(session, solve_dir, path, *, fps: float | None = None, size
             for i in progress(range(n), desc="animation", enable=show_progress):
                 k = data.frame(t0 + i / fps)
                 _set_points(mesh, data.points(k, frame=frame_kind))
-                plotter.render()
-                writer.write(np.ascontiguousarray(np.asarray(plotter.screenshot(return_img=True))[:, :, :3]))
+                writer.write(_grab(plotter))
     finally:
         plotter.close()
     return {"n_frames": n, "fps": fps, "duration_s": n / fps, "start_time_s": t0, "has_audio": samples is not None}
@@ -229,8 +228,7 @@ def render_frames(session, solve_dir, times, *, size=(640, 480)) -> list[np.ndar
         kind = _camera_or_front(plotter, data, camera)
         for t in times:
             _set_points(mesh, data.points(data.frame(t), frame=kind))
-            plotter.render()
-            images.append(np.asarray(plotter.screenshot(return_img=True))[:, :, :3].copy())
+            images.append(_grab(plotter).copy())
     finally:
         plotter.close()
     return images
@@ -240,37 +238,114 @@ def _label(plotter, text, position="upper_left", size=10):
     return plotter.add_text(text, position=position, font_size=size, color="white")
 
 
+def _grab(plotter) -> np.ndarray:
+    """Render the window and read its pixels back as an ``(h, w, 3)`` uint8 image, top row first.
+
+    This is the whole cost of a frame (pyvista's screenshot may return the
+    last image when it believes nothing changed; here every call renders).
+    """
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+    from vtkmodules.vtkCommonCore import vtkUnsignedCharArray
+
+    rw = plotter.ren_win
+    rw.Render()
+    w, h = rw.GetSize()
+    arr = vtkUnsignedCharArray()
+    rw.GetPixelData(0, 0, w - 1, h - 1, 0, arr, 0)
+    return vtk_to_numpy(arr).reshape(h, w, 3)[::-1]
+
+
+class _TextStamp:
+    """Text rasterized by VTK's FreeType renderer and blended onto a numpy image (labels on the video panel)."""
+
+    def __init__(self, size: int = 15):
+        import vtkmodules.vtkRenderingFreeType  # noqa: F401  (registers the FreeType text backend)
+        from vtkmodules.vtkCommonDataModel import vtkImageData
+        from vtkmodules.vtkRenderingCore import vtkTextProperty, vtkTextRenderer
+
+        self._renderer = vtkTextRenderer()
+        self._prop = vtkTextProperty()
+        self._prop.SetFontSize(size)
+        self._prop.SetColor(1.0, 1.0, 1.0)
+        self._prop.SetShadow(True)
+        self._image = vtkImageData()
+        self._cache: dict[str, np.ndarray] = {}
+
+    def rgba(self, text: str) -> np.ndarray:
+        """The text as an ``(h, w, 4)`` uint8 RGBA image, top row first."""
+        if text in self._cache:
+            return self._cache[text]
+        from vtkmodules.util.numpy_support import vtk_to_numpy
+
+        dims = [0, 0]
+        if not self._renderer.RenderString(self._prop, text, self._image, dims, 72):
+            raise RuntimeError(f"VTK could not rasterize the text {text!r}")
+        nx, ny, _ = self._image.GetDimensions()
+        img = vtk_to_numpy(self._image.GetPointData().GetScalars()).reshape(ny, nx, 4)[::-1]
+        img = np.ascontiguousarray(img[ny - dims[1]:, :dims[0]]) if dims[1] <= ny else np.ascontiguousarray(img)
+        if len(self._cache) < 64:
+            self._cache[text] = img
+        return img
+
+    def draw(self, image: np.ndarray, text: str, corner: str = "upper_left", margin: int = 6) -> None:
+        """Blend ``text`` onto ``image`` (in place) at a corner."""
+        rgba = self.rgba(text)
+        th, tw = rgba.shape[:2]
+        h, w = image.shape[:2]
+        th, tw = min(th, h - margin), min(tw, w - margin)
+        y0 = margin if corner.startswith("upper") else h - margin - th
+        x0 = margin if corner.endswith("left") else w - margin - tw
+        a = rgba[:th, :tw, 3:4].astype(np.float32) / 255.0
+        region = image[y0:y0 + th, x0:x0 + tw]
+        region[:] = (region * (1.0 - a) + rgba[:th, :tw, :3] * a).astype(np.uint8)
+
+
+COMPARE_PANELS = ("video", "face", "error")
+
+
 def render_compare(session, solve_dir, path, *, field_fn=None, vmax: float | None = None, overlay: bool = False,
-                   max_frames: int | None = None, preset: str = "ultrafast", show_progress=None) -> dict:
+                   panels=COMPARE_PANELS, max_frames: int | None = None, preset: str = "ultrafast",
+                   show_progress=None) -> dict:
     """Side by side, per video frame: [original video | synthesized face from the same camera | error heatmap].
 
     The output runs at the video's frame rate and size per panel, over the
     part of the video that lies within the recording; frame ``k`` of the
     video (marker time ``video_start_s + k / fps``) is shown beside the
     synthesized face of the nearest marker frame.  ``field_fn(data, k)``
-    gives the per-vertex error (mm) drawn on the third panel (default
+    gives the per-vertex error (mm) drawn on the error panel (default
     :func:`marker_field`: the marker residuals spread over the face by
     :func:`facevis.errorfield.marker_error_field`, grey where no marker
     reaches), on one colour scale for the whole video (``vmax``, default
-    :func:`animation_scale`).  With ``overlay`` the first panel also shows
+    :func:`animation_scale`).  With ``overlay`` the video panel also shows
     the synthesized wireframe and marker nodes (red) and the measured
-    markers (white) projected through the camera.  Time stamps and labels
-    on every panel; the recording's audio on the same clock.  ``max_frames``
-    stops after that many frames (for previews and benchmarks); ``preset`` is
-    x264's speed preset (``"ultrafast"``: on 2 cores the encoder shares the
-    processors with the software renderer, so its speed is the export's).
+    markers (white) projected through the camera.  ``panels`` chooses the
+    panels and their order from ``"video"``, ``"face"`` and ``"error"``
+    (default all three: 3 x 640 x 480 for a 640 x 480 video; two panels give
+    1280 x 480).  Labels on every panel and the time stamp (video time,
+    video frame, marker frame) on the first; the recording's audio on the
+    same clock.  ``max_frames`` stops after that many frames (for previews
+    and benchmarks); ``preset`` is x264's speed preset (``"ultrafast"``: on
+    2 cores the encoder shares the processors with the software renderer).
+
+    The 3D panels are rendered in one window (one viewport each, one
+    render and one read-back per frame); the video panel is composed in
+    numpy, with its labels rasterized by VTK's text renderer, so the video
+    never travels through the GPU.
 
     Raises
     ------
     InputError
         No video or camera in the session, a camera of another size than
-        the video, or a video that does not cover the recording.
+        the video, a video that does not cover the recording, or unknown
+        panels.
     """
-    import pyvista as pv
-
     from .camera import read_camera
     from .videoio import VideoWriter, probe_video, read_video_frames
 
+    panels = tuple(panels)
+    if not panels or len(set(panels)) != len(panels) or not set(panels) <= set(COMPARE_PANELS):
+        raise InputError(f"panels {','.join(panels) or '(none)'}: choose distinct panels from "
+                         f"{', '.join(COMPARE_PANELS)}")
     if session.video is None or session.camera is None:
         raise InputError(f"{session.manifest}: [video] needs a file and a camera for the side-by-side comparison")
     data = load_animation(session, solve_dir)
@@ -293,62 +368,66 @@ def render_compare(session, solve_dir, path, *, field_fn=None, vmax: float | Non
     if vmax is None:
         vmax = animation_scale(data)
     samples, rate = _audio_on_marker_clock(session, float(vt[inside[0]]), inside.size / fps)
-    plotter = _plotter((3 * w, h), shape=(1, 3))
+    rendered = [p for p in panels if p != "video"]
+    size = (len(panels) * w, h)
+    text = _TextStamp()
+    stamp_on_video = panels[0] == "video"
+    plotter = _plotter((len(rendered) * w, h), shape=(1, len(rendered))) if rendered else None
+    face = heat = t_text = None
     try:
-        # panel 0: the video frame, a texture on one quad, in a parallel projection (cheap to draw)
-        plotter.subplot(0, 0)
-        image = pv.ImageData(dimensions=(w, h, 1))
-        image.point_data["rgb"] = np.zeros((w * h, 3), np.uint8)
-        quad = pv.Plane(center=((w - 1) / 2, (h - 1) / 2, 0.0), direction=(0, 0, 1), i_size=w, j_size=h,
-                        i_resolution=1, j_resolution=1)
-        video_tex = pv.Texture(image)
-        plotter.add_mesh(quad, texture=video_tex, lighting=False, show_scalar_bar=False)
-        plotter.camera.parallel_projection = True
-        plotter.camera_position = [((w - 1) / 2, (h - 1) / 2, 1000.0), ((w - 1) / 2, (h - 1) / 2, 0.0), (0, 1, 0)]
-        plotter.camera.parallel_scale = h / 2
-        _label(plotter, "original video")
-        t_text0 = _label(plotter, "", position="lower_left")
-        # panel 1: the synthesized face from the video camera
-        plotter.subplot(0, 1)
-        plotter.set_background(BACKGROUND)
-        face = _face_actor(plotter, data)
-        camera.apply_to_plotter(plotter, clipping_range=(100.0, 1e4))
-        _label(plotter, "synthesized (same camera)")
-        # panel 2: the error heatmap
-        plotter.subplot(0, 2)
-        plotter.set_background(BACKGROUND)
-        heat = data.basis_meshes[0].copy(deep=True)
-        heat.point_data["error_mm"] = np.zeros(heat.n_points)
-        plotter.add_mesh(heat, scalars="error_mm", cmap="viridis", clim=[0.0, vmax], nan_color="lightgrey",
-                         above_color="magenta", smooth_shading=True,
-                         scalar_bar_args={"title": "error (mm)", "color": "white", "vertical": True,
-                                          "position_x": 0.80, "position_y": 0.15, "height": 0.7, "width": 0.08,
-                                          "title_font_size": 16, "label_font_size": 14, "n_labels": 3,
-                                          "above_label": f"> {vmax:g}", "fmt": "%.1f"})
-        camera.apply_to_plotter(plotter, clipping_range=(100.0, 1e4))
-        _label(plotter, "marker-based error (grey: no marker near)")
-        frames = read_video_frames(session.video, inside)
-        with VideoWriter(path, fps=fps, size=(3 * w, h), audio=samples, audio_rate=rate, preset=preset,
+        for c, kind in enumerate(rendered):
+            plotter.subplot(0, c)
+            plotter.set_background(BACKGROUND)
+            if kind == "face":
+                face = _face_actor(plotter, data)
+                _label(plotter, "synthesized (same camera)")
+            else:
+                heat = data.basis_meshes[0].copy(deep=True)
+                heat.point_data["error_mm"] = np.zeros(heat.n_points)
+                plotter.add_mesh(heat, scalars="error_mm", cmap="viridis", clim=[0.0, vmax], nan_color="lightgrey",
+                                 above_color="magenta", smooth_shading=True,
+                                 scalar_bar_args={"title": "error (mm)", "color": "white", "vertical": True,
+                                                  "position_x": 0.80, "position_y": 0.15, "height": 0.7,
+                                                  "width": 0.08, "title_font_size": 16, "label_font_size": 14,
+                                                  "n_labels": 3, "above_label": f"> {vmax:g}", "fmt": "%.1f"})
+                _label(plotter, "marker-based error (grey: no marker near)")
+            camera.apply_to_plotter(plotter, clipping_range=(100.0, 1e4))
+            if c == 0 and not stamp_on_video:
+                t_text = _label(plotter, "", position="lower_left")
+        frames = read_video_frames(session.video, inside, prefetch=4)
+        out = np.empty((h, size[0], 3), np.uint8)
+        with VideoWriter(path, fps=fps, size=size, audio=samples, audio_rate=rate, preset=preset,
                          threaded=True) as writer:
             for kv, rgb in progress(frames, total=inside.size, desc="compare", enable=show_progress):
                 k = data.frame(float(vt[kv]))
-                if overlay:
-                    rgb = draw_overlay(rgb, camera, data, k)
-                image.point_data["rgb"][:] = rgb[::-1].reshape(-1, 3)  # image rows run top-down, VTK's up
-                image.GetPointData().GetArray("rgb").Modified()
-                image.Modified()
-                pts = data.points(k, frame="lab")
-                _set_points(face, pts)
-                heat.points = pts
-                heat.point_data["error_mm"][:] = field_fn(data, k)
-                heat.GetPointData().GetArray("error_mm").Modified()
                 stamp = f"t = {vt[kv]:.3f} s (video frame {kv}, marker frame {k})"
-                t_text0.SetText(0, stamp)  # one time stamp for the three panels (text is rasterized per change)
-                plotter.render()
-                writer.write(np.ascontiguousarray(np.asarray(plotter.screenshot(return_img=True))[:, :, :3]))
+                pts = data.points(k, frame="lab")
+                if face is not None:
+                    _set_points(face, pts)
+                if heat is not None:
+                    _set_points(heat, pts)
+                    heat.point_data["error_mm"][:] = field_fn(data, k)
+                    heat.GetPointData().GetArray("error_mm").Modified()
+                if t_text is not None:
+                    t_text.SetText(0, stamp)
+                image3d = _grab(plotter) if plotter is not None else None
+                c3d = 0
+                for c, kind in enumerate(panels):
+                    panel = out[:, c * w:(c + 1) * w]
+                    if kind == "video":
+                        panel[:] = draw_overlay(rgb, camera, data, k) if overlay else rgb
+                        text.draw(panel, "original video" + (" + synthesized overlay" if overlay else ""))
+                        if stamp_on_video:
+                            text.draw(panel, stamp, corner="lower_left")
+                    else:
+                        panel[:] = image3d[:, c3d * w:(c3d + 1) * w]
+                        c3d += 1
+                writer.write(out)
     finally:
-        plotter.close()
-    return {"n_frames": int(inside.size), "fps": fps, "size": [3 * w, h], "has_audio": samples is not None}
+        if plotter is not None:
+            plotter.close()
+    return {"n_frames": int(inside.size), "fps": fps, "size": list(size), "panels": list(panels),
+            "has_audio": samples is not None}
 
 
 def _edges(faces) -> np.ndarray:

@@ -169,13 +169,14 @@ def make_figures(session, out: str | os.PathLike, *, times=None, show_progress=N
 
 def run_pipeline(session, out: str | os.PathLike, *, fit_method: str = "beier-neely", crosscheck: bool = True,
                  solve_options: dict | None = None, times=None, video: bool = True, overlay: bool = False,
-                 show_progress=None) -> dict:
+                 panels=None, show_progress=None) -> dict:
     """Every stage on a session into ``out``: fit, solve, animate, compare, figures, report.
 
     Writes ``out/fit/``, ``out/solve/``, ``out/animation.mp4`` (H.264 + AAC,
     at the marker rate), ``out/compare.mp4`` (side by side with the video,
     when the session has one; with ``overlay`` the video panel also shows the
-    projected wireframe and markers), ``out/figures/``, ``out/report.json``
+    projected wireframe and markers; ``panels`` chooses its panels, see
+    :func:`facevis.animate.render_compare`), ``out/figures/``, ``out/report.json``
     and ``out/report.html``.  Returns the report.
     """
     from ._atomic import atomic_path
@@ -202,7 +203,8 @@ def run_pipeline(session, out: str | os.PathLike, *, fit_method: str = "beier-ne
         if session.video is not None and session.camera is not None:
             t3 = time.perf_counter()
             extra["outputs"]["compare"] = render_compare(session, out / "solve", out / "compare.mp4",
-                                                         overlay=overlay, show_progress=show_progress)
+                                                         overlay=overlay, show_progress=show_progress,
+                                                         **({"panels": panels} if panels else {}))
             timing["compare_s"] = time.perf_counter() - t3
     t4 = time.perf_counter()
     figs = make_figures(session, out, times=times, show_progress=show_progress)

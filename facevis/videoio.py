@@ -298,8 +298,21 @@ def _stream_fps(vs, path) -> float:
     return fps
 
 
-def read_video_frames(path: str | os.PathLike, indices=None):
-    """Yield ``(index, rgb ndarray)`` for the frames of a video (all, or those in ``indices``)."""
+def read_video_frames(path: str | os.PathLike, indices=None, *, prefetch: int = 0):
+    """Yield ``(index, rgb ndarray)`` for the frames of a video (all, or those in ``indices``).
+
+    With ``prefetch > 0`` a worker thread decodes up to that many frames
+    ahead (FFmpeg releases the GIL while it decodes), so decoding overlaps
+    what the caller does with each frame; memory stays bounded by the depth.
+    """
+    frames = _decode_frames(path, indices)
+    if prefetch <= 0:
+        yield from frames
+        return
+    yield from _prefetched(frames, prefetch)
+
+
+def _decode_frames(path, indices):
     import av
 
     wanted = None if indices is None else set(int(i) for i in indices)
@@ -312,6 +325,50 @@ def read_video_frames(path: str | os.PathLike, indices=None):
                     break
     except av.error.FFmpegError as exc:
         raise FileFormatError(path, f"not a readable video ({exc})") from None
+
+
+def _prefetched(iterator, depth: int):
+    """Run ``iterator`` in a worker thread, at most ``depth`` items ahead; its exceptions reach the consumer."""
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    done = object()
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def work():
+        try:
+            for item in iterator:
+                if not put((item, None)):
+                    return
+            put((done, None))
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer
+            put((done, exc))
+        finally:
+            iterator.close()
+
+    worker = threading.Thread(target=work, name="facevis-video-decoder", daemon=True)
+    worker.start()
+    try:
+        while True:
+            item, exc = q.get()
+            if item is done:
+                if exc is not None:
+                    raise exc
+                return
+            yield item
+    finally:
+        stop.set()
+        worker.join()
 
 
 def read_video_audio(path: str | os.PathLike) -> tuple[np.ndarray, int]:

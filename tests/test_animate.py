@@ -59,3 +59,38 @@ def test_missing_solve_output_is_named(run, tmp_path):
     session, _ = run
     with pytest.raises(FacevisError, match="weights.csv: missing"):
         render_animation(session, tmp_path, tmp_path / "a.mp4")
+
+
+def test_compare_panels_choose_layout_and_order(run, tmp_path):
+    session, out = run
+    info = render_compare(session, out / "solve", tmp_path / "two.mp4", panels=("video", "error"), max_frames=12)
+    p = probe_video(tmp_path / "two.mp4")
+    assert (p["width"], p["height"]) == (1280, 480) and info["size"] == [1280, 480] and p["n_frames"] == 12
+    _, frame = next(read_video_frames(tmp_path / "two.mp4", [5]))
+    heat = frame[:, 640:].astype(int)
+    assert heat.std() > 15
+    # the colour bar's magenta out-of-range patch is on the heatmap panel, nowhere on the video panel
+    magenta = (frame[..., 0] > 200) & (frame[..., 1] < 60) & (frame[..., 2] > 200)
+    assert magenta[:, 640:].sum() > 20 and magenta[:, :640].sum() == 0
+    info = render_compare(session, out / "solve", tmp_path / "face.mp4", panels=("face",), max_frames=3)
+    assert info["size"] == [640, 480] and probe_video(tmp_path / "face.mp4")["n_frames"] == 3
+
+
+@pytest.mark.parametrize("panels", [(), ("video", "video"), ("video", "heatmap")])
+def test_compare_rejects_bad_panels(run, tmp_path, panels):
+    session, out = run
+    with pytest.raises(FacevisError, match="choose distinct panels"):
+        render_compare(session, out / "solve", tmp_path / "c.mp4", panels=panels)
+    assert not (tmp_path / "c.mp4").exists()
+
+
+def test_video_panel_labels_are_drawn_and_time_stamped():
+    from facevis.animate import _TextStamp
+
+    text = _TextStamp()
+    a, b = text.rgba("t = 1.000 s"), text.rgba("t = 1.017 s")
+    assert a.shape[2] == 4 and a[..., 3].max() == 255 and not np.array_equal(a, b)
+    img = np.zeros((480, 640, 3), np.uint8)
+    text.draw(img, "original video")
+    text.draw(img, "t = 1.000 s", corner="lower_left")
+    assert img[:40, :200].max() > 200 and img[-40:, :200].max() > 200 and img[100:380].max() == 0

@@ -182,3 +182,26 @@ def test_threaded_writer_failure_leaves_nothing(tmp_path):
             w.write(np.zeros((48, 64, 3), np.uint8))
             w.write(np.zeros((10, 64, 3), np.uint8))
     assert list(tmp_path.iterdir()) == []
+
+
+def test_prefetched_frames_equal_direct_decoding(sample_video):
+    direct = list(read_video_frames(sample_video, [2, 5, 9]))
+    ahead = list(read_video_frames(sample_video, [2, 5, 9], prefetch=3))
+    assert [k for k, _ in ahead] == [2, 5, 9]
+    assert all(np.array_equal(a, b) for (_, a), (_, b) in zip(direct, ahead))
+
+
+def test_prefetch_stops_its_worker_when_the_consumer_stops(sample_video):
+    import threading
+
+    frames = read_video_frames(sample_video, prefetch=2)
+    next(frames)
+    frames.close()  # the consumer leaves early: the decoder thread must end, not hang on a full queue
+    assert not any(t.name == "facevis-video-decoder" for t in threading.enumerate())
+
+
+def test_prefetch_hands_decoding_errors_to_the_consumer(tmp_path):
+    bad = tmp_path / "bad.mp4"
+    bad.write_bytes(b"\x00" * 1000)
+    with pytest.raises(FacevisError, match="bad.mp4"):
+        list(read_video_frames(bad, prefetch=2))
