@@ -158,6 +158,9 @@ def marker_error_field(vertices, marker_positions, residuals, *, radius: float =
     distances : array_like, shape (n, m), optional
         Precomputed vertex-to-marker distances (mm), e.g. geodesic along the
         skin; then ``marker_positions`` only mark missing markers by NaN.
+        ``inf`` (or NaN) marks a vertex the marker does not reach (for
+        example beyond the cut-off of
+        :func:`facevis.errorfilter.geodesic_distances`).
 
     Returns
     -------
@@ -197,8 +200,7 @@ def marker_error_field(vertices, marker_positions, residuals, *, radius: float =
             raise InputError(f"{who}: distances have shape {d.shape}, expected ({v.shape[0]}, {m})")
         if np.any(d[:, present] < 0):
             raise InputError(f"{who}: distances must not be negative")
-        present = present & np.isfinite(d).all(axis=0)
-        d = np.where(np.isfinite(d), d, np.inf)
+        d = np.where(np.isnan(d), np.inf, d)  # unreachable from that marker: no weight
     g, w, hit = _weights(d, radius, reach, power)
     return _combine(g, w, hit, e, present)
 
@@ -301,8 +303,7 @@ def error_field_sequence(vertices, marker_positions, residuals, *, radius: float
         d = np.asarray(distances, dtype=np.float64)
         if d.shape != (n, m) or v.ndim == 3 or mk.ndim == 3:
             raise InputError(f"{who}: distances must be ({n}, {m}) and go with one fixed mesh and fixed markers")
-        present = present & np.isfinite(d).all(axis=0)
-        d = np.where(np.isfinite(d), d, np.inf)
+        d = np.where(np.isnan(d), np.inf, d)  # unreachable from that marker: no weight
     elif v.ndim == 2 and mk.ndim == 2:
         d = np.sqrt(((v[:, None, :] - np.nan_to_num(mk)[None]) ** 2).sum(axis=-1))
     else:
@@ -457,7 +458,7 @@ def field_correlation(estimate, truth) -> dict:
 
 
 def speaker_error_frames(session, solve_dir, *, frames=None, radius: float = 20.0, reach: float = 2.0,
-                         method: str = "shepard", resolution: float = 2.0) -> list[dict]:
+                         method: str = "shepard", resolution: float = 2.0, distance: str = "euclidean") -> list[dict]:
     """The estimated, held-out and true error fields of chosen frames of a solved digital-speaker session.
 
     Reads what ``facevis solve`` wrote (``basis/<shape>.vtp``, ``weights.csv``,
@@ -479,6 +480,9 @@ def speaker_error_frames(session, solve_dir, *, frames=None, radius: float = 20.
         As for :func:`marker_error_field`.
     resolution : float
         Of the true surface (:func:`true_vertex_error`).
+    distance : {"euclidean", "geodesic"}
+        Straight lines, or along the synthesized mesh
+        (:func:`facevis.errorfilter.geodesic_distances`).
 
     Returns
     -------
@@ -525,6 +529,11 @@ def speaker_error_frames(session, solve_dir, *, frames=None, radius: float = 20.
     synth = blend(basis_markers, np.nan_to_num(weights))
     residuals = frame_marker_residuals(synth, measured)
     ok = np.isfinite(weights).all(axis=1) & np.asarray(hm.valid)
+    if distance not in ("euclidean", "geodesic"):
+        raise InputError(f"speaker_error_frames: unknown distance {distance!r}; expected euclidean or geodesic")
+    names = [str(n) for n in np.asarray(registered[0].field_data["marker_names"]).ravel()]
+    marker = np.asarray(registered[0].point_data["marker"])
+    nodes = np.array([int(np.nonzero(marker == names.index(n))[0][0]) for n in face])
     if frames is None:
         frames = np.nonzero(ok)[0][::6]
     out = []
@@ -532,8 +541,13 @@ def speaker_error_frames(session, solve_dir, *, frames=None, radius: float = 20.
         if not 0 <= f < len(times) or not ok[f]:
             raise InputError(f"{solve_dir}: frame {f} is not a solved frame (0..{len(times) - 1})")
         pts = blend(basis, weights[f])
-        est, evidence = marker_error_field(pts, synth[f], residuals[f], radius=radius, reach=reach, method=method)
-        hld, _ = marker_error_field(pts, synth[f], held[f], radius=radius, reach=reach, method=method)
+        opts = {"radius": radius, "reach": reach, "method": method}
+        if distance == "geodesic":
+            from .errorfilter import geodesic_distances
+
+            opts["distances"] = geodesic_distances(pts, registered[0].regular_faces, nodes, limit=reach * radius)
+        est, evidence = marker_error_field(pts, synth[f], residuals[f], **opts)
+        hld, _ = marker_error_field(pts, synth[f], held[f], **opts)
         R, t = hm.R[f], hm.t[f]
         mesh = registered[0].copy(deep=True)
         mesh.points = apply_rigid(R, t, pts)
