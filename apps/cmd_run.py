@@ -36,6 +36,12 @@ def register(subparsers) -> None:
     parser.add_argument("--panels", type=_panels, default=None, metavar="LIST",
                         help="the panels of compare.mp4, comma-separated, in order, from video, face, error "
                              "(default video,face,error: 1920 x 480 for a 640 x 480 video)")
+    parser.add_argument("--compress", type=float, default=None, metavar="MM",
+                        help="also compress the recording to via points within MM (RMS) and drive the videos "
+                             "from the compressed trajectories; the report gives the difference (DIR/compress/)")
+    parser.add_argument("--compress-components", default=None, metavar="K|auto",
+                        help="with --compress: in K principal components (auto: the fewest leaving half the "
+                             "tolerance)")
     parser.add_argument("--progress", action="store_true", default=None, help="show progress bars")
     parser.set_defaults(func=run)
 
@@ -47,6 +53,17 @@ def _panels(text: str) -> tuple[str, ...]:
     if not panels or len(set(panels)) != len(panels) or not set(panels) <= set(COMPARE_PANELS):
         raise argparse.ArgumentTypeError(f"{text!r}: distinct panels from {', '.join(COMPARE_PANELS)}")
     return panels
+
+
+def _components(text):
+    if text is None or text == "auto":
+        return text
+    from facevis.errors import InputError
+
+    try:
+        return int(text)
+    except ValueError:
+        raise InputError(f"--compress-components {text!r}: a number of components or 'auto'") from None
 
 
 def run(args) -> int:
@@ -83,7 +100,8 @@ def run(args) -> int:
                      "correction": args.correct}
     report = run_pipeline(session, args.out, fit_method=args.fit_method, crosscheck=not args.no_crosscheck,
                           solve_options=solve_options, times=args.times, video=not args.no_video, overlay=args.overlay,
-                          panels=args.panels, show_progress=args.progress)
+                          panels=args.panels, compress=args.compress,
+                          compress_components=_components(args.compress_components), show_progress=args.progress)
     print(format_report_table(report["fit"]["scans"]), flush=True)
     s = report["solve"]
     msg = (f"solve ({s['method']}): marker RMS {s['marker_rms_mm']:.2f} mm, held-out RMS {s['held_out']['rms']:.2f} mm")
@@ -93,6 +111,12 @@ def run(args) -> int:
                 f"{tr['closure_max_abs_difference_mm']['blend']:.2f} mm (blend), "
                 f"{tr['closure_max_abs_difference_mm']['corrected_held_out']:.2f} mm (corrected)")
     log.info(msg)
-    log.info("wrote %s: fit/, solve/, animation.mp4%s, figures/, report.json, report.html (%.1f s)", args.out,
+    if report.get("compression"):
+        c = report["compression"]
+        log.info("compression: %.1fx at %.3f mm RMS (%d via points); the synthesized face differs from the "
+                 "uncompressed one by %.3f mm RMS, %.3f mm max", c["ratio"], c["trajectory_rms_mm"], c["n_via"],
+                 c["face_difference_mm"]["rms"], c["face_difference_mm"]["max"])
+    log.info("wrote %s: fit/, solve/, %sanimation.mp4%s, figures/, report.json, report.html (%.1f s)", args.out,
+             "compress/, " if report.get("compression") else "",
              ", compare.mp4" if (args.out / "compare.mp4").is_file() else "", time.perf_counter() - t0)
     return 0

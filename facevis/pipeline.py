@@ -167,9 +167,56 @@ def make_figures(session, out: str | os.PathLike, *, times=None, show_progress=N
     return figs
 
 
+def compress_run(session, out, tol: float, *, components=None, solve_options: dict | None = None,
+                 show_progress=None) -> dict:
+    """Compress the recording to via points and solve it again; how far the face moves from the uncompressed one.
+
+    Needs ``out/fit`` and ``out/solve`` (the uncompressed solve).  Writes
+    ``out/compress/`` (see :func:`run_pipeline`) and returns the numbers.
+    """
+    from .animate import load_animation
+    from .markers import read_markers, write_markers
+    from .solve import solve_session
+    from .viafigures import write_compression_figures
+    from .viapoints import compress_markers, write_via_points
+
+    out = Path(out)
+    options = dict(solve_options or {})
+    source = options.pop("markers", None) or session.markers
+    markers = read_markers(source)
+    via = compress_markers(markers, tol=tol, components=components, show_progress=show_progress)
+    folder = out / "compress"
+    folder.mkdir(parents=True, exist_ok=True)
+    write_via_points(via, folder / "via_points.json")
+    write_markers(via.reconstruct(), folder / "reconstructed.trc")
+    figs = write_compression_figures(markers, via, folder, show_progress=show_progress)
+    solve_session(session, folder, markers=folder / "reconstructed.trc", fit_dir=out / "fit", time_series=False,
+                  show_progress=show_progress, **options)
+    plain, packed = load_animation(session, out / "solve"), load_animation(session, folder / "solve")
+    d2 = []
+    for k in range(plain.times.size):
+        a, b = plain.points(k, frame="head"), packed.points(k, frame="head")
+        if np.all(np.isfinite(a)) and np.all(np.isfinite(b)):
+            d2.append(np.sum((a - b) ** 2, axis=1))
+    d = np.sqrt(np.concatenate(d2)) if d2 else np.array([np.nan])
+    dw = packed.weights - plain.weights
+    s = via.stats
+    result = {"tolerance_mm": float(tol), "components": s.get("components"), "ratio": s["ratio"],
+              "n_via": s["n_via"], "numbers_in": s["numbers_in"], "numbers_kept": s["numbers_kept"],
+              "trajectory_rms_mm": s["rms_mm"], "trajectory_max_mm": s["max_mm"],
+              "face_difference_mm": {"rms": float(np.sqrt(np.mean(d ** 2))), "p95": float(np.percentile(d, 95)),
+                                     "max": float(d.max()), "frames": len(d2)},
+              "weights_difference_rms": float(np.sqrt(np.nanmean(dw ** 2))),
+              "figures": {k: str(Path(v).relative_to(out)) for k, v in figs.items()}}
+    log.info("compressed %s: %.1fx at %.3f mm RMS (%d via points); the face moves %.3f mm RMS from the "
+             "uncompressed one", source, s["ratio"], s["rms_mm"], s["n_via"], result["face_difference_mm"]["rms"])
+    return result
+
+
 def run_pipeline(session, out: str | os.PathLike, *, fit_method: str = "beier-neely", crosscheck: bool = True,
                  solve_options: dict | None = None, times=None, video: bool = True, overlay: bool = False,
-                 panels=None, show_progress=None) -> dict:
+                 panels=None, compress: float | None = None, compress_components=None,
+                 show_progress=None) -> dict:
     """Every stage on a session into ``out``: fit, solve, animate, compare, figures, report.
 
     Writes ``out/fit/``, ``out/solve/``, ``out/animation.mp4`` (H.264 + AAC,
@@ -178,6 +225,17 @@ def run_pipeline(session, out: str | os.PathLike, *, fit_method: str = "beier-ne
     projected wireframe and markers; ``panels`` chooses its panels, see
     :func:`facevis.animate.render_compare`), ``out/figures/``, ``out/report.json``
     and ``out/report.html``.  Returns the report.
+
+    With ``compress`` (a tolerance in mm) the recording's trajectories are
+    also compressed to via points (:mod:`facevis.viapoints`, joint mode,
+    ``compress_components`` principal components or none) into
+    ``out/compress/`` (``via_points.json``, ``reconstructed.trc``, the sweep
+    and trajectory figures) and solved again from the reconstruction
+    (``out/compress/solve/``, on the same fit); the two videos are then
+    driven by the compressed trajectories, and the report's
+    ``compression`` section gives the ratio, the trajectory error and the
+    difference of the synthesized face to the uncompressed one (mm, over
+    every vertex and frame).
     """
     from ._atomic import atomic_path
     from .animate import render_animation, render_compare
@@ -195,19 +253,29 @@ def run_pipeline(session, out: str | os.PathLike, *, fit_method: str = "beier-ne
     solve_report = solve_session(session, out, show_progress=show_progress, **(solve_options or {}))
     timing["solve_s"] = time.perf_counter() - t1
     extra = {"outputs": {}}
+    drive = out / "solve"
+    if compress is not None:
+        t5 = time.perf_counter()
+        extra["compression"] = compress_run(session, out, compress, components=compress_components,
+                                            solve_options=solve_options, show_progress=show_progress)
+        timing["compress_s"] = time.perf_counter() - t5
+        drive = out / "compress" / "solve"
     if video:
         t2 = time.perf_counter()
-        extra["outputs"]["animation"] = render_animation(session, out / "solve", out / "animation.mp4",
+        extra["outputs"]["animation"] = render_animation(session, drive, out / "animation.mp4",
                                                          show_progress=show_progress)
         timing["animation_s"] = time.perf_counter() - t2
         if session.video is not None and session.camera is not None:
             t3 = time.perf_counter()
-            extra["outputs"]["compare"] = render_compare(session, out / "solve", out / "compare.mp4",
+            extra["outputs"]["compare"] = render_compare(session, drive, out / "compare.mp4",
                                                          overlay=overlay, show_progress=show_progress,
                                                          **({"panels": panels} if panels else {}))
             timing["compare_s"] = time.perf_counter() - t3
     t4 = time.perf_counter()
     figs = make_figures(session, out, times=times, show_progress=show_progress)
+    if compress is not None:
+        figs = {**figs, "compression_sweep": out / "compress" / "sweep.png",
+                "compression_trajectory": out / "compress" / "trajectory.png"}
     timing["figures_s"] = time.perf_counter() - t4
     extra["timing"] = timing
     extra["figures"] = {k: str(v.relative_to(out)) for k, v in figs.items()}

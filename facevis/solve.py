@@ -112,7 +112,8 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
                   method: str = "lstsq", bounds=None, ridge: float = 0.0, smooth: float = 0.0,
                   smooth_order: int = 2, registration: str = "lstsq", fill_gaps: int = 5, smooth_pose: int = 0,
                   correction: bool = False, correction_radius: float | None = None,
-                  time_series: bool = True, show_progress=None) -> dict:
+                  time_series: bool = True, fit_dir: str | os.PathLike | None = None,
+                  show_progress=None) -> dict:
     """Solve a session's blend weights from its markers and synthesize the moving face.
 
     Runs the fit stage first when ``out/fit/`` holds no fitted meshes.
@@ -139,6 +140,9 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
         Its radius (mm); default :data:`facevis.synthesis.CORRECTION_RADIUS_MM`.
     time_series : bool
         Write the animation as a PVD + VTP time series.
+    fit_dir : path-like, optional
+        Take the fitted meshes from this folder (it must hold them) instead
+        of ``out/fit`` (e.g. to solve another marker file on the same fit).
 
     Returns
     -------
@@ -155,7 +159,13 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
     from .weights import condition_number, held_out_errors, held_out_summary, solve_weights, weights_to_csv
 
     out = Path(out)
-    fit_dir = out / "fit"
+    if fit_dir is not None:
+        fit_dir = Path(fit_dir)
+        missing = [s for s in session.shapes if not (fit_dir / f"{s}.vtp").is_file()]
+        if missing:
+            raise InputError(f"{fit_dir}: no fitted mesh for {', '.join(missing)}")
+    else:
+        fit_dir = out / "fit"
     if not all((fit_dir / f"{s}.vtp").is_file() for s in session.shapes):
         log.info("no fit in %s: running the fit stage first", out)
         fit_session(session, out, show_progress=show_progress)
