@@ -8,6 +8,7 @@ import logging
 import time
 from pathlib import Path
 
+from .cmd_compress import _components, _positive
 from .cmd_solve import add_solve_options
 
 log = logging.getLogger("facevis")
@@ -36,10 +37,10 @@ def register(subparsers) -> None:
     parser.add_argument("--panels", type=_panels, default=None, metavar="LIST",
                         help="the panels of compare.mp4, comma-separated, in order, from video, face, error "
                              "(default video,face,error: 1920 x 480 for a 640 x 480 video)")
-    parser.add_argument("--compress", type=float, default=None, metavar="MM",
+    parser.add_argument("--compress", type=_positive, default=None, metavar="MM",
                         help="also compress the recording to via points within MM (RMS) and drive the videos "
                              "from the compressed trajectories; the report gives the difference (DIR/compress/)")
-    parser.add_argument("--compress-components", default=None, metavar="K|auto",
+    parser.add_argument("--compress-components", type=_components, default=None, metavar="K|auto",
                         help="with --compress: in K principal components (auto: the fewest leaving half the "
                              "tolerance)")
     parser.add_argument("--progress", action="store_true", default=None, help="show progress bars")
@@ -53,17 +54,6 @@ def _panels(text: str) -> tuple[str, ...]:
     if not panels or len(set(panels)) != len(panels) or not set(panels) <= set(COMPARE_PANELS):
         raise argparse.ArgumentTypeError(f"{text!r}: distinct panels from {', '.join(COMPARE_PANELS)}")
     return panels
-
-
-def _components(text):
-    if text is None or text == "auto":
-        return text
-    from facevis.errors import InputError
-
-    try:
-        return int(text)
-    except ValueError:
-        raise InputError(f"--compress-components {text!r}: a number of components or 'auto'") from None
 
 
 def run(args) -> int:
@@ -101,7 +91,7 @@ def run(args) -> int:
     report = run_pipeline(session, args.out, fit_method=args.fit_method, crosscheck=not args.no_crosscheck,
                           solve_options=solve_options, times=args.times, video=not args.no_video, overlay=args.overlay,
                           panels=args.panels, compress=args.compress,
-                          compress_components=_components(args.compress_components), show_progress=args.progress)
+                          compress_components=args.compress_components, show_progress=args.progress)
     print(format_report_table(report["fit"]["scans"]), flush=True)
     s = report["solve"]
     msg = (f"solve ({s['method']}): marker RMS {s['marker_rms_mm']:.2f} mm, held-out RMS {s['held_out']['rms']:.2f} mm")

@@ -222,3 +222,24 @@ def test_compress_figures_are_drawn(speaker_dir, tmp_path):
         assert img.std() > 10 and (tmp_path / f"{name}.pdf").stat().st_size > 5000
     sweep = json.loads((tmp_path / "sweep.json").read_text())
     assert set(sweep) == {"joint", "per marker", "joint, principal components"}
+
+
+def test_the_animation_driven_from_compressed_trajectories(speaker_dir, tmp_path):
+    from facevis.pipeline import compress_run
+    from facevis.session import load_session
+
+    out = tmp_path / "run"
+    assert main(["solve", str(speaker_dir), "--out", str(out)]) == 0
+    session = load_session(speaker_dir)
+    fit_before = sorted(p.stat().st_mtime_ns for p in (out / "fit").glob("*.vtp"))
+    res = compress_run(session, out, 0.3, components="auto")
+    assert res["ratio"] >= 6.0 and res["trajectory_rms_mm"] <= 0.3
+    face = res["face_difference_mm"]
+    assert 0 < face["rms"] < 1.0 and face["p95"] <= face["max"] and face["frames"] > 250
+    for rel in ("via_points.json", "reconstructed.trc", "sweep.png", "trajectory.png", "solve/weights.csv"):
+        assert (out / "compress" / rel).is_file(), rel
+    assert sorted(p.stat().st_mtime_ns for p in (out / "fit").glob("*.vtp")) == fit_before  # the same fit
+    with pytest.raises(SystemExit) as e:
+        main(["run", str(speaker_dir), "--out", str(tmp_path / "x"), "--compress", "0.3",
+              "--compress-components", "many"])
+    assert e.value.code == 2 and not (tmp_path / "x").exists()

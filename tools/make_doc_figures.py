@@ -232,6 +232,9 @@ def lip_closures(session):
 
 
 def main():
+    """Every figure, or with the argument ``via`` only the via-point ones."""
+    if sys.argv[1:] == ["via"]:  # only the via-point figures
+        return via_points(load_session(SESSION))
     """Write every figure into docs/_static/."""
     session = load_session(SESSION)
     scans_grid(session)
@@ -241,6 +244,25 @@ def main():
     fran(ROOT)
     fit_heatmaps(session)
     lip_closures(session)
+    via_points(session)
+
+
+def via_points(session):
+    """The sweep and a lip marker's trajectory with its via points (docs/via_points.rst)."""
+    import shutil
+    import tempfile
+
+    from facevis.markers import read_markers
+    from facevis.viafigures import write_compression_figures
+    from facevis.viapoints import compress_markers
+
+    markers = read_markers(session.markers)
+    via = compress_markers(markers, tol=0.3)
+    with tempfile.TemporaryDirectory() as tmp:
+        write_compression_figures(markers, via, Path(tmp), marker="LLC")
+        _shrink(Path(tmp) / "sweep.png", STATIC / "via_sweep.png", 0.6)
+        _shrink(Path(tmp) / "trajectory.png", STATIC / "via_trajectory.png", 0.6)
+        shutil.copy(Path(tmp) / "sweep.json", STATIC / "via_sweep.json")
 
 
 def _shrink(src, dst, factor):
