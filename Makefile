@@ -6,6 +6,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.facevis-installed
 SYSTEM_STAMP := $(VENV)/.system-checked
+BROWSER_STAMP := $(VENV)/.browser-checked
 export VTK_DEFAULT_OPENGL_WINDOW ?= vtkEGLRenderWindow
 
 .PHONY: setup demo test lint pytest docs bench clean
@@ -15,6 +16,10 @@ setup: $(SYSTEM_STAMP) $(STAMP)
 $(SYSTEM_STAMP): tools/check-system.sh
 	@tools/check-system.sh
 	@mkdir -p $(VENV) && touch $@
+
+$(BROWSER_STAMP): tools/check-browser.sh
+	@tools/check-browser.sh
+	@if command -v chromium >/dev/null || command -v chromium-browser >/dev/null; then mkdir -p $(VENV) && touch $@; fi
 
 $(STAMP): setup.cfg pyproject.toml constraints.txt
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -30,7 +35,7 @@ test: setup lint pytest docs
 lint: setup
 	$(BIN)/ruff check facevis apps tests benchmarks docs tools
 
-pytest: setup
+pytest: setup $(BROWSER_STAMP)
 	$(BIN)/python -m pytest
 
 docs: setup

@@ -1,0 +1,45 @@
+"""``facevis view``: the browser viewer of a run (trame)."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+log = logging.getLogger("facevis")
+
+
+def register(subparsers) -> None:
+    """Add the ``view`` verb."""
+    p = subparsers.add_parser(
+        "view", help="inspect a run in the browser: the face, the video, weights and audio in sync; edit marks",
+        description="Serve the browser viewer of a run: the synthesized face (textured or as the error heatmap, "
+                    "markers and error vectors on demand) beside the original video frame, the weights and the "
+                    "audio waveform with a time cursor, a timeline with play and pause (the audio plays in the "
+                    "browser and drives the frames), the basis scans with their fit heatmaps, and the "
+                    "feature-mark editor (drag, save, refit). Open the printed address in a browser.",
+        epilog="SESSION_OR_RUN_DIR is a run folder (the --out of facevis run) or a session folder; for a session "
+               "the run goes to --out (default out/view/<session>) and fit and solve run there when missing. "
+               "The server binds 127.0.0.1 unless --host says otherwise and serves no file outside "
+               "RUN/view/ (its own media and exports); edited marks are saved to RUN/view/marks/.")
+    p.add_argument("path", type=Path, metavar="SESSION_OR_RUN_DIR")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR", help="the run folder for a session")
+    p.add_argument("--port", type=int, default=8080, metavar="P", help="TCP port (default 8080; 0: any free one)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--progress", action="store_true", default=None, help="show progress bars while preparing")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from facevis.errors import InputError
+
+    from .viewer import FaceViewer, resolve_run
+
+    if not 0 <= args.port <= 65535:
+        raise InputError(f"--port {args.port}: not a TCP port")
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        log.warning("binding %s: the viewer is reachable from other machines", args.host)
+    session, run_dir = resolve_run(args.path, out=args.out, show_progress=args.progress)
+    viewer = FaceViewer(session, run_dir)
+    log.info("facevis viewer of %s on http://%s:%d/", run_dir, args.host, args.port)
+    viewer.start(port=args.port, host=args.host)
+    return 0

@@ -1,0 +1,219 @@
+"""The browser viewer, end to end in headless Chromium (Playwright driving Debian's chromium)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+        "--disable-sync", "--no-first-run"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_marks_survive_the_round_trip_through_the_editor_points(speaker_dir):
+    from facevis.session import load_session
+    from facevis_apps.viewer import editor_image, marks_to_points, points_to_marks
+
+    session = load_session(speaker_dir)
+    from facevis.marks import read_marks
+
+    marks = read_marks(session.scans["a"].marks)
+    url, mapping = editor_image(session.read_scan("a"), marks)
+    assert url.startswith("data:image/png;base64,") and mapping["width"] > 0 and mapping["height"] > 0
+    pts = marks_to_points(marks, mapping)
+    back = points_to_marks(pts, mapping, marks)
+    for k in marks.contours:
+        np.testing.assert_allclose(back.contours[k], marks.contours[k], atol=1e-9)
+    for k in marks.markers:
+        np.testing.assert_allclose(back.markers[k], marks.markers[k], atol=1e-9)
+    assert all(0 <= p["x"] <= mapping["width"] and 0 <= p["y"] <= mapping["height"] for p in pts)
+
+
+@pytest.fixture(scope="module")
+def viewer(speaker_dir, tmp_path_factory):
+    if CHROMIUM is None:
+        pytest.skip("no chromium binary (make test installs Debian's chromium when run as root)")
+    pytest.importorskip("playwright")
+    run = tmp_path_factory.mktemp("viewer") / "run"
+    port = _free_port()
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    log = open(run.parent / "server.log", "w")
+    proc = subprocess.Popen([sys.executable, "-m", "facevis_apps.cli", "view", str(speaker_dir), "--out", str(run),
+                             "--port", str(port)], stdout=log, stderr=subprocess.STDOUT, env=env)
+    url = f"http://127.0.0.1:{port}/"
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        if proc.poll() is not None:
+            pytest.fail(f"the viewer exited: {(run.parent / 'server.log').read_text()[-2000:]}")
+        try:
+            urllib.request.urlopen(url, timeout=2)
+            break
+        except OSError:
+            time.sleep(1)
+    else:
+        proc.kill()
+        pytest.fail("the viewer did not come up within 240 s")
+    yield {"url": url, "run": run, "proc": proc, "port": port, "log": run.parent / "server.log"}
+    if proc.poll() is None:
+        proc.kill()
+    log.close()
+
+
+@pytest.fixture(scope="module")
+def page(viewer):
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        pg = browser.new_page(viewport={"width": 1600, "height": 1200})
+        pg.goto(viewer["url"])
+        pg.wait_for_selector("#face-view img", timeout=60000)
+        yield pg
+        browser.close()
+
+
+def _png(page, selector):
+    import io
+
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(page.locator(selector).screenshot())).convert("RGB")).astype(int)
+
+
+def _wait(predicate, timeout=20.0):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if predicate():
+            return True
+        time.sleep(0.25)
+    return False
+
+
+def test_the_page_loads_and_the_3d_view_is_drawn(page):
+    assert "facevis" in page.title() or page.locator("text=facevis: digital_speaker").count() == 1
+    assert _wait(lambda: _png(page, "#face-view").std() > 20)
+    img = _png(page, "#face-view")
+    skin = (img[..., 0] > img[..., 2] + 30) & (img[..., 0] > 120)
+    assert skin.mean() > 0.05  # a face, not a blank or uniform view
+    assert page.locator("#error").count() == 0
+    assert page.locator("#video-frame").get_attribute("src").startswith("data:image/jpeg")
+    assert page.locator("#weights-plot img").count() == 1 and page.locator("#waveform-plot img").count() == 1
+
+
+def test_moving_the_timeline_changes_the_face_and_the_video_frame(page):
+    before_face = _png(page, "#face-view")
+    before_src = page.locator("#video-frame").get_attribute("src")
+    slider = page.locator("#timeline").locator("xpath=ancestor-or-self::*[contains(@class,'v-slider')]").first
+    box = slider.bounding_box()
+    page.mouse.click(box["x"] + 0.55 * box["width"], box["y"] + box["height"] / 2)
+    assert _wait(lambda: "frame 0 /" not in page.inner_text("#frame-label"))
+    frame = int(page.inner_text("#frame-label").split()[1])
+    assert 100 < frame < 250
+    assert _wait(lambda: page.locator("#video-frame").get_attribute("src") != before_src)
+    assert _wait(lambda: np.abs(_png(page, "#face-view") - before_face).mean() > 0.5)
+    cursor = page.locator(".weights-cursor").get_attribute("style")
+    assert "left" in cursor and "0%" not in cursor.split("left:")[1][:4]
+    page.click("#step-fwd")
+    assert _wait(lambda: int(page.inner_text("#frame-label").split()[1]) == frame + 1)
+    page.fill("#time-field", "1.17")
+    page.click("#jump")
+    assert _wait(lambda: int(page.inner_text("#frame-label").split()[1]) == 70)
+
+
+def test_heatmap_mode_draws_the_error_with_its_colour_bar(page):
+    page.click("#mode", force=True)
+    page.get_by_role("option", name="error heatmap").click()
+    assert _wait(lambda: (lambda im: ((im[..., 2] > im[..., 0] + 20) & (im[..., 1] > 40)).mean() > 0.03)(
+        _png(page, "#face-view")))
+
+
+def test_a_mark_edit_saves_a_valid_marks_file(page, viewer, speaker_dir):
+    from facevis.marks import read_marks
+    from facevis.session import load_session
+
+    page.click("#tab-marks")
+    page.wait_for_selector("circle.contour", timeout=20000)
+    c = page.locator("circle.contour").nth(3)
+    box = c.bounding_box()
+    x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    page.mouse.move(x, y)
+    page.mouse.down()
+    page.mouse.move(x + 4, y + 3, steps=4)
+    page.mouse.up()
+    page.click("#save-marks")
+    path = viewer["run"] / "view" / "marks" / "neutral.json"
+    assert _wait(path.is_file)
+    saved = read_marks(path)
+    original = read_marks(load_session(speaker_dir).scans["neutral"].marks)
+    moved = [(k, i) for k in original.contours for i in range(len(original.contours[k]))
+             if not np.allclose(saved.contours[k][i], original.contours[k][i], atol=1e-9)]
+    assert len(moved) == 1 and saved.markers.keys() == original.markers.keys()
+    assert json.loads(path.read_text())["format"] == "facevis-feature-marks"
+    page.click("#refit")
+    assert _wait(lambda: "refitted neutral" in page.inner_text("#edit-note"), timeout=60)
+    assert page.locator("#edit-heatmap").count() == 1
+
+
+def test_a_damaged_file_shows_an_error_and_the_server_stays_up(page, viewer):
+    (viewer["run"] / "fit" / "e.vtp").write_bytes(b"<VTKFile> damaged")
+    page.click("#tab-scans")
+    page.click("#scan-select", force=True)
+    page.get_by_role("option", name="e", exact=True).click()
+    assert _wait(lambda: page.locator("#error").count() == 1)
+    assert "e.vtp" in page.inner_text("#error")
+    page.click("#scan-select", force=True)
+    page.get_by_role("option", name="neutral", exact=True).click()
+    assert _wait(lambda: page.locator("#error").count() == 0)
+    assert viewer["proc"].poll() is None
+
+
+def test_export_writes_the_view_as_png(page, viewer):
+    page.click("#tab-animation")
+    page.click("#export-png")
+    assert _wait(lambda: any((viewer["run"] / "view" / "exports").glob("view_*.png")))
+    assert page.locator("#exports a").count() >= 1
+
+
+def test_the_server_serves_nothing_outside_its_media_folder(viewer):
+    import urllib.error
+
+    for rel in ("fv/../session.json", "fv/%2e%2e/session.json", "fv/../../README.md"):
+        try:
+            with urllib.request.urlopen(viewer["url"] + rel, timeout=5) as r:
+                body = r.read()
+                assert b"digital_speaker" not in body or b"<html" in body[:200].lower()
+        except urllib.error.HTTPError as exc:
+            assert exc.code in (403, 404)
+    with socket.create_connection(("127.0.0.1", viewer["port"]), timeout=2):
+        pass  # it listens on 127.0.0.1
+
+
+def test_the_server_stops_cleanly(viewer, page):
+    proc = viewer["proc"]
+    proc.send_signal(signal.SIGINT)
+    try:
+        code = proc.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        pytest.fail("the viewer did not stop within 20 s of SIGINT")
+    assert code in (0, -signal.SIGINT, 130)
+    with pytest.raises(OSError):
+        socket.create_connection(("127.0.0.1", viewer["port"]), timeout=2).close()
+    assert "Traceback" not in Path(viewer["log"]).read_text()
