@@ -372,7 +372,9 @@ class FaceViewer:
                                      nan_color="lightgrey", above_color="magenta", smooth_shading=True,
                                      scalar_bar_args={"title": "error (mm)", "color": "white", "vertical": True,
                                                       "position_x": 0.83, "position_y": 0.15, "height": 0.7,
-                                                      "width": 0.07, "n_labels": 3, "fmt": "%.1f"})
+                                                      "width": 0.07, "n_labels": 3, "fmt": "%.1f",
+                                                      "title_font_size": 16, "label_font_size": 14,
+                                                      "above_label": f"> {self.vmax0:g}"})
         self.bar = p.scalar_bar
         self.measured = pv.PolyData(np.zeros((len(d.marker_nodes), 3)))
         self.synth = pv.PolyData(np.zeros((len(d.marker_nodes), 3)))
@@ -436,6 +438,8 @@ class FaceViewer:
         lut = self.heat_actor.mapper.lookup_table
         lut.apply_cmap(cmap, n_values=256)
         lut.scalar_range = (0.0, max(float(s.vmax), 1e-3))
+        self.heat_actor.mapper.scalar_range = (0.0, max(float(s.vmax), 1e-3))
+        self.bar.SetAboveRangeAnnotation(f"> {float(s.vmax):.1f}")
         lut.nan_color = "lightgrey"
         lut.above_range_color = "magenta"
 

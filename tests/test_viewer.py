@@ -205,6 +205,24 @@ def test_the_server_serves_nothing_outside_its_media_folder(viewer):
         pass  # it listens on 127.0.0.1
 
 
+def test_play_runs_the_frames_on_the_audio_clock_and_pause_stops(page):
+    page.click("#tab-animation")
+    page.fill("#time-field", "0")
+    page.click("#jump")
+    assert _wait(lambda: int(page.inner_text("#frame-label").split()[1]) == 0)
+    page.click("#play")
+    assert _wait(lambda: page.evaluate("document.getElementById('fv-audio').currentTime") > 1.0, timeout=10)
+    audio_t = page.evaluate("document.getElementById('fv-audio').currentTime")
+    frame_t = int(page.inner_text("#frame-label").split()[1]) / 60.0
+    assert frame_t > 0.5 and abs(frame_t - audio_t) < 0.5  # the frames follow the audio (a round trip behind)
+    page.click("#play")
+    assert _wait(lambda: page.evaluate("document.getElementById('fv-audio').paused"))
+    time.sleep(0.5)
+    held = page.inner_text("#frame-label")
+    time.sleep(0.8)
+    assert page.inner_text("#frame-label") == held
+
+
 def test_the_server_stops_cleanly(viewer, page):
     proc = viewer["proc"]
     proc.send_signal(signal.SIGINT)
