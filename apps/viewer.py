@@ -347,6 +347,7 @@ class FaceViewer:
         s.shapes = list(self.session.shapes)
         s.scan = self.session.shapes[0]
         s.scan_note = ""
+        s.show_fitted = False
         grid = self.run / "fit" / "heatmaps.png"
         s.fit_grid = _png_data_url(_oiio_read(grid)) if grid.is_file() else ""
         s.exports = []
@@ -464,8 +465,8 @@ class FaceViewer:
             except Exception as exc:  # noqa: BLE001 - VTK's readers raise many kinds
                 raise InputError(f"{path}: not a readable fitted mesh ({type(exc).__name__}: {exc})") from None
             (_, mesh, _), = _heatmap_tiles([(name, self.session.read_scan(name), fitted)])
-            self._scan_cache[name] = mesh
-        mesh = self._scan_cache[name]
+            self._scan_cache[name] = (mesh, fitted)
+        mesh, fitted = self._scan_cache[name]
         d = np.asarray(mesh.point_data["signed_distance"])
         d = d[np.isfinite(d)]
         vmax = nice_ceil(max(float(np.percentile(np.abs(d), 99)), 0.05))
@@ -476,6 +477,8 @@ class FaceViewer:
                    scalar_bar_args={"title": "mm", "color": "white", "vertical": True, "position_x": 0.86,
                                     "position_y": 0.1, "height": 0.8, "width": 0.06, "n_labels": 5,
                                     "fmt": "%.2f"})
+        if s.show_fitted:  # the fitted mesh's triangles over the heatmap
+            p.add_mesh(fitted.extract_all_edges(), color="black", line_width=0.6, opacity=0.55)
         _front_camera(p, mesh.bounds, VIEW_SIZE, zoom=0.95)
         rms = float(np.sqrt(np.mean(d ** 2)))
         s.scan_note = (f"{name}: {d.size} face samples, RMS {rms:.3f} mm; warm: scan in front of the mesh, "
@@ -633,12 +636,19 @@ class FaceViewer:
                 ctrl.view_update()
             g(run)()
 
-        @state.change("scan")
+        @state.change("scan", "show_fitted")
         def _scan(**_):
             def run():
                 self._show_scan()
                 ctrl.scan_view_update()
             g(run)()
+
+        @state.change("tab")
+        def _tab(tab, **_):  # a view shown again is drawn again (at its size in the page)
+            if tab == "scans":
+                ctrl.scan_view_update()
+            elif tab == "animation":
+                ctrl.view_update()
 
         @state.change("edit_scan")
         def _edit(**_):
@@ -750,6 +760,8 @@ class FaceViewer:
                             with v.VCol(cols="auto"):
                                 v.VSelect(v_model=("scan",), items=("shapes",), label="scan", density="compact",
                                           hide_details=True, style="max-width:200px", id="scan-select")
+                                v.VCheckbox(v_model=("show_fitted",), label="fitted mesh", density="compact",
+                                            hide_details=True, id="show-fitted")
                                 with html.Div(style=f"width:{VIEW_SIZE[0]}px;height:{VIEW_SIZE[1]}px",
                                               id="scan-view"):
                                     sview = vtk_widgets.VtkRemoteView(self.scan_plotter.ren_win, interactive_ratio=1)

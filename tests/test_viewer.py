@@ -171,6 +171,21 @@ def test_a_mark_edit_saves_a_valid_marks_file(page, viewer, speaker_dir):
     assert page.locator("#edit-heatmap").count() == 1
 
 
+def test_the_scan_browser_shows_the_fit_heatmap_and_the_fitted_mesh(page):
+    page.click("#tab-scans")
+    assert _wait(lambda: "face samples" in page.inner_text("#scan-note"))
+
+    def diverging():  # a diverging map: scan in front of (warm) and behind (cool) the mesh
+        im = _png(page, "#scan-view")
+        return (im[..., 0] > im[..., 2] + 40).mean() > 0.002 and (im[..., 2] > im[..., 0] + 40).mean() > 0.002
+
+    assert _wait(diverging)
+    heat = _png(page, "#scan-view")
+    assert page.locator("#fit-grid").count() == 1
+    page.click("#show-fitted")
+    assert _wait(lambda: np.abs(_png(page, "#scan-view") - heat).mean() > 0.5)
+
+
 def test_a_damaged_file_shows_an_error_and_the_server_stays_up(page, viewer):
     (viewer["run"] / "fit" / "e.vtp").write_bytes(b"<VTKFile> damaged")
     page.click("#tab-scans")
