@@ -140,7 +140,13 @@ def _geodesic_edges(p: np.ndarray, tri: np.ndarray):
     i = np.concatenate([edges[:, 0], c[ok]])
     j = np.concatenate([edges[:, 1], d[ok]])
     w = np.concatenate([length, short[ok]])
-    return i, j, np.where(w > 0, w, 1e-12)  # csgraph drops explicit zeros: coincident nodes stay joined
+    # one weight per node pair, the shortest (a sparse matrix would add duplicates up)
+    a_, b_ = np.minimum(i, j), np.maximum(i, j)
+    order = np.lexsort((w, b_, a_))
+    a_, b_, w = a_[order], b_[order], w[order]
+    first = np.concatenate([[True], (a_[1:] != a_[:-1]) | (b_[1:] != b_[:-1])])
+    a_, b_, w = a_[first], b_[first], w[first]
+    return a_, b_, np.where(w > 0, w, 1e-12)  # csgraph drops explicit zeros: coincident nodes stay joined
 
 
 def _names(obj, who: str) -> list[str]:
@@ -256,7 +262,8 @@ class MarkerErrorField(_Algorithm):
         dist = np.linalg.norm(vec, axis=1)
         distances = None
         if self.distance == "geodesic":
-            distances = geodesic_distances(pts, src.regular_faces, nodes, limit=self.reach * self.radius)
+            tri = src if src.is_all_triangles else src.triangulate()
+            distances = geodesic_distances(pts, tri.regular_faces, nodes, limit=self.reach * self.radius)
         opts = {"radius": self.radius, "method": self.method, "reach": self.reach, "power": self.power,
                 "distances": distances}
         field, evidence = marker_error_field(pts, synth, dist, **opts)
@@ -266,7 +273,8 @@ class MarkerErrorField(_Algorithm):
         out.point_data["error_vector_mm"] = vfield
         out.point_data["evidence"] = evidence
         out.field_data["marker_residual_mm"] = dist
-        out.field_data["time"] = np.array([times[k]])
+        if positions.shape[0] > 1 or "time" not in out.field_data:  # one frame of markers keeps the mesh's time
+            out.field_data["time"] = np.array([times[k]])
         vtkPolyData.GetData(outInfo).ShallowCopy(out)
 
 

@@ -77,6 +77,8 @@ CRITERIA = ("rms", "max")
 ENDS = ("natural", "rest")
 
 FORMAT = "facevis-via-points"
+#: The most frames a via-point file may ask to reconstruct (a day at 1 kHz).
+MAX_FRAMES = 86_400_000
 VERSION = 1
 
 
@@ -271,12 +273,12 @@ def fit_via_positions(times, t_data, data, *, ends: str = "natural"):
     Returns
     -------
     positions : ndarray, shape (n, d)
-        NaN for a column with no data.
+        NaN where a via point lies outside the span of a column's data (the
+        column holds its end values there, :func:`min_jerk_trajectory`
+        clips), and for a column with no data.  A column whose samples do
+        not pin at least two via points is one held value (its mean).
     states : ndarray, shape (n, 3, d)
     """
-    from scipy.sparse import bmat, coo_matrix
-    from scipy.sparse.linalg import splu
-
     who = "fit_via_positions"
     t = _check_times(times, who)
     _check_ends(ends, who)
@@ -287,52 +289,95 @@ def fit_via_positions(times, t_data, data, *, ends: str = "natural"):
     n, d = t.size, y.shape[1]
     states = np.full((n, 3, d), np.nan)
     present = np.isfinite(y)
-    if n == 1:
-        with np.errstate(invalid="ignore"):
-            mean = np.nanmean(np.where(present, y, np.nan), axis=0) if present.any() else np.full(d, np.nan)
-        states[0, 0] = mean
-        states[0, 1:] = 0.0
-        return states[:, 0].copy(), states
+    groups: dict[bytes, list[int]] = {}
+    for j in range(d):
+        groups.setdefault(np.packbits(present[:, j]).tobytes(), []).append(j)
+    for js in groups.values():
+        rows = present[:, js[0]]
+        if not rows.any():
+            continue                                                  # no data: no via point for these columns
+        tr, yr = td[rows], y[rows][:, js]
+        # the via points of these columns: those within the span of their data (outside it the
+        # trajectory holds its end values instead of running on as a free parabola)
+        eps = 1e-9 * max(1.0, float(np.abs(t).max()))
+        sub = np.flatnonzero((t >= tr.min() - eps) & (t <= tr.max() + eps))
+        if sub.size == 0:
+            sub = np.array([int(np.argmin(np.abs(t - 0.5 * (tr.min() + tr.max()))))])
+        if sub.size >= 2 and np.unique(tr).size >= 2:
+            try:
+                z = _fit_subset(t[sub], tr, yr, ends)
+                states[np.ix_(sub, [0, 1, 2], js)] = z
+                continue
+            except _Singular:
+                pass                                                  # too few samples: hold the mean
+        k = sub[np.argmin(np.abs(t[sub] - 0.5 * (tr.min() + tr.max())))]
+        states[k, 0, js] = yr.mean(axis=0)
+        states[k, 1:, js] = 0.0
+    return states[:, 0].copy(), states
+
+
+class _Singular(Exception):
+    pass
+
+
+def _fit_subset(t, td, y, ends) -> np.ndarray:
+    """Least-squares via positions at times ``t`` for samples ``y (k, d)`` at ``td`` (no NaN): states (n, 3, d).
+
+    Samples outside ``[t[0], t[-1]]`` are fitted by the held end value.
+    """
+    from scipy.sparse import bmat, coo_matrix
+    from scipy.sparse.linalg import splu
+
+    n = t.size
     H = _jerk_system(t)
     pos, free, fixed = _free_and_fixed(n, ends)
     keep = np.setdiff1d(np.arange(3 * n), fixed)                      # the unknowns
     where = np.full(3 * n, -1)
     where[keep] = np.arange(keep.size)
-    inside = (td >= t[0]) & (td <= t[-1])
     seg, w = _segment_basis(t, np.clip(td, t[0], t[-1]))
     cols = 3 * seg[:, None] + np.arange(6)[None, :]
-    c = H[free][:, keep]                                              # constraints: dJ/d(free) = 0
+    cr = where[cols]
+    ok = (cr >= 0) & (np.abs(w) > 0)
+    r = np.broadcast_to(np.arange(td.size)[:, None], cr.shape)
+    E = coo_matrix((w[ok], (r[ok], cr[ok])), shape=(td.size, keep.size)).tocsr()
+    A = (E.T @ E).tocsr()
+    # a via point with no sample in its two segments (inside a gap) has no data to fit: its position
+    # is then chosen like the velocities and accelerations, for the least jerk
+    seen = np.zeros(keep.size, bool)
+    seen[np.unique(cr[ok & (np.abs(w) > 1e-12)])] = True
+    blind = pos[~seen[where[pos]]]
+    cg = H[np.concatenate([free, blind])][:, keep]
+    kkt = bmat([[A, cg.T], [cg, None]], format="csc")
+    rhs = np.zeros((kkt.shape[0], y.shape[1]))
+    rhs[:keep.size] = E.T @ y
+    try:
+        sol = splu(kkt).solve(rhs)
+    except RuntimeError as exc:  # singular: the samples do not pin every via point
+        raise _Singular(str(exc)) from None
+    if not np.all(np.isfinite(sol)):
+        raise _Singular("non-finite solution")
+    z = np.zeros((3 * n, y.shape[1]))
+    z[keep] = sol[:keep.size]
+    return z.reshape(n, 3, y.shape[1])
+
+
+def _evaluate_columns(times, positions, t_eval, ends) -> np.ndarray:
+    """Evaluate columns ``positions (n_via, d)`` whose via points may differ (NaN: not a via point of it).
+
+    Each column runs through its own finite via points and holds its end
+    values outside them; a column with none is NaN.
+    """
+    te = np.asarray(t_eval, dtype=np.float64).ravel()
+    pos = np.asarray(positions, dtype=np.float64)
+    out = np.full((te.size, pos.shape[1]), np.nan)
     groups: dict[bytes, list[int]] = {}
-    for j in range(d):
-        groups.setdefault(np.packbits(present[:, j] & inside).tobytes(), []).append(j)
+    for j in range(pos.shape[1]):
+        groups.setdefault(np.packbits(np.isfinite(pos[:, j])).tobytes(), []).append(j)
     for js in groups.values():
-        rows = present[:, js[0]] & inside
-        if not rows.any():
-            continue
-        wr = w[rows]
-        cr = where[cols[rows]]
-        ok = cr >= 0
-        r = np.broadcast_to(np.arange(rows.sum())[:, None], cr.shape)
-        E = coo_matrix((wr[ok], (r[ok], cr[ok])), shape=(int(rows.sum()), keep.size)).tocsr()
-        A = (E.T @ E).tocsr()
-        # a via point with no sample in its two segments (inside a gap of this marker) has no data to
-        # fit: its position is then chosen like the velocities and accelerations, for the least jerk
-        seen = np.zeros(keep.size, bool)
-        seen[np.unique(cr[ok & (np.abs(wr) > 1e-12)])] = True
-        blind = pos[~seen[where[pos]]]
-        cg = c if blind.size == 0 else H[np.concatenate([free, blind])][:, keep]
-        kkt = bmat([[A, cg.T], [cg, None]], format="csc")
-        rhs = np.zeros((kkt.shape[0], len(js)))
-        rhs[:keep.size] = E.T @ y[rows][:, js]
-        try:
-            sol = splu(kkt).solve(rhs)
-        except RuntimeError as exc:  # singular: some segment has no data to pin its via point
-            raise InputError(f"{who}: the data do not determine every via point ({exc}); a segment "
-                             f"without samples?") from None
-        z = np.zeros((3 * n, len(js)))
-        z[keep] = sol[:keep.size]
-        states[:, :, js] = z.reshape(n, 3, len(js))
-    return states[:, 0].copy(), states
+        sub = np.flatnonzero(np.isfinite(pos[:, js[0]]))
+        if sub.size:
+            out[:, js] = min_jerk_trajectory(times[sub], pos[np.ix_(sub, js)], te, ends=ends)
+    return out
 
 
 @dataclass
@@ -341,8 +386,8 @@ class ViaTrack:
 
     markers: tuple[str, ...]
     times: np.ndarray                         # (n_via,)
-    positions: np.ndarray                     # (n_via, n_markers_of_the_track, 3), NaN for a marker with no data
-    states: np.ndarray | None = None          # (n_via, 3, n_markers * 3), cached
+    positions: np.ndarray                     # (n_via, n_markers_of_the_track, 3); NaN: not a via point of that
+                                              # marker (outside the span of its data)
 
     def evaluate(self, t_eval, ends: str) -> np.ndarray:
         """Positions ``(k, n_markers, 3)`` at times ``t_eval`` (with principal components: padded scores)."""
@@ -351,13 +396,7 @@ class ViaTrack:
         if self.times.size == 0:
             return np.full((te.size, m, 3), np.nan)
         flat = self.positions.reshape(self.times.size, m * 3)
-        ok = np.isfinite(flat).all(axis=0)
-        out = np.full((te.size, m * 3), np.nan)
-        if ok.any():
-            if self.states is None or self.states.shape[2] != ok.sum():
-                self.states = min_jerk_states(self.times, flat[:, ok], ends=ends)
-            out[:, ok] = min_jerk_trajectory(self.times, flat[:, ok], te, ends=ends, states=self.states)
-        return out.reshape(te.size, m, 3)
+        return _evaluate_columns(self.times, flat, te, ends).reshape(te.size, m, 3)
 
 
 @dataclass
@@ -397,8 +436,8 @@ class ViaPoints:
         if self.components is not None:
             k, m = self.components.shape[:2]
             n = sum(t.times.size * (1 + k) for t in self.tracks) + (k + 1) * 3 * m
-        else:
-            n = sum(t.times.size * (1 + 3 * len(t.markers)) for t in self.tracks)
+        else:  # the times and the positions stored (a marker's via points outside its data are null)
+            n = sum(t.times.size + int(np.isfinite(t.positions).all(axis=2).sum()) * 3 for t in self.tracks)
         return int(n + 2 * sum(len(g) for g in self.gaps.values()))
 
     def reconstruct(self, rate_hz: float | None = None, *, fill_gaps: bool = False) -> MarkerData:
@@ -412,6 +451,8 @@ class ViaPoints:
             raise InputError(f"reconstruction rate must be a positive number of Hz, got {rate_hz!r}")
         span = (self.n_frames - 1) / self.rate_hz
         k = int(math.floor(span * rate + 1e-9)) + 1
+        if k > MAX_FRAMES:
+            raise InputError(f"reconstruction at {rate:g} Hz would hold {k} frames (at most {MAX_FRAMES})")
         t = self.start_time_s + np.arange(k) / rate
         pos = np.full((k, len(self.names), 3), np.nan)
         index = {n: i for i, n in enumerate(self.names)}
@@ -445,12 +486,8 @@ def _fit_track(times_frames, t, data, ends):
     tv = np.asarray(times_frames, dtype=np.float64)
     m = data.shape[1]
     flat = data.reshape(data.shape[0], m * 3)
-    pos, states = fit_via_positions(tv, t, flat, ends=ends)
-    ok = np.isfinite(pos).all(axis=0)
-    recon = np.full_like(flat, np.nan)
-    if ok.any():
-        recon[:, ok] = min_jerk_trajectory(tv, pos[:, ok], t, ends=ends, states=states[:, :, ok])
-    recon = recon.reshape(data.shape)
+    pos, _ = fit_via_positions(tv, t, flat, ends=ends)
+    recon = _evaluate_columns(tv, pos, t, ends).reshape(data.shape)
     return pos.reshape(tv.size, m, 3), recon, _group_error(recon, data)
 
 
@@ -528,8 +565,10 @@ def extract_via_points(t, data, *, tol: float = 0.3, criterion: str = "rms", end
             break                                                     # every frame with data is a via point
     times = t[via]
     if refine and len(via) > 2 and value <= tol:
-        times, pos, recon, err = _prune(t, y, times, ends, tol, criterion, max_nfev=refine_nfev)
-        value = _criterion_value(err, criterion)
+        r_times, r_pos, r_recon, r_err = _prune(t, y, times, ends, tol, criterion, max_nfev=refine_nfev)
+        r_value = _criterion_value(r_err, criterion)
+        if r_value <= tol:  # the time optimization lowers the squared error; keep it only if it meets the criterion
+            times, pos, recon, value = r_times, r_pos, r_recon, r_value
     return times, pos, recon, value
 
 
@@ -567,7 +606,14 @@ def _insert(via: list[int], err: np.ndarray, frame_ok: np.ndarray, tol: float, c
         seg_score = worst[pick]
         cand = np.flatnonzero(seg_score > tol)
         if cand.size == 0:
-            return via, False
+            # the worst frames are via points themselves (least-squares positions do not pass through the
+            # samples): refine the segments on either side of those
+            bad = np.flatnonzero(worst[vv] > tol)
+            near = np.isin(segs, np.concatenate([bad - 1, bad]))
+            cand = np.flatnonzero(near)
+            if cand.size == 0:
+                return via, False
+            seg_score = np.where(near, worst[pick], -np.inf)
         cand = cand[np.argsort(-seg_score[cand])]
         n_new = int(math.ceil(batch * cand.size))
     else:
@@ -627,7 +673,10 @@ def _refine_times(t, y, times, ends, *, max_nfev: int = 20):
 
 def _prune(t, y, times, ends, tol, criterion, max_nfev):
     """Drop via points while the refined trajectory still meets the tolerance (the weakest one first)."""
+    unrefined = (times, *_fit_track(times, t, y, ends))
     times, pos, recon, err = _refine_times(t, y, times, ends, max_nfev=max_nfev)
+    if _criterion_value(err, criterion) > tol:
+        return unrefined
     best = (times, pos, recon, err)
     failures = 0
     while times.size > 2 and failures < 3:
@@ -674,9 +723,12 @@ def principal_components(y: np.ndarray, n_components=None, *, tol: float | None 
     """
     n, m, _ = y.shape
     flat = y.reshape(n, 3 * m)
-    full = np.isfinite(flat).all(axis=1)
+    alive = np.isfinite(flat).any(axis=0)                             # coordinates of markers ever seen
+    full = np.isfinite(flat[:, alive]).all(axis=1)
     if full.sum() < 2:
-        raise InputError("principal components: fewer than two frames have every marker")
+        raise InputError("principal components: fewer than two frames have every (ever seen) marker; "
+                         "use joint or per-marker mode")
+    flat = np.where(alive[None, :], flat, 0.0)                        # a marker never seen: zero, reset below
     mean = flat[full].mean(axis=0)
     _, sv, vt = np.linalg.svd(flat[full] - mean, full_matrices=False)
     # truncation error per marker sample (3D RMS) with k components, on the complete frames
@@ -686,6 +738,7 @@ def principal_components(y: np.ndarray, n_components=None, *, tol: float | None 
         if tol is None:
             raise InputError("principal components: give their number or a tolerance")
         n_components = int(np.argmax(trunc <= 0.5 * tol)) if np.any(trunc <= 0.5 * tol) else vt.shape[0]
+        n_components = max(1, n_components)
     k = int(n_components)
     if not 1 <= k <= vt.shape[0]:
         raise InputError(f"principal components: {k} asked for, 1..{vt.shape[0]} available")
@@ -693,9 +746,11 @@ def principal_components(y: np.ndarray, n_components=None, *, tol: float | None 
     scores = np.full((n, k), np.nan)
     scores[full] = (flat[full] - mean) @ basis.T
     for i in np.flatnonzero(~full):
-        ok = np.isfinite(flat[i])
-        if ok.sum() >= k:
+        ok = np.isfinite(flat[i]) & alive
+        if ok.any():  # least squares on what the frame has (minimum norm when it has fewer than K numbers)
             scores[i] = np.linalg.lstsq(basis[:, ok].T, flat[i, ok] - mean[ok], rcond=None)[0]
+    mean = np.where(alive, mean, np.nan)
+    basis = np.where(alive[None, :], basis, 0.0)
     return mean.reshape(m, 3), basis.reshape(k, m, 3), scores, float(trunc[k])
 
 
@@ -766,7 +821,7 @@ def compress_markers(markers: MarkerData, *, tol: float = 0.3, criterion: str = 
             tol_scores *= 0.9 * tol / via.stats["rms_mm"]
         via.stats["components"] = k
         via.stats["truncation_rms_mm"] = trunc
-        return via
+        return _checked(via, tol, criterion)
     groups = [list(range(markers.n_markers))] if joint else [[j] for j in range(markers.n_markers)]
     tracks = []
     recon = np.full_like(y, np.nan)
@@ -777,6 +832,19 @@ def compress_markers(markers: MarkerData, *, tol: float = 0.3, criterion: str = 
     via = ViaPoints(markers.names, tracks, markers.rate_hz, markers.start_time_s, markers.n_frames,
                     mode="joint" if joint else "per-marker", **common)
     via.stats = _stats(via, y, recon)
+    return _checked(via, tol, criterion)
+
+
+def _checked(via: ViaPoints, tol: float, criterion: str) -> ViaPoints:
+    """Record (and warn) whether the tolerance was met: it may not be when frames lack the data to fit."""
+    import logging
+
+    value = via.stats["rms_mm"] if criterion == "rms" else via.stats["max_mm"]
+    via.stats["tolerance_met"] = bool(value <= tol * (1 + 1e-9))
+    if not via.stats["tolerance_met"]:
+        logging.getLogger("facevis").warning("via points: the %s error %.3f mm is over the tolerance %g mm "
+                                             "(every frame with data is a via point, or principal components "
+                                             "cannot follow frames with few markers)", criterion, value, tol)
     return via
 
 
@@ -893,12 +961,17 @@ def read_via_points(path: str | os.PathLike) -> ViaPoints:
                         ends=_check_ends(doc["ends"], str(path)), mode=str(doc["mode"]),
                         criterion=str(doc["criterion"]), tolerance_mm=float(doc["tolerance_mm"]),
                         refine=bool(doc.get("refine", False)),
-                        gaps={str(k): [(int(a), int(b)) for a, b in v] for k, v in doc.get("gaps", {}).items()},
+                        gaps={str(k): [(int(a), int(b)) for a, b in v] for k, v in dict(doc.get("gaps", {})).items()},
                         stats=dict(doc.get("stats", {})), mean=mean, components=comps)
     except (KeyError, TypeError, ValueError) as exc:
         raise FileFormatError(path, f"damaged via-point file ({type(exc).__name__}: {exc})") from None
-    if not (via.rate_hz > 0 and via.n_frames >= 1):
-        raise FileFormatError(path, "rate_hz must be positive and n_frames at least 1")
+    if not (math.isfinite(via.rate_hz) and via.rate_hz > 0 and 1 <= via.n_frames <= MAX_FRAMES):
+        raise FileFormatError(path, f"rate_hz must be positive and n_frames within 1..{MAX_FRAMES}")
+    if via.mode not in ("joint", "per-marker") or via.criterion not in CRITERIA:
+        raise FileFormatError(path, f"mode {via.mode!r} or criterion {via.criterion!r} unknown")
+    unknown = [k for k in via.gaps if k not in names]
+    if unknown:
+        raise FileFormatError(path, f"gaps of markers {unknown} that are not among 'markers'")
     covered = [n for tr in via.tracks for n in tr.markers]
     if sorted(covered) != sorted(names):
         raise FileFormatError(path, "every marker must belong to exactly one track")

@@ -127,3 +127,23 @@ def test_bad_input_is_named():
         MarkerErrorField().SetMarkers(["A", "B"], np.zeros((3, 3)))
     with pytest.raises(FacevisError, match="source nodes"):
         geodesic_distances(np.zeros((3, 3)), [[0, 1, 2]], [7])
+
+
+def test_a_shortcut_that_is_also_an_edge_counts_once():
+    # a tetrahedron: across each edge the unfolded opposite vertices are joined by another edge
+    pts = np.array([[0.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]])
+    tets = [[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]]
+    d = geodesic_distances(pts, tets, [0])[:, 0]
+    np.testing.assert_allclose(d, [0.0, 1.0, 1.0, 1.0])
+
+
+def test_filter_keeps_the_mesh_time_and_reads_quads():
+    g = pv.Plane(i_size=40, j_size=40, i_resolution=10, j_resolution=10)  # quads
+    mesh = _marked(g, [10, 60], ["A", "B"])
+    mesh.field_data["time"] = np.array([2.5])
+    pts = np.asarray(mesh.points)
+    out = mesh_error_field(mesh, ["A", "B"], pts[[10, 60]] + [0, 0, 1.0], distance="geodesic")
+    np.testing.assert_allclose(out.field_data["time"], [2.5])
+    np.testing.assert_allclose(out.point_data["error_mm"][[10, 60]], 1.0)
+    far = np.linalg.norm(pts - pts[10], axis=1) > 60
+    assert np.isnan(out.point_data["error_mm"][far]).all()  # beyond the reach: no evidence

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from facevis import FacevisError
-from facevis.markers import read_markers
+from facevis.markers import MarkerData, read_markers
 from facevis.viapoints import (
     compress_markers,
     extract_via_points,
@@ -243,3 +243,58 @@ def test_the_animation_driven_from_compressed_trajectories(speaker_dir, tmp_path
         main(["run", str(speaker_dir), "--out", str(tmp_path / "x"), "--compress", "0.3",
               "--compress-components", "many"])
     assert e.value.code == 2 and not (tmp_path / "x").exists()
+
+
+def test_sparse_markers_and_leading_trailing_gaps_stay_bounded():
+    t, y = _speaker_like(noise=0.05)
+    y = y.copy()
+    y[:299, 1] = np.nan                   # seen in one frame only
+    y[:40, 2] = np.nan                    # leading and trailing gaps
+    y[260:, 2] = np.nan
+    y[:, 3] = np.nan                      # never seen
+    m = MarkerData(y, ("a", "b", "c", "d"), 60.0)
+    lo, hi = np.nanmin(y) - 5.0, np.nanmax(y) + 5.0
+    for kw in ({}, {"joint": False}, {"refine": True, "criterion": "max"}):
+        via = compress_markers(m, tol=0.3, **kw)
+        assert via.stats["tolerance_met"]
+        value = via.stats["rms_mm"] if kw.get("criterion", "rms") == "rms" else via.stats["max_mm"]
+        assert value <= 0.3
+        filled = np.asarray(via.reconstruct(fill_gaps=True).positions)
+        seen = filled[:, :3]
+        assert np.all(np.isfinite(seen)) and seen.min() > lo and seen.max() < hi  # held, not extrapolated
+        assert np.isnan(filled[:, 3]).all()
+        np.testing.assert_allclose(filled[:, 1], np.broadcast_to(y[299, 1], filled[:, 1].shape), atol=1e-9)
+
+
+def test_refinement_with_the_max_criterion_meets_it():
+    t, y = _speaker_like(noise=0.05)
+    for tol in (0.15, 0.3):
+        times, _, recon, value = extract_via_points(t, y, tol=tol, criterion="max", refine=True)
+        assert value <= tol and np.sqrt(np.sum((recon - y) ** 2, axis=-1)).max() <= tol
+
+
+def test_principal_components_with_gaps_and_with_still_data():
+    t, y = _speaker_like(noise=0.05)
+    y = y.copy()
+    y[100:110, 2] = np.nan
+    via = compress_markers(MarkerData(y, ("a", "b", "c", "d"), 60.0), tol=0.3, components="auto")
+    assert via.stats["rms_mm"] <= 0.3 and via.stats["tolerance_met"]
+    still = compress_markers(MarkerData(np.ones((50, 2, 3)), ("a", "b"), 60.0), tol=0.2, components="auto")
+    assert still.stats["components"] == 1 and still.stats["rms_mm"] < 1e-9
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda d: d.update(gaps={"zz": [[0, 2]]}), "not among 'markers'"),
+    (lambda d: d.update(gaps=[1, 2]), "damaged"),
+    (lambda d: d.update(n_frames=10 ** 12), "n_frames"),
+    (lambda d: d.update(mode="sideways"), "mode"),
+    (lambda d: d["tracks"][0].update(times_s=[1.0, 0.5]), "damaged"),
+])
+def test_damaged_via_files_name_the_problem(speaker_markers, tmp_path, change, message):
+    via = compress_markers(speaker_markers, tol=1.0)
+    path = write_via_points(via, tmp_path / "v.json")
+    doc = json.loads(path.read_text())
+    change(doc)
+    path.write_text(json.dumps(doc))
+    with pytest.raises(FacevisError, match=message):
+        read_via_points(path)
