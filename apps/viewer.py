@@ -320,8 +320,8 @@ class FaceViewer:
                 audio = samples.mean(axis=1) if samples.ndim > 1 else samples
                 shutil.copyfile(self.session.audio, self.media / "audio.wav")
                 s.audio_url = f"/fv/audio.wav?v={int(time.time())}"
-            except FacevisError as exc:
-                s.error = str(exc)
+            except (FacevisError, OSError) as exc:
+                s.error = f"audio: {exc}"
         plots = time_plots(d.times, np.nan_to_num(d.weights), d.shapes, audio, rate, self.session.audio_start_s)
         s.weights_png, s.wave_png = plots["weights"], plots["waveform"]
         s.plot_x0, s.plot_x1 = plots["x0"], plots["x1"]
@@ -349,7 +349,12 @@ class FaceViewer:
         s.scan_note = ""
         s.show_fitted = False
         grid = self.run / "fit" / "heatmaps.png"
-        s.fit_grid = _png_data_url(_oiio_read(grid)) if grid.is_file() else ""
+        s.fit_grid = ""
+        if grid.is_file():
+            try:
+                s.fit_grid = _png_data_url(_oiio_read(grid))
+            except (FacevisError, OSError) as exc:
+                s.error = f"fit heatmaps: {exc}"
         s.exports = []
         s.edit_scan = self.session.shapes[0]
         s.drag = -1
@@ -453,9 +458,9 @@ class FaceViewer:
         from facevis.render import _front_camera
 
         s = self.state
-        name = s.scan
-        if name not in self.session.shapes:
-            raise InputError(f"no scan named {name!r} in the session")
+        s.scan_note = ""
+        self.scan_plotter.clear_actors()  # a scan that fails to load leaves no stale picture
+        name = self._shape(s.scan)
         if name not in self._scan_cache:
             path = self.run / "fit" / f"{name}.vtp"
             try:
@@ -486,15 +491,13 @@ class FaceViewer:
 
     # -- the mark editor --------------------------------------------------------------------------
     def _edit_marks_path(self, name):
-        return self.media / "marks" / f"{name}.json"
+        return self._media_path("marks", f"{self._shape(name)}.json")
 
     def _load_editor(self):
         from facevis.marks import read_marks
 
         s = self.state
-        name = s.edit_scan
-        if name not in self.session.shapes:
-            raise InputError(f"no scan named {name!r} in the session")
+        name = self._shape(s.edit_scan)
         edited = self._edit_marks_path(name)
         marks = read_marks(edited if edited.is_file() else self.session.scans[name].marks)
         scan = self.session.read_scan(name)
@@ -530,7 +533,7 @@ class FaceViewer:
         from facevis.fitquality import fit_report
 
         s = self.state
-        name = s.edit_scan
+        name = self._shape(s.edit_scan)
         marks = self._edited_marks()
         scan = self.session.read_scan(name)
         generic = read_generic(self.session.generic_mesh, self.session.generic_contours)
@@ -552,41 +555,62 @@ class FaceViewer:
         from facevis.animate import _grab
         from facevis.render import write_png
 
-        folder = self.media / "exports"
-        folder.mkdir(parents=True, exist_ok=True)
         p = self.scan_plotter if self.state.tab == "scans" else self.plotter
         if self.state.tab == "scans":
-            stamp = f"scan_{self.state.scan}"
+            stamp = f"scan_{self._shape(self.state.scan)}"
         else:
-            stamp = f"t{float(self.state.t):.3f}"
-        path = folder / f"view_{stamp}.png"
+            stamp = f"t{float(self.state.t):.3f}_{self.state.mode}"
+        path = self._media_path("exports", f"view_{stamp}.png")
+        path.parent.mkdir(parents=True, exist_ok=True)
         write_png(_grab(p), path)
-        self.state.exports = [*self.state.exports, {"name": path.name, "url": f"/fv/exports/{path.name}"}]
+        self._add_exports([{"name": path.name, "url": f"/fv/exports/{path.name}"}])
         return path
 
+    def _add_exports(self, links):
+        known = {e["url"] for e in self.state.exports}
+        self.state.exports = [*self.state.exports, *[e for e in links if e["url"] not in known]]
+
     def export_figures(self):
-        """The figure set (``facevis figures``) into ``RUN/view/exports/figures/``, linked in the page."""
+        """The figure set (``facevis figures``) into ``RUN/view/exports/figures/``, linked in the page.
+
+        Made in a scratch folder that sees the run's ``fit`` and ``solve``, so
+        the run's own ``figures/`` stay as they are; the frame grid at the
+        paper's times that lie within the recording (else four evenly spaced).
+        """
+        import tempfile
+
+        from facevis.figures import PAPER_TIMES_S
         from facevis.pipeline import make_figures
 
-        folder = self.media / "exports"
-        tmp_run = self.run
-        figs = make_figures(self.session, tmp_run)
-        dest = folder / "figures"
+        t0, t1 = float(self.times[0]), float(self.times[-1])
+        times = [t for t in PAPER_TIMES_S if t0 <= t <= t1]
+        if len(times) < 2:
+            times = list(np.linspace(t0, t1, 4))
+        dest = self._media_path("exports", "figures")
         dest.mkdir(parents=True, exist_ok=True)
         links = []
-        for _, path in sorted(figs.items()):
-            path = Path(path)
-            shutil.copyfile(path, dest / path.name)
-            links.append({"name": f"figures/{path.name}", "url": f"/fv/exports/figures/{path.name}"})
-        self.state.exports = [*self.state.exports, *links]
+        with tempfile.TemporaryDirectory() as tmp:
+            for part in ("fit", "solve"):
+                (Path(tmp) / part).symlink_to((self.run / part).resolve(), target_is_directory=True)
+            figs = make_figures(self.session, tmp, times=times)
+            for _, path in sorted(figs.items()):
+                path = Path(path)
+                shutil.copyfile(path, dest / path.name)
+                links.append({"name": f"figures/{path.name}", "url": f"/fv/exports/figures/{path.name}"})
+        self._add_exports(links)
         return dest
 
     # -- the page ------------------------------------------------------------------------------
-    def _guard(self, fn):
-        """Run a handler; a failure is shown in the page and the server stays up."""
+    def _guard(self, fn, *, clear: bool = False):
+        """Run a handler; a failure is shown in the page and the server stays up.
+
+        ``clear``: the handler is a user's action, so an earlier error is
+        taken down first (updates of the time do not hide an error).
+        """
         def wrapped(*args, **kwargs):
             try:
-                self.state.error = ""
+                if clear:
+                    self.state.error = ""
                 return fn(*args, **kwargs)
             except FacevisError as exc:
                 self.state.error = str(exc)
@@ -597,6 +621,23 @@ class FaceViewer:
         wrapped.__name__ = getattr(fn, "__name__", "handler")
         return wrapped
 
+    def _action(self, fn):
+        return self._guard(fn, clear=True)
+
+    def _shape(self, name) -> str:
+        """A scan name from the page, checked against the session (nothing else reaches a path)."""
+        if not isinstance(name, str) or name not in self.session.shapes:
+            raise InputError(f"no scan named {name!r} in the session")
+        return name
+
+    def _media_path(self, *parts) -> Path:
+        """A path inside ``RUN/view/`` (refused if it would leave it)."""
+        root = self.media.resolve()
+        path = root.joinpath(*parts).resolve()
+        if not path.is_relative_to(root):
+            raise InputError(f"{path}: outside the viewer's folder {root}")
+        return path
+
     def _build_ui(self):
         from trame.ui.vuetify3 import SinglePageLayout
         from trame.widgets import client, html
@@ -605,7 +646,7 @@ class FaceViewer:
 
         server, state, ctrl = self.server, self.state, self.ctrl
         server.enable_module({"serve": {"fv": str(self.media)}})
-        g = self._guard
+        g, act = self._guard, self._action
 
         @state.change("frame")
         def _frame(frame, **_):
@@ -634,14 +675,16 @@ class FaceViewer:
                 self._apply_colormap()
                 self._update_frame()
                 ctrl.view_update()
-            g(run)()
+            act(run)()
 
         @state.change("scan", "show_fitted")
         def _scan(**_):
             def run():
-                self._show_scan()
-                ctrl.scan_view_update()
-            g(run)()
+                try:
+                    self._show_scan()
+                finally:
+                    ctrl.scan_view_update()
+            act(run)()
 
         @state.change("tab")
         def _tab(tab, **_):  # a view shown again is drawn again (at its size in the page)
@@ -652,7 +695,7 @@ class FaceViewer:
 
         @state.change("edit_scan")
         def _edit(**_):
-            g(self._load_editor)()
+            act(self._load_editor)()
 
         @ctrl.trigger("mark_drop")
         def _drop(i, x, y):
@@ -683,6 +726,8 @@ class FaceViewer:
             state.play_cmd = {"action": "seek", "at": t - float(state.audio_t0), "n": time.time()}
 
         def play():
+            if not state.audio_url:
+                raise InputError("this session has no audio to play: step through the frames or move the slider")
             at = max(0.0, float(state.t) - float(state.audio_t0))
             state.play_cmd = {"action": "pause" if state.playing else "play", "at": at, "n": time.time()}
 
@@ -698,8 +743,8 @@ class FaceViewer:
                     v.VBtn("Animation", value="animation", id="tab-animation")
                     v.VBtn("Scans", value="scans", id="tab-scans")
                     v.VBtn("Marks", value="marks", id="tab-marks")
-                v.VBtn("Export PNG", click=g(self.export_png), id="export-png", variant="tonal", classes="mr-2")
-                v.VBtn("Export figures", click=g(self.export_figures), id="export-figures", variant="tonal")
+                v.VBtn("Export PNG", click=act(self.export_png), id="export-png", variant="tonal", classes="mr-2")
+                v.VBtn("Export figures", click=act(self.export_figures), id="export-figures", variant="tonal")
             with layout.content:
                 with v.VContainer(fluid=True):
                     v.VAlert(v_if=("error",), text=("error",), type="error", density="compact", id="error",
@@ -722,7 +767,7 @@ class FaceViewer:
                                 html.Div("{{ video_note }}", classes="text-caption", id="video-note")
                         with v.VRow(dense=True, align="center"):
                             v.VBtn("-1", click=lambda: step(-1), id="step-back", density="compact")
-                            v.VBtn("{{ playing ? 'Pause' : 'Play' }}", click=play, id="play",
+                            v.VBtn("{{ playing ? 'Pause' : 'Play' }}", click=act(play), id="play",
                                    density="compact", classes="mx-1")
                             v.VBtn("+1", click=lambda: step(1), id="step-fwd", density="compact")
                             v.VSlider(v_model=("frame",), min=0, max=("n_frames - 1",), step=1, hide_details=True,
@@ -730,7 +775,7 @@ class FaceViewer:
                             html.Span("frame {{ frame }} / {{ n_frames - 1 }},&nbsp;", id="frame-label")
                             v.VTextField(v_model=("t_text",), label="time (s)", density="compact", hide_details=True,
                                          style="max-width:110px", id="time-field")
-                            v.VBtn("Go", click=g(jump), density="compact", id="jump", classes="ml-1")
+                            v.VBtn("Go", click=act(jump), density="compact", id="jump", classes="ml-1")
                         html.Audio(src=("audio_url",), v_if=("audio_url",), id="fv-audio", controls=True,
                                    preload="auto", style="width:640px")
                         with v.VRow(dense=True, align="center"):
@@ -775,13 +820,14 @@ class FaceViewer:
                         with v.VRow(dense=True, align="center"):
                             v.VSelect(v_model=("edit_scan",), items=("shapes",), label="scan", density="compact",
                                       hide_details=True, style="max-width:200px", id="edit-scan")
-                            v.VBtn("Save marks", click=g(self.save_marks), id="save-marks", classes="mx-2")
-                            v.VBtn("Refit", click=g(self.refit), id="refit")
+                            v.VBtn("Save marks", click=act(self.save_marks), id="save-marks", classes="mx-2")
+                            v.VBtn("Refit", click=act(self.refit), id="refit")
                             html.Span("{{ edit_note }}", classes="ml-4 text-caption", id="edit-note")
                         with v.VRow(dense=True):
                             with v.VCol(cols="auto"):
                                 with _svg_element(
-                                        "svg", ["width", "height", "viewBox"], ["pointermove", "pointerup"],
+                                        "svg", ["width", "height", "viewBox"],
+                                        ["pointermove", "pointerup", "pointerleave"],
                                         id="mark-editor", width=720, height=("720 * edit_map.height / "
                                                                             "edit_map.width",),
                                         viewBox=("`0 0 ${edit_map.width} ${edit_map.height}`",),
@@ -791,7 +837,9 @@ class FaceViewer:
                                                      "r.left) * edit_map.width / r.width; edit_points[drag].y = "
                                                      "($event.clientY - r.top) * edit_map.height / r.height; }"),
                                         pointerup=("if (drag >= 0) { trigger('mark_drop', [drag, "
-                                                   "edit_points[drag].x, edit_points[drag].y]); } drag = -1;")):
+                                                   "edit_points[drag].x, edit_points[drag].y]); } drag = -1;"),
+                                        pointerleave=("if (drag >= 0) { trigger('mark_drop', [drag, "
+                                                      "edit_points[drag].x, edit_points[drag].y]); } drag = -1;")):
                                     _svg_element("image", ["href", "x", "y", "width", "height",
                                                            "preserveAspectRatio"],
                                                  href=("edit_img",), x=0, y=0, width=("edit_map.width",),

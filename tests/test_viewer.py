@@ -216,8 +216,35 @@ def test_the_server_serves_nothing_outside_its_media_folder(viewer):
                 assert b"digital_speaker" not in body or b"<html" in body[:200].lower()
         except urllib.error.HTTPError as exc:
             assert exc.code in (403, 404)
-    with socket.create_connection(("127.0.0.1", viewer["port"]), timeout=2):
-        pass  # it listens on 127.0.0.1
+    # it listens on 127.0.0.1 only: the kernel's table of listening sockets says so
+    port_hex = f"{viewer['port']:04X}"
+    rows = [line.split() for line in Path("/proc/net/tcp").read_text().splitlines()[1:]]
+    local = [r[1] for r in rows if r[1].endswith(":" + port_hex) and r[3] == "0A"]  # 0A: LISTEN
+    assert local and all(a.split(":")[0] == "0100007F" for a in local), local
+    six = Path("/proc/net/tcp6")
+    if six.is_file():
+        rows6 = [line.split() for line in six.read_text().splitlines()[1:]]
+        assert not [r for r in rows6 if r[1].endswith(":" + port_hex) and r[3] == "0A"
+                    and r[1].split(":")[0] != "00000000000000000000000001000000"]
+
+
+def test_names_from_the_page_cannot_reach_outside(page, viewer):
+    outside = viewer["run"].parent / "escaped"
+    page.click("#tab-marks")
+    page.evaluate("window.trame.state.set('edit_scan', '../../escaped')")
+    assert _wait(lambda: page.locator("#error").count() == 1)
+    assert "no scan named" in page.inner_text("#error")
+    page.click("#save-marks")
+    time.sleep(1)
+    page.evaluate("window.trame.state.set('scan', '../../escaped2')")
+    page.click("#tab-scans")
+    page.click("#export-png")
+    time.sleep(1)
+    assert not list(viewer["run"].parent.glob("escaped*")) and not outside.exists()
+    assert not [p for p in viewer["run"].parent.rglob("*.json") if "escaped" in p.name]
+    page.evaluate("window.trame.state.set('edit_scan', 'neutral')")
+    page.evaluate("window.trame.state.set('scan', 'neutral')")
+    assert _wait(lambda: page.locator("#error").count() == 0)
 
 
 def test_play_runs_the_frames_on_the_audio_clock_and_pause_stops(page):
