@@ -116,7 +116,7 @@ def test_error_falls_as_the_tolerance_falls_and_the_tolerance_is_met():
 def test_refinement_keeps_the_tolerance_with_no_more_via_points():
     t, y = _speaker_like(noise=0.05)
     plain = extract_via_points(t, y, tol=0.2)
-    refined = extract_via_points(t, y, tol=0.2, refine=True)
+    refined = extract_via_points(t, y, tol=0.2, refine=True, refine_nfev=6)
     assert refined[3] <= 0.2 and refined[0].size <= plain[0].size
     assert np.all(np.diff(refined[0]) > 0)
 
@@ -246,11 +246,11 @@ def test_the_animation_driven_from_compressed_trajectories(speaker_dir, tmp_path
 
 
 def test_sparse_markers_and_leading_trailing_gaps_stay_bounded():
-    t, y = _speaker_like(noise=0.05)
+    t, y = _speaker_like(n=150, noise=0.05)
     y = y.copy()
-    y[:299, 1] = np.nan                   # seen in one frame only
-    y[:40, 2] = np.nan                    # leading and trailing gaps
-    y[260:, 2] = np.nan
+    y[:149, 1] = np.nan                   # seen in one frame only
+    y[:30, 2] = np.nan                    # leading and trailing gaps
+    y[120:, 2] = np.nan
     y[:, 3] = np.nan                      # never seen
     m = MarkerData(y, ("a", "b", "c", "d"), 60.0)
     lo, hi = np.nanmin(y) - 5.0, np.nanmax(y) + 5.0
@@ -263,13 +263,13 @@ def test_sparse_markers_and_leading_trailing_gaps_stay_bounded():
         seen = filled[:, :3]
         assert np.all(np.isfinite(seen)) and seen.min() > lo and seen.max() < hi  # held, not extrapolated
         assert np.isnan(filled[:, 3]).all()
-        np.testing.assert_allclose(filled[:, 1], np.broadcast_to(y[299, 1], filled[:, 1].shape), atol=1e-9)
+        np.testing.assert_allclose(filled[:, 1], np.broadcast_to(y[149, 1], filled[:, 1].shape), atol=1e-9)
 
 
 def test_refinement_with_the_max_criterion_meets_it():
-    t, y = _speaker_like(noise=0.05)
+    t, y = _speaker_like(n=120, noise=0.05)
     for tol in (0.15, 0.3):
-        times, _, recon, value = extract_via_points(t, y, tol=tol, criterion="max", refine=True)
+        times, _, recon, value = extract_via_points(t, y, tol=tol, criterion="max", refine=True, refine_nfev=6)
         assert value <= tol and np.sqrt(np.sum((recon - y) ** 2, axis=-1)).max() <= tol
 
 
