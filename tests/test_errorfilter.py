@@ -26,6 +26,14 @@ def _marked(mesh, nodes, names):
     return m
 
 
+def _slit():
+    """A U: two arms 2 mm apart joined at one end (a mouth slit in miniature)."""
+    a = pv.Plane(center=(0, 6, 0), i_size=40, j_size=10, i_resolution=20, j_resolution=5).triangulate()
+    b = pv.Plane(center=(0, -6, 0), i_size=40, j_size=10, i_resolution=20, j_resolution=5).triangulate()
+    bridge = pv.Plane(center=(-22, 0, 0), i_size=4, j_size=22, i_resolution=2, j_resolution=11).triangulate()
+    return (a + b + bridge).clean(tolerance=1e-6)
+
+
 def test_geodesic_on_a_plane_is_euclidean_within_the_edge_zigzag():
     g = _grid()
     pts = np.asarray(g.points)
@@ -38,11 +46,7 @@ def test_geodesic_on_a_plane_is_euclidean_within_the_edge_zigzag():
 
 
 def test_geodesic_goes_round_a_slit_and_respects_the_limit():
-    # a U: two arms 2 mm apart joined at one end; across the gap it is far along the surface
-    a = pv.Plane(center=(0, 6, 0), i_size=40, j_size=10, i_resolution=20, j_resolution=5).triangulate()
-    b = pv.Plane(center=(0, -6, 0), i_size=40, j_size=10, i_resolution=20, j_resolution=5).triangulate()
-    bridge = pv.Plane(center=(-22, 0, 0), i_size=4, j_size=22, i_resolution=2, j_resolution=11).triangulate()
-    u = (a + b + bridge).clean(tolerance=1e-6)
+    u = _slit()  # across the gap it is far along the surface
     pts = np.asarray(u.points)
     top = int(np.argmin(np.linalg.norm(pts - [20, 1, 0], axis=1)))
     bottom = int(np.argmin(np.linalg.norm(pts - [20, -1, 0], axis=1)))
@@ -70,10 +74,7 @@ def test_filter_is_exact_at_the_markers_and_zero_for_zero_error():
 
 
 def test_geodesic_field_does_not_leak_across_a_slit():
-    a = pv.Plane(center=(0, 6, 0), i_size=40, j_size=10, i_resolution=20, j_resolution=5).triangulate()
-    b = pv.Plane(center=(0, -6, 0), i_size=40, j_size=10, i_resolution=20, j_resolution=5).triangulate()
-    bridge = pv.Plane(center=(-22, 0, 0), i_size=4, j_size=22, i_resolution=2, j_resolution=11).triangulate()
-    u = (a + b + bridge).clean(tolerance=1e-6)
+    u = _slit()
     pts = np.asarray(u.points)
     top = int(np.argmin(np.linalg.norm(pts - [18, 1, 0], axis=1)))
     bottom = int(np.argmin(np.linalg.norm(pts - [18, -1, 0], axis=1)))
