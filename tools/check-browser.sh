@@ -8,8 +8,9 @@ fi
 if [[ $(id -u) -eq 0 ]] && command -v apt-get >/dev/null; then
   echo "facevis setup: installing chromium (the viewer's browser tests run in headless Chromium)"
   export DEBIAN_FRONTEND=noninteractive
-  apt-get update -qq
-  apt-get install -y -qq --no-install-recommends chromium
+  if ! { apt-get update -qq && apt-get install -y -qq --no-install-recommends chromium; }; then
+    echo "facevis setup: could not install chromium: the viewer's browser tests will be skipped" >&2
+  fi
 else
   echo "facevis setup: no chromium: the viewer's browser tests will be skipped" >&2
   echo "install it with:  sudo apt-get install -y chromium" >&2
