@@ -365,22 +365,14 @@ class FaceViewer:
     def _build_scene(self):
         import pyvista as pv
 
-        from facevis.animate import BACKGROUND, _face_actor, _plotter
+        from facevis.animate import BACKGROUND, _face_actor, _heat_actor, _plotter
 
         d = self.data
         self.plotter = p = _plotter(VIEW_SIZE)
         p.set_background(BACKGROUND)
         self.face = _face_actor(p, d)
         self.face_actor = p.renderer.actors[list(p.renderer.actors)[-1]]
-        self.heat = d.basis_meshes[0].copy(deep=True)
-        self.heat.point_data["error_mm"] = np.zeros(self.heat.n_points)
-        self.heat_actor = p.add_mesh(self.heat, scalars="error_mm", cmap="viridis", clim=[0, self.vmax0],
-                                     nan_color="lightgrey", above_color="magenta", smooth_shading=True,
-                                     scalar_bar_args={"title": "error (mm)", "color": "white", "vertical": True,
-                                                      "position_x": 0.83, "position_y": 0.15, "height": 0.7,
-                                                      "width": 0.07, "n_labels": 3, "fmt": "%.1f",
-                                                      "title_font_size": 16, "label_font_size": 14,
-                                                      "above_label": f"> {self.vmax0:g}"})
+        self.heat, self.heat_actor = _heat_actor(p, d, self.vmax0)
         self.bar = p.scalar_bar
         self.measured = pv.PolyData(np.zeros((len(d.marker_nodes), 3)))
         self.synth = pv.PolyData(np.zeros((len(d.marker_nodes), 3)))

@@ -140,6 +140,23 @@ def _face_actor(plotter, data: AnimationData):
     return mesh
 
 
+def _heat_actor(plotter, data: AnimationData, vmax: float):
+    """The error-heatmap face (point array ``error_mm``, zero until set) with its colour bar in mm.
+
+    One scale ``[0, vmax]``, grey where the field is NaN (no marker near),
+    magenta above the scale.  Returns the mesh and its actor.
+    """
+    heat = data.basis_meshes[0].copy(deep=True)
+    heat.point_data["error_mm"] = np.zeros(heat.n_points)
+    actor = plotter.add_mesh(heat, scalars="error_mm", cmap="viridis", clim=[0.0, vmax], nan_color="lightgrey",
+                             above_color="magenta", smooth_shading=True,
+                             scalar_bar_args={"title": "error (mm)", "color": "white", "vertical": True,
+                                              "position_x": 0.80, "position_y": 0.15, "height": 0.7, "width": 0.08,
+                                              "title_font_size": 16, "label_font_size": 14, "n_labels": 3,
+                                              "above_label": f"> {vmax:g}", "fmt": "%.1f"})
+    return heat, actor
+
+
 def _set_points(mesh, pts):
     mesh.points = pts
     mesh.compute_normals(inplace=True, cell_normals=False, split_vertices=False, consistent_normals=False,
@@ -382,14 +399,7 @@ def render_compare(session, solve_dir, path, *, field_fn=None, vmax: float | Non
                 face = _face_actor(plotter, data)
                 _label(plotter, "synthesized (same camera)")
             else:
-                heat = data.basis_meshes[0].copy(deep=True)
-                heat.point_data["error_mm"] = np.zeros(heat.n_points)
-                plotter.add_mesh(heat, scalars="error_mm", cmap="viridis", clim=[0.0, vmax], nan_color="lightgrey",
-                                 above_color="magenta", smooth_shading=True,
-                                 scalar_bar_args={"title": "error (mm)", "color": "white", "vertical": True,
-                                                  "position_x": 0.80, "position_y": 0.15, "height": 0.7,
-                                                  "width": 0.08, "title_font_size": 16, "label_font_size": 14,
-                                                  "n_labels": 3, "above_label": f"> {vmax:g}", "fmt": "%.1f"})
+                heat, _ = _heat_actor(plotter, data, vmax)
                 _label(plotter, "marker-based error (grey: no marker near)")
             camera.apply_to_plotter(plotter, clipping_range=(100.0, 1e4))
             if c == 0 and not stamp_on_video:

@@ -203,7 +203,7 @@ def test_export_writes_the_view_as_png(page, viewer):
     page.click("#tab-animation")
     page.click("#export-png")
     assert _wait(lambda: any((viewer["run"] / "view" / "exports").glob("view_*.png")))
-    assert page.locator("#exports a").count() >= 1
+    assert _wait(lambda: page.locator("#exports a").count() >= 1)  # the link follows the file
 
 
 def test_the_server_serves_nothing_outside_its_media_folder(viewer):
