@@ -373,7 +373,7 @@ class ScanSampler(_Algorithm):
         from .readers import grid_to_scan
 
         mesh = pv.wrap(vtkPolyData.GetData(inInfo[0]))
-        scan = grid_to_scan(pv.wrap(vtkImageData.GetData(inInfo[1])))
+        scan = grid_to_scan(pv.wrap(vtkImageData.GetData(inInfo[1])), copy=False)  # read only, not kept
         out = vtkPolyData.GetData(outInfo)
         th_h = np.asarray(mesh.points, dtype=np.float64)[:, :2]
         s = sample_scan(scan, th_h[:, 0], th_h[:, 1])

@@ -72,17 +72,21 @@ def beier_neely(points, src_segments, dst_segments, *, a: float = BN_A, b: float
     if np.any(L2 <= 0):
         raise InputError("beier_neely: a source segment has zero length (two feature points coincide)")
     L = np.sqrt(L2)
-    rel = X[:, None, :] - P[None, :, :]  # (n, m, 2)
-    u = np.einsum("nmj,mj->nm", rel, d) / L2
-    v = np.einsum("nmj,mj->nm", rel, _perp(d)) / L2
-    Pd, Qd = D[:, 0], D[:, 1]
-    dd = Qd - Pd
-    Xi = Pd[None] + u[..., None] * dd[None] + v[..., None] * _perp(dd)[None]
-    dist = np.where(u < 0, np.linalg.norm(rel, axis=-1),
-                    np.where(u > 1, np.linalg.norm(X[:, None, :] - Q[None], axis=-1), np.abs(v) * L))
-    w = (L**p / (a + dist)) ** b
-    disp = np.einsum("nm,nmj->nj", w, Xi - X[:, None, :])
-    return X + disp / w.sum(axis=1)[:, None]
+    # (n, m) arrays, one per coordinate: cheaper than (n, m, 2) ones
+    rx = X[:, 0, None] - P[None, :, 0]
+    ry = X[:, 1, None] - P[None, :, 1]
+    u = (rx * d[:, 0] + ry * d[:, 1]) / L2
+    v = (ry * d[:, 0] - rx * d[:, 1]) / L2            # (X-P).perp(Q-P) / |Q-P|^2, perp(x, y) = (-y, x)
+    dd = D[:, 1] - D[:, 0]
+    # distance to the segment: to P before it, to Q after it, perpendicular along it
+    dist = np.where(u < 0, np.hypot(rx, ry),
+                    np.where(u > 1, np.hypot(rx - d[:, 0], ry - d[:, 1]), np.abs(v) * L))
+    w = np.power(L**p / (a + dist), b)
+    wsum = w.sum(axis=1)
+    # X_i - X = P' + u dd + v perp(dd) - X, blended by w
+    disp_x = w @ D[:, 0, 0] + np.einsum("nm,nm->n", w, u * dd[:, 0] - v * dd[:, 1]) - wsum * X[:, 0]
+    disp_y = w @ D[:, 0, 1] + np.einsum("nm,nm->n", w, u * dd[:, 1] + v * dd[:, 0]) - wsum * X[:, 1]
+    return X + np.column_stack([disp_x, disp_y]) / wsum[:, None]
 
 
 def tps_warp(points, src, dst, *, smoothing: float = 0.0) -> np.ndarray:

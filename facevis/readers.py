@@ -111,23 +111,24 @@ def _fill_grid(image: vtkImageData, scan: CylindricalScan) -> None:
     image.SetSpacing(float(scan.lgincr), float(scan.ltincr), 1.0)
     image.SetOrigin(0.0, -(nlt // 2) * float(scan.ltincr), 0.0)
     pd = image.GetPointData()
-    radius = np.asarray(scan.radius, dtype=np.float64)
-    r = numpy_to_vtk(radius.ravel(order="F"), deep=True)
+    # point k of the image is (lg, lt) = (k % nlg, k // nlg): the transposed (nlt, nlg) arrays, in C order
+    radius_t = np.ascontiguousarray(np.asarray(scan.radius, dtype=np.float64).T)
+    r = numpy_to_vtk(radius_t.reshape(-1), deep=True)
     r.SetName("radius")
     pd.AddArray(r)
     pd.SetActiveScalars("radius")
-    v = numpy_to_vtk(np.isfinite(radius).ravel(order="F").astype(np.uint8), deep=True)
+    v = numpy_to_vtk(np.isfinite(radius_t).reshape(-1).view(np.uint8), deep=True)
     v.SetName("valid")
     pd.AddArray(v)
-    lg, lt = np.meshgrid(np.arange(nlg), np.arange(nlt), indexing="ij")
-    tcoords = np.stack([lt.ravel(order="F") / max(nlt - 1, 1), lg.ravel(order="F") / max(nlg - 1, 1)],
-                       axis=1).astype(np.float32)
-    tc = numpy_to_vtk(tcoords, deep=True)
+    tcoords = np.empty((nlt, nlg, 2), dtype=np.float32)
+    tcoords[:, :, 0] = (np.arange(nlt) / max(nlt - 1, 1)).astype(np.float32)[:, None]
+    tcoords[:, :, 1] = (np.arange(nlg) / max(nlg - 1, 1)).astype(np.float32)[None, :]
+    tc = numpy_to_vtk(tcoords.reshape(-1, 2), deep=True)
     tc.SetName(TCOORDS_NAME)
     pd.SetTCoords(tc)
     if scan.texture is not None:
-        tex = np.asarray(scan.texture, dtype=np.uint8).transpose(1, 0, 2).reshape(-1, 3)
-        rgb = numpy_to_vtk(np.ascontiguousarray(tex), deep=True)
+        tex = np.ascontiguousarray(np.asarray(scan.texture, dtype=np.uint8).transpose(1, 0, 2)).reshape(-1, 3)
+        rgb = numpy_to_vtk(tex, deep=True)
         rgb.SetName("rgb")
         pd.AddArray(rgb)
     fd = image.GetFieldData()
@@ -407,7 +408,7 @@ def _field_numbers(image, name: str):
     return vtk_to_numpy(arr).copy()
 
 
-def grid_to_scan(image) -> CylindricalScan:
+def grid_to_scan(image, *, copy: bool = True) -> CylindricalScan:
     """The scan a grid holds: the inverse of :func:`scan_to_grid`.
 
     Parameters
@@ -418,11 +419,15 @@ def grid_to_scan(image) -> CylindricalScan:
         in :mod:`facevis.readers`.  Missing field data fall back to the
         image's spacing (``lgincr``, ``ltincr``), the whole grid
         (windows), an empty header and name, and ``rshift = 0``.
+    copy : bool
+        Copy the arrays (default).  With False, radius and texture are
+        views of the image's arrays where their types allow it: cheaper,
+        for a caller that only reads the scan while the image lives.
 
     Returns
     -------
     CylindricalScan
-        New arrays (radius float64, texture uint8); the round trip
+        New arrays (radius float64, texture uint8) unless ``copy=False``; the round trip
         ``grid_to_scan(scan_to_grid(scan))`` gives back radius, texture,
         windows, header, name, rshift and the steps exactly.
 
@@ -451,13 +456,15 @@ def grid_to_scan(image) -> CylindricalScan:
     r = pd.GetArray("radius")
     if r is None or r.GetNumberOfComponents() != 1:
         raise InputError("grid_to_scan: the image has no one-component point data 'radius'")
-    radius = vtk_to_numpy(r).astype(np.float64).reshape(nlt, nlg).T.copy()
+    radius = vtk_to_numpy(r).reshape(nlt, nlg).T
+    radius = radius.astype(np.float64, copy=True) if copy else radius.astype(np.float64, copy=False)
     texture = None
     rgb = pd.GetArray("rgb")
     if rgb is not None:
         if rgb.GetNumberOfComponents() != 3:
             raise InputError("grid_to_scan: point data 'rgb' must have 3 components")
-        texture = vtk_to_numpy(rgb).astype(np.uint8).reshape(nlt, nlg, 3).transpose(1, 0, 2).copy()
+        texture = vtk_to_numpy(rgb).reshape(nlt, nlg, 3).transpose(1, 0, 2)
+        texture = texture.astype(np.uint8, copy=True) if copy else texture.astype(np.uint8, copy=False)
     spacing = image.GetSpacing()
     lgincr = _field_numbers(image, "lgincr")
     ltincr = _field_numbers(image, "ltincr")

@@ -54,6 +54,63 @@ def _neighbours(u, w, nlg, nlt, wrap):
     return np.clip(ii, 0, nlg - 1), np.clip(jj, 0, nlt - 1), ww, inside
 
 
+#: Half-width (grid cells) of the window around a void point searched first for its nearest valid samples.
+_WINDOW = 12
+
+
+def _nearest_valid(scan, valid, q, k):
+    """The ``k`` valid samples nearest to each query ``q`` (arc mm, mm): distances, indices, coordinates.
+
+    Exactly the ``k`` nearest over the whole scan (the metric: longitude as
+    arc length at :data:`ARC_RADIUS`, height in mm, no wrap), found first
+    among the valid samples in a window of :data:`_WINDOW` cells around
+    each query; a query whose ``k``-th neighbour lies farther than the
+    window's reach is searched again over every valid sample.
+    """
+    nlg, nlt = valid.shape
+    u = q[:, 0] / (ARC_RADIUS * scan.lgincr)
+    w = q[:, 1] / scan.ltincr + nlt // 2
+    i0 = np.clip(np.floor(u).astype(np.int64) - _WINDOW, 0, nlg)
+    i1 = np.clip(np.ceil(u).astype(np.int64) + _WINDOW + 1, 0, nlg)
+    j0 = np.clip(np.floor(w).astype(np.int64) - _WINDOW, 0, nlt)
+    j1 = np.clip(np.ceil(w).astype(np.int64) + _WINDOW + 1, 0, nlt)
+    # union of the windows, within their bounding box: corner marks, summed along both axes
+    a0, a1, b0, b1 = int(i0.min()), int(i1.max()), int(j0.min()), int(j1.max())
+    marks = np.zeros((a1 - a0 + 1, b1 - b0 + 1), dtype=np.int32)
+    np.add.at(marks, (i0 - a0, j0 - b0), 1)
+    np.add.at(marks, (i0 - a0, j1 - b0), -1)
+    np.add.at(marks, (i1 - a0, j0 - b0), -1)
+    np.add.at(marks, (i1 - a0, j1 - b0), 1)
+    window = np.zeros((nlg, nlt), dtype=bool)
+    window[a0:a1, b0:b1] = np.cumsum(np.cumsum(marks, axis=0), axis=1)[:-1, :-1] > 0
+    reach = _WINDOW * min(scan.lgincr * ARC_RADIUS, scan.ltincr)
+
+    def search(sel):
+        vi, vj = np.nonzero(sel)
+        data = np.column_stack([scan.theta[vi] * ARC_RADIUS, scan.height[vj]])
+        return vi, vj, data, cKDTree(data)
+
+    n = len(q)
+    dist = np.empty((n, k))
+    idx_i = np.empty((n, k), dtype=np.int64)
+    idx_j = np.empty((n, k), dtype=np.int64)
+    data_q = np.empty((n, k, 2))
+    again = np.ones(n, dtype=bool)
+    vi, vj, data, tree = search(valid & window)
+    if len(vi) >= k:
+        d, ix = tree.query(q, k=k)
+        d, ix = d.reshape(n, k), ix.reshape(n, k)
+        again = d[:, -1] > reach
+        ok = ~again
+        dist[ok], idx_i[ok], idx_j[ok], data_q[ok] = d[ok], vi[ix[ok]], vj[ix[ok]], data[ix[ok]]
+    if again.any():
+        vi, vj, data, tree = search(valid)
+        d, ix = tree.query(q[again], k=k)
+        d, ix = d.reshape(-1, k), ix.reshape(-1, k)
+        dist[again], idx_i[again], idx_j[again], data_q[again] = d, vi[ix], vj[ix], data[ix]
+    return dist, idx_i, idx_j, data_q
+
+
 def sample_scan(scan, theta, height, *, k_fill: int = 24) -> Sample:
     """Sample ``scan`` at points ``(theta, height)`` (radians, mm).
 
@@ -100,22 +157,18 @@ def sample_scan(scan, theta, height, *, k_fill: int = 24) -> Sample:
         rgb = np.einsum("nk,nkc->nc", wv, c4) / np.where(in_void, 1.0, wsum)[:, None]
     void_distance = np.zeros(theta.size)
     if in_void.any():
-        vi, vj = np.nonzero(scan.valid)
-        if vi.size < 3:
+        valid = np.isfinite(scan.radius)
+        n_valid = int(np.count_nonzero(valid))
+        if n_valid < 3:
             raise InputError(f"scan {scan.name!r}: no valid samples to sample from")
-        vt = scan.theta[vi]
-        vh = scan.height[vj]
-        tree = cKDTree(np.column_stack([vt * ARC_RADIUS, vh]))
+        k = min(k_fill, n_valid)
         q = np.column_stack([theta[in_void] * ARC_RADIUS, height[in_void]])
         if wrap:  # bring the query near the samples' longitudes
             q[:, 0] = np.mod(q[:, 0], 2 * np.pi * ARC_RADIUS)
-        k = min(k_fill, vi.size)
-        dist, idx = tree.query(q, k=k)
-        dist = dist.reshape(len(q), k)
-        idx = idx.reshape(len(q), k)
-        rr = scan.radius[vi[idx], vj[idx]]
+        dist, vi, vj, data = _nearest_valid(scan, valid, q, k)
+        rr = scan.radius[vi, vj]
         # weighted plane r = c0 + c1 x + c2 y through the neighbours, solved per point
-        dx = tree.data[idx] - q[:, None, :]
+        dx = data - q[:, None, :]
         A = np.concatenate([np.ones(dx.shape[:2] + (1,)), dx], axis=2)
         wts = 1.0 / (dist + 0.5) ** 2
         AtW = A.transpose(0, 2, 1) * wts[:, None, :]
@@ -123,7 +176,7 @@ def sample_scan(scan, theta, height, *, k_fill: int = 24) -> Sample:
         radius[in_void] = coef[:, 0]
         void_distance[in_void] = dist[:, 0]
         if rgb is not None:
-            rgb[in_void] = scan.texture[vi[idx[:, 0]], vj[idx[:, 0]]]
+            rgb[in_void] = scan.texture[vi[:, 0], vj[:, 0]]
     tcoords = np.column_stack([np.mod(w, nlt) / (nlt - 1), (np.mod(u, nlg) if wrap else u) / (nlg - 1)])
     return Sample(
         radius=radius,

@@ -323,3 +323,23 @@ def test_grid_to_scan_refuses_what_is_not_a_scan_grid():
         grid_to_scan(pv.Sphere())
     with pytest.raises(InputError, match="CylindricalScan"):
         scan_to_grid(np.zeros((4, 4)))
+
+
+def test_grid_to_scan_without_copy_views_the_image_arrays():
+    rng = np.random.default_rng(5)
+    radius = rng.uniform(80, 120, (12, 7))
+    radius[3, 4] = np.nan
+    texture = rng.integers(0, 256, (12, 7, 3), dtype=np.uint8)
+    grid = scan_to_grid(CylindricalScan(radius, lgincr=0.1, ltincr=0.7, texture=texture, name="v"))
+    copied = grid_to_scan(grid)
+    viewed = grid_to_scan(grid, copy=False)
+    for scan in (copied, viewed):
+        np.testing.assert_array_equal(scan.radius, radius)
+        np.testing.assert_array_equal(scan.texture, texture)
+    assert np.shares_memory(viewed.radius, grid.point_data["radius"])
+    assert np.shares_memory(viewed.texture, grid.point_data["rgb"])
+    assert not np.shares_memory(copied.radius, grid.point_data["radius"])
+    # the texture coordinates of every grid point: s along the height, t along the longitude
+    tc = np.asarray(grid.active_texture_coordinates).reshape(7, 12, 2)
+    np.testing.assert_allclose(tc[:, :, 0], np.arange(7)[:, None] / 6 + 0 * tc[:, :, 0], atol=1e-7)
+    np.testing.assert_allclose(tc[:, :, 1], np.arange(12)[None, :] / 11 + 0 * tc[:, :, 1], atol=1e-7)

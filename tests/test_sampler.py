@@ -90,3 +90,36 @@ def test_sampler_never_modifies_the_scan():
     before = r.copy()
     sample_scan(_scan(r, lgincr=0.01), [0.055], [0.4])
     np.testing.assert_array_equal(r, before)
+
+
+@pytest.mark.parametrize("hole", [3, 40])
+def test_void_fill_neighbours_are_the_nearest_over_the_whole_scan(hole):
+    """The windowed search finds the same k nearest valid samples as a search over every valid sample.
+
+    A small hole is served from the window around each point; a hole wider
+    than the window makes the search fall back to the whole scan.
+    """
+    from scipy.spatial import cKDTree
+
+    from facevis.sampler import _WINDOW, ARC_RADIUS, _nearest_valid
+
+    rng = np.random.default_rng(3)
+    r = _linear(nlg=160, nlt=120) + rng.normal(0, 0.01, (160, 120))
+    r[rng.random(r.shape) < 0.05] = np.nan                     # scattered voids
+    r[60:60 + hole, 50:50 + hole] = np.nan                     # one hole
+    scan = _scan(r, lgincr=0.004)
+    valid = np.isfinite(r)
+    lg = rng.uniform(60, 60 + hole - 1, 50)
+    lt = rng.uniform(50, 50 + hole - 1, 50)
+    q = np.column_stack([lg * scan.lgincr * ARC_RADIUS, (lt - 60) * scan.ltincr])
+    k = 24
+    dist, vi, vj, data = _nearest_valid(scan, valid, q, k)
+    ai, aj = np.nonzero(valid)
+    every = np.column_stack([scan.theta[ai] * ARC_RADIUS, scan.height[aj]])
+    d_ref, _ = cKDTree(every).query(q, k=k)
+    np.testing.assert_allclose(dist, d_ref, rtol=0, atol=1e-9)
+    assert valid[vi, vj].all()
+    np.testing.assert_allclose(np.linalg.norm(data - q[:, None, :], axis=2), dist, atol=1e-9)
+    # the wide hole needs the whole scan: its nearest samples lie beyond the window
+    reach = _WINDOW * min(scan.lgincr * ARC_RADIUS, scan.ltincr)
+    assert (dist[:, -1] > reach).any() == (hole > 2 * _WINDOW)
