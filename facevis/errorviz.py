@@ -125,11 +125,11 @@ def _add_overlays(plotter, measured, synth, labels, *, radius: float, who: str):
 
 
 def _add_bar(plotter, mapper, *, signed: bool, vmax: float, width_px: int, title: str, **position):
-    fmt = "%+.2f" if signed else "%.2f"
+    from .render import add_horizontal_colorbar
+
     n_labels = 5 if width_px * position.get("width", 1.0) >= 700 else 3
-    plotter.add_scalar_bar(title=title, mapper=mapper, n_labels=n_labels, fmt=fmt, color="black",
-                           vertical=False, title_font_size=13, label_font_size=11, above_label=f"> {vmax:g}",
-                           below_label=f"< {-vmax:g}" if signed else None, unconstrained_font_size=True, **position)
+    add_horizontal_colorbar(plotter, mapper, title=title, fmt="%+.2f" if signed else "%.2f", n_labels=n_labels,
+                            above_label=f"> {vmax:g}", below_label=f"< {-vmax:g}" if signed else None, **position)
 
 
 def _options(field_values, vmax, signed, cmap, above_color, below_color):
@@ -233,7 +233,7 @@ def render_error_heatmap(mesh, field, *, markers_measured=None, markers_synth=No
             pad = 0.16 * (b[5] - b[4])
             _front_view(plotter, (b[0], b[1], b[2], b[3], b[4] - pad, b[5]), size)
         _add_bar(plotter, actor.mapper, signed=signed, vmax=vmax, width_px=size[0], title=bar_title or "error (mm)",
-                 position_x=0.1, position_y=0.05, width=0.8, height=0.08)
+                 position_x=0.1, position_y=0.06, width=0.8)
         plotter.add_text("grey: no evidence", position="upper_right", font_size=8, color="dimgray")
         if title:
             plotter.add_text(title, position="upper_left", font_size=10, color="black")
@@ -333,7 +333,7 @@ def render_error_comparison(mesh, estimate, held_out, truth, *, markers_measured
         plotter.subplot(1, 0)
         plotter.set_background("white", all_renderers=False)
         _add_bar(plotter, mapper, signed=False, vmax=vmax, width_px=size[0], title="error (mm)",
-                 position_x=0.25, position_y=0.35, width=0.5, height=0.5)
+                 position_x=0.25, position_y=0.3, width=0.5)
         note = "grey: no evidence (beyond every marker's reach)"
         if measured is not None or synth is not None:
             note += f";  {MEASURED_COLOR}: measured markers,  {SYNTH_COLOR}: synthesized nodes"

@@ -171,7 +171,7 @@ def render_fit_heatmaps(items, path: str | os.PathLike | None = None, *, vmax: f
     import pyvista as pv
 
     from ._gl import ensure_offscreen
-    from .render import _front_camera, write_png
+    from .render import _front_camera, add_horizontal_colorbar, write_png
 
     items = list(items)
     if not items:
@@ -220,10 +220,9 @@ def render_fit_heatmaps(items, path: str | os.PathLike | None = None, *, vmax: f
         plotter.subplot(nrows, 0)
         plotter.set_background("white", all_renderers=False)
         bar_title = "signed distance, scan to fitted mesh (mm)"
-        plotter.add_scalar_bar(title=bar_title, mapper=mapper, n_labels=5 if size[0] >= 600 else 3, fmt="%+.2f",
-                               color="black", vertical=False, position_x=0.2, position_y=0.4, width=0.6, height=0.45,
-                               title_font_size=13, label_font_size=11, below_label=f"< {-vmax:g}",
-                               above_label=f"> {vmax:g}", unconstrained_font_size=True)
+        add_horizontal_colorbar(plotter, mapper, title=bar_title, n_labels=5 if size[0] >= 600 else 3, fmt="%+.2f",
+                                position_x=0.2, position_y=0.4, width=0.6,
+                                below_label=f"< {-vmax:g}", above_label=f"> {vmax:g}")
         note = "warm: scan in front, cool: behind the mesh"
         if tolerance is not None:
             note += f"\ngrey: within \u00b1{tolerance:g} mm (tolerance)"

@@ -16,7 +16,7 @@ from ._atomic import atomic_path
 from ._gl import ensure_offscreen
 from .errors import InputError
 
-__all__ = ["render_front", "render_scan_grid", "write_png"]
+__all__ = ["add_horizontal_colorbar", "render_front", "render_scan_grid", "write_png"]
 
 log = logging.getLogger(__name__)
 
@@ -101,6 +101,75 @@ def _front_camera(plotter, bounds, window_size, zoom=1.0, *, margin: float = 1.0
     plotter.camera.view_angle = 20.0
     plotter.camera_position = [tuple(centre + [0.0, 0.0, distance]), tuple(centre), (0.0, 1.0, 0.0)]
     plotter.camera.zoom(zoom)
+
+
+def add_horizontal_colorbar(plotter, mapper, *, title: str, fmt: str = "%.2f", n_labels: int = 5,
+                            below_label: str | None = None, above_label: str | None = None, position_x: float = 0.2,
+                            position_y: float = 0.3, width: float = 0.6, height_px: int = 48,
+                            title_font_size: int = 13, label_font_size: int = 11, color="black"):
+    """Add a horizontal colour bar to the plotter's current renderer, its title above its labels.
+
+    Parameters
+    ----------
+    plotter : pyvista.Plotter
+    mapper : vtkMapper
+        The mapper whose lookup table the bar shows.
+    title : str
+        The bar's title (with its unit).
+    fmt : str
+        printf format of the tick labels.
+    n_labels : int
+        Number of tick labels.
+    below_label, above_label : str, optional
+        Captions of the out-of-range swatches (shown when the mapper's
+        table has below/above-range colours).
+    position_x, position_y, width : float
+        Left end, bottom and width of the bar in the renderer's normalized
+        viewport.  The captions of the swatches hang about 20 pixels below
+        ``position_y``.
+    height_px : int
+        Height in pixels of the bar and its tick labels; the title sits
+        just above.
+    title_font_size, label_font_size : int
+        Font sizes in points.
+    color : color
+        Text colour.
+
+    Returns
+    -------
+    vtkScalarBarActor
+
+    Notes
+    -----
+    ``vtkScalarBarActor`` draws the title of a horizontal bar over its
+    tick labels; here the bar gets no title of its own and the title is a
+    separate text actor, centred above the bar's box (bar at the bottom,
+    tick labels above it; the box is kept small so that the labels reach
+    its top).
+    """
+    import pyvista as pv
+    from vtkmodules.vtkRenderingCore import vtkTextActor
+
+    viewport = plotter.renderer.GetViewport()
+    viewport_px = max(1.0, plotter.window_size[1] * (viewport[3] - viewport[1]))
+    height = height_px / viewport_px
+    bar = plotter.add_scalar_bar(title=title, mapper=mapper, n_labels=n_labels, fmt=fmt, color=color, vertical=False,
+                                 position_x=position_x, position_y=position_y, width=width, height=height,
+                                 title_font_size=title_font_size, label_font_size=label_font_size,
+                                 below_label=below_label, above_label=above_label, unconstrained_font_size=True)
+    bar.SetTitle("")
+    text = vtkTextActor()
+    text.SetInput(title)
+    prop = text.GetTextProperty()
+    prop.SetFontSize(title_font_size)
+    prop.SetColor(pv.Color(color).float_rgb)
+    prop.SetJustificationToCentered()
+    prop.SetVerticalJustificationToBottom()
+    coord = text.GetPositionCoordinate()
+    coord.SetCoordinateSystemToNormalizedViewport()
+    coord.SetValue(position_x + 0.5 * width, position_y + height)
+    plotter.renderer.AddViewProp(text)
+    return bar
 
 
 def write_png(image: np.ndarray, path: str | os.PathLike) -> Path:

@@ -232,9 +232,14 @@ def lip_closures(session):
 
 
 def main():
-    """Every figure, or with the argument ``via`` only the via-point ones."""
+    """Every figure; with the argument ``via`` only the via-point ones, with ``heatmaps`` those with a colour bar."""
     if sys.argv[1:] == ["via"]:  # only the via-point figures
         return via_points(load_session(SESSION))
+    if sys.argv[1:] == ["heatmaps"]:  # only the figures with a colour bar
+        session = load_session(SESSION)
+        fran(ROOT)
+        fit_heatmaps(session)
+        return error_figures(session)
     """Write every figure into docs/_static/."""
     session = load_session(SESSION)
     scans_grid(session)
@@ -243,6 +248,7 @@ def main():
     fitting(session)
     fran(ROOT)
     fit_heatmaps(session)
+    error_figures(session)
     lip_closures(session)
     via_points(session)
 
@@ -286,6 +292,41 @@ def fit_heatmaps(session):
         fit_session(session, tmp, crosscheck=False)
         _shrink(Path(tmp) / "fit" / "heatmaps.png", STATIC / "fit_heatmaps.png", 0.6)
         shutil.copy(Path(tmp) / "fit" / "histogram.png", STATIC / "fit_histogram.png")
+
+
+
+def error_figures(session, time_s=1.17):
+    """The error field pages' heatmap and comparison: the digital speaker solved, the frame nearest ``time_s``."""
+    import tempfile
+
+    from facevis.errorfield import speaker_error_frames
+    from facevis.errorviz import render_error_comparison, render_error_heatmap
+    from facevis.fit import fit_session
+    from facevis.markers import read_markers
+    from facevis.solve import solve_session
+
+    with tempfile.TemporaryDirectory() as tmp:
+        fit_session(session, tmp, crosscheck=False)
+        solve_session(session, tmp, fit_dir=Path(tmp) / "fit")
+        rec = read_markers(session.markers)
+        k = int(np.argmin(np.abs(np.asarray(rec.times) - time_s)))
+        e = speaker_error_frames(session, Path(tmp) / "solve", frames=[k])[0]
+    render_error_heatmap(e["mesh"], e["held_out"], markers_measured=e["markers_measured"],
+                         markers_synth=e["markers_synth"], labels=e["names"], vmax=2.5,
+                         title=f"held-out error estimate, t = {e['time_s']:.2f} s", path=STATIC / "error_heatmap.png")
+    render_error_comparison(e["mesh"], e["estimate"], e["held_out"], e["truth"],
+                            markers_measured=e["markers_measured"], markers_synth=e["markers_synth"], vmax=2.5,
+                            title=f"digital speaker, t = {e['time_s']:.2f} s, radius 20 mm, reach 2",
+                            path=STATIC / "error_comparison.png")
+    items = []
+    from facevis.fit import fit_generic_mesh, read_generic
+    from facevis.fitfigures import render_fit_heatmaps
+
+    generic = read_generic(session.generic_mesh, session.generic_contours)
+    for name in session.scans:
+        scan = session.read_scan(name)
+        items.append((name, scan, fit_generic_mesh(scan, session.scans[name].marks, generic=generic)))
+    render_fit_heatmaps(items, STATIC / "fit_heatmaps_example.png", tolerance=0.1, tile_size=(240, 300))
 
 
 if __name__ == "__main__":
