@@ -457,14 +457,14 @@ def grid_to_scan(image, *, copy: bool = True) -> CylindricalScan:
     if r is None or r.GetNumberOfComponents() != 1:
         raise InputError("grid_to_scan: the image has no one-component point data 'radius'")
     radius = vtk_to_numpy(r).reshape(nlt, nlg).T
-    radius = radius.astype(np.float64, copy=True) if copy else radius.astype(np.float64, copy=False)
+    radius = np.array(radius, dtype=np.float64, order="C") if copy else radius.astype(np.float64, copy=False)
     texture = None
     rgb = pd.GetArray("rgb")
     if rgb is not None:
         if rgb.GetNumberOfComponents() != 3:
             raise InputError("grid_to_scan: point data 'rgb' must have 3 components")
         texture = vtk_to_numpy(rgb).reshape(nlt, nlg, 3).transpose(1, 0, 2)
-        texture = texture.astype(np.uint8, copy=True) if copy else texture.astype(np.uint8, copy=False)
+        texture = np.array(texture, dtype=np.uint8, order="C") if copy else texture.astype(np.uint8, copy=False)
     spacing = image.GetSpacing()
     lgincr = _field_numbers(image, "lgincr")
     ltincr = _field_numbers(image, "ltincr")

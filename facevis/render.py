@@ -157,6 +157,8 @@ def add_horizontal_colorbar(plotter, mapper, *, title: str, fmt: str = "%.2f", n
                                  position_x=position_x, position_y=position_y, width=width, height=height,
                                  title_font_size=title_font_size, label_font_size=label_font_size,
                                  below_label=below_label, above_label=above_label, unconstrained_font_size=True)
+    if bar is None:  # pyvista shares the bar already made with this title: it has its title text
+        return plotter.scalar_bars[title]
     bar.SetTitle("")
     text = vtkTextActor()
     text.SetInput(title)

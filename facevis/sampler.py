@@ -65,7 +65,10 @@ def _nearest_valid(scan, valid, q, k):
     arc length at :data:`ARC_RADIUS`, height in mm, no wrap), found first
     among the valid samples in a window of :data:`_WINDOW` cells around
     each query; a query whose ``k``-th neighbour lies farther than the
-    window's reach is searched again over every valid sample.
+    window's reach is searched again over every valid sample.  The
+    distances are those of a search over the whole scan; among samples at
+    exactly the same distance (a query on a grid node or half-way between
+    two), which one is taken is arbitrary, as it is for any k-d tree.
     """
     nlg, nlt = valid.shape
     u = q[:, 0] / (ARC_RADIUS * scan.lgincr)

@@ -120,3 +120,35 @@ def test_scatter_states_the_correlation(tmp_path):
     assert r["estimate"]["pearson"] > 0.95 and (tmp_path / "s.svg").stat().st_size > 1000
     with pytest.raises(InputError):
         plot_error_scatter(truth, truth, tmp_path / "s.gif")
+
+
+def test_horizontal_colorbar_title_is_a_text_of_its_own_above_the_bar():
+    """vtkScalarBarActor draws a horizontal bar's title over its labels: the helper moves the title out."""
+    import pyvista as pv
+
+    from facevis._gl import ensure_offscreen
+    from facevis.render import add_horizontal_colorbar
+
+    ensure_offscreen()
+    mesh = pv.Sphere()
+    mesh["d"] = mesh.points[:, 2]
+    theme = pv.themes.Theme()
+    theme.multi_samples = 0
+    plotter = pv.Plotter(off_screen=True, window_size=(600, 400), shape=(1, 2), theme=theme)
+    try:
+        bars = []
+        for col in range(2):
+            plotter.subplot(0, col)
+            actor = plotter.add_mesh(mesh, scalars="d", show_scalar_bar=False)
+            bars.append(add_horizontal_colorbar(plotter, actor.mapper, title="d (mm)", position_y=0.1, height_px=40))
+        assert bars[0] is bars[1]                         # one bar per title, as pyvista shares it
+        assert bars[0].GetTitle() == ""
+        plotter.subplot(0, 0)
+        texts = [p for p in plotter.renderer.GetViewProps() if p.IsA("vtkTextActor") and p.GetInput() == "d (mm)"]
+        assert len(texts) == 1
+        # the title sits on the top of the bar's box, which is 40 px high in a 400 px viewport
+        assert texts[0].GetPositionCoordinate().GetValue()[1] == pytest.approx(0.1 + 40 / 400)
+        image = np.asarray(plotter.screenshot(return_img=True))
+        assert image.std() > 0
+    finally:
+        plotter.close()

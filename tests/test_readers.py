@@ -343,3 +343,10 @@ def test_grid_to_scan_without_copy_views_the_image_arrays():
     tc = np.asarray(grid.active_texture_coordinates).reshape(7, 12, 2)
     np.testing.assert_allclose(tc[:, :, 0], np.arange(7)[:, None] / 6 + 0 * tc[:, :, 0], atol=1e-7)
     np.testing.assert_allclose(tc[:, :, 1], np.arange(12)[None, :] / 11 + 0 * tc[:, :, 1], atol=1e-7)
+
+
+def test_grid_to_scan_copies_are_c_ordered():
+    scan = CylindricalScan(np.arange(12.0).reshape(4, 3), lgincr=0.5, ltincr=1.0,
+                           texture=np.zeros((4, 3, 3), np.uint8))
+    back = grid_to_scan(scan_to_grid(scan))
+    assert back.radius.flags["C_CONTIGUOUS"] and back.texture.flags["C_CONTIGUOUS"]
