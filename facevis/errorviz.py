@@ -90,7 +90,7 @@ def _add_field(plotter, mesh, field, *, lut, clim, no_evidence_color, above_colo
                             smooth_shading=True, ambient=0.35, diffuse=0.7, specular=0.0)
 
 
-def _add_overlays(plotter, measured, synth, labels, *, radius: float, who: str):
+def _add_overlays(plotter, measured, synth, labels, *, radius: float, who: str, text_scale: float = 1.0):
     import pyvista as pv
 
     if measured is not None and synth is not None and measured.shape != synth.shape:
@@ -119,17 +119,26 @@ def _add_overlays(plotter, measured, synth, labels, *, radius: float, who: str):
             raise InputError(f"{who}: {len(labels)} labels for {len(where)} markers")
         ok = np.isfinite(where).all(axis=1)
         if ok.any():
-            plotter.add_point_labels(where[ok], [s for s, o in zip(labels, ok) if o], font_size=10, point_size=1,
+            plotter.add_point_labels(where[ok], [s for s, o in zip(labels, ok) if o], font_size=round(10 * text_scale),
+                                     point_size=1,
                                      shape_opacity=0.55, show_points=False, always_visible=True,
                                      text_color="black", shape_color="white", margin=1)
 
 
-def _add_bar(plotter, mapper, *, signed: bool, vmax: float, width_px: int, title: str, **position):
+def _add_bar(plotter, mapper, *, signed: bool, vmax: float, width_px: int, title: str, text_scale: float = 1.0,
+             **position):
     from .render import add_horizontal_colorbar
 
-    n_labels = 5 if width_px * position.get("width", 1.0) >= 700 else 3
+    n_labels = 5 if width_px * position.get("width", 1.0) >= 700 * text_scale else 3
     add_horizontal_colorbar(plotter, mapper, title=title, fmt="%+.2f" if signed else "%.2f", n_labels=n_labels,
-                            above_label=f"> {vmax:g}", below_label=f"< {-vmax:g}" if signed else None, **position)
+                            above_label=f"> {vmax:g}", below_label=f"< {-vmax:g}" if signed else None,
+                            title_font_size=round(13 * text_scale), label_font_size=round(11 * text_scale),
+                            height_px=round(48 * text_scale), **position)
+
+
+def _text_scale(size) -> float:
+    """How much larger than at the default 480-pixel width the texts of a heatmap are drawn (1 to 4)."""
+    return float(np.clip(size[0] / 480.0, 1.0, 4.0))
 
 
 def _options(field_values, vmax, signed, cmap, above_color, below_color):
@@ -182,7 +191,10 @@ def render_error_heatmap(mesh, field, *, markers_measured=None, markers_synth=No
         Render from this camera (at its image size); else a front view (see
         the module docstring) of ``window_size``.
     window_size : tuple of int
-        ``(width, height)`` in pixels without a camera.
+        ``(width, height)`` in pixels without a camera.  The marker labels
+        and the colour bar grow with the width (their sizes at 480 pixels,
+        times up to 4), so that a large render stays readable when printed
+        as small.
     title : str, optional
         Text at the top left.
     bar_title : str, optional
@@ -225,7 +237,8 @@ def render_error_heatmap(mesh, field, *, markers_measured=None, markers_synth=No
         plotter.set_background(background)
         actor = _add_field(plotter, mesh, f, lut=lut, clim=clim, no_evidence_color=no_evidence_color,
                            above_color=above_color, below_color=below_color)
-        _add_overlays(plotter, measured, synth, labels, radius=marker_radius, who=who)
+        scale = _text_scale(size)
+        _add_overlays(plotter, measured, synth, labels, radius=marker_radius, who=who, text_scale=scale)
         if camera is not None:
             camera.apply_to_plotter(plotter)
         else:
@@ -233,7 +246,8 @@ def render_error_heatmap(mesh, field, *, markers_measured=None, markers_synth=No
             pad = 0.16 * (b[5] - b[4])
             _front_view(plotter, (b[0], b[1], b[2], b[3], b[4] - pad, b[5]), size)
         _add_bar(plotter, actor.mapper, signed=signed, vmax=vmax, width_px=size[0], title=bar_title or "error (mm)",
-                 position_x=0.1, position_y=0.06, width=0.8)
+                 text_scale=scale, position_x=0.1, position_y=0.06, width=0.8)
+        # corner texts: vtkCornerAnnotation already scales them with the window
         plotter.add_text("grey: no evidence", position="upper_right", font_size=8, color="dimgray")
         if title:
             plotter.add_text(title, position="upper_left", font_size=10, color="black")

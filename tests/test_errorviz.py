@@ -152,3 +152,12 @@ def test_horizontal_colorbar_title_is_a_text_of_its_own_above_the_bar():
         assert image.std() > 0
     finally:
         plotter.close()
+
+
+def test_heatmap_texts_grow_with_the_render_width():
+    from facevis.errorviz import _text_scale
+
+    assert _text_scale((480, 600)) == 1.0
+    assert _text_scale((320, 400)) == 1.0                 # never smaller than the default
+    assert _text_scale((1200, 1500)) == pytest.approx(2.5)
+    assert _text_scale((4800, 6000)) == 4.0
