@@ -160,7 +160,7 @@ def sample_scan(scan, theta, height, *, k_fill: int = 24) -> Sample:
         rgb = np.einsum("nk,nkc->nc", wv, c4) / np.where(in_void, 1.0, wsum)[:, None]
     void_distance = np.zeros(theta.size)
     if in_void.any():
-        valid = np.isfinite(scan.radius)
+        valid = scan.valid
         n_valid = int(np.count_nonzero(valid))
         if n_valid < 3:
             raise InputError(f"scan {scan.name!r}: no valid samples to sample from")

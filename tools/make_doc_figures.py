@@ -232,7 +232,7 @@ def lip_closures(session):
 
 
 def main():
-    """Every figure; with the argument ``via`` only the via-point ones, with ``heatmaps`` those with a colour bar."""
+    """Write every figure into docs/_static/; ``via``: the via-point ones only, ``heatmaps``: those with a bar."""
     if sys.argv[1:] == ["via"]:  # only the via-point figures
         return via_points(load_session(SESSION))
     if sys.argv[1:] == ["heatmaps"]:  # only the figures with a colour bar
@@ -240,7 +240,6 @@ def main():
         fran(ROOT)
         fit_heatmaps(session)
         return error_figures(session)
-    """Write every figure into docs/_static/."""
     session = load_session(SESSION)
     scans_grid(session)
     video_frames(session)
@@ -282,17 +281,21 @@ def _shrink(src, dst, factor):
 
 
 def fit_heatmaps(session):
-    """The fit heatmaps and histograms of the digital speaker, as `facevis fit` writes them."""
+    """The fit heatmaps and histograms of the digital speaker, as `facevis fit` writes them, and the API example."""
     import shutil
     import tempfile
 
+    import pyvista as pv
+
     from facevis.fit import fit_session
+    from facevis.fitfigures import render_fit_heatmaps
 
     with tempfile.TemporaryDirectory() as tmp:
         fit_session(session, tmp, crosscheck=False)
         _shrink(Path(tmp) / "fit" / "heatmaps.png", STATIC / "fit_heatmaps.png", 0.6)
         shutil.copy(Path(tmp) / "fit" / "histogram.png", STATIC / "fit_histogram.png")
-
+        items = [(name, session.read_scan(name), pv.read(Path(tmp) / "fit" / f"{name}.vtp")) for name in session.scans]
+    render_fit_heatmaps(items, STATIC / "fit_heatmaps_example.png", tolerance=0.1, tile_size=(240, 300))
 
 
 def error_figures(session, time_s=1.17):
@@ -318,15 +321,6 @@ def error_figures(session, time_s=1.17):
                             markers_measured=e["markers_measured"], markers_synth=e["markers_synth"], vmax=2.5,
                             title=f"digital speaker, t = {e['time_s']:.2f} s, radius 20 mm, reach 2",
                             path=STATIC / "error_comparison.png")
-    items = []
-    from facevis.fit import fit_generic_mesh, read_generic
-    from facevis.fitfigures import render_fit_heatmaps
-
-    generic = read_generic(session.generic_mesh, session.generic_contours)
-    for name in session.scans:
-        scan = session.read_scan(name)
-        items.append((name, scan, fit_generic_mesh(scan, session.scans[name].marks, generic=generic)))
-    render_fit_heatmaps(items, STATIC / "fit_heatmaps_example.png", tolerance=0.1, tile_size=(240, 300))
 
 
 if __name__ == "__main__":
