@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -205,20 +206,125 @@ def _files(root):
     return sorted(p.relative_to(root) for p in root.rglob("*") if p.is_file())
 
 
-def test_generator_rebuilds_the_shipped_session(rebuilt, speaker_dir):
-    """Bit-identical except the MP4, whose decoded frames agree within one grey level on average.
+# A number as the generator writes it in a text file (JSON, CSV, TRC, TOML): sign, digits, fraction, exponent.
+_NUMBER = re.compile(rb"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
 
-    H.264 encoding and Mesa's rasterization may differ in the last bit across library versions; the
-    MP4 is therefore compared by its decoded frames (documented in docs/digital_speaker.rst).
+
+def _last_place(token: bytes) -> float:
+    """One unit in the last written decimal place of a number token (``b"0.4816"`` -> 1e-4)."""
+    mant, _, exp = token.lower().partition(b"e")
+    decimals = len(mant.partition(b".")[2])
+    return 10.0 ** (int(exp or 0) - decimals)
+
+
+def _assert_same_text(a: bytes, b: bytes, rel) -> None:
+    """Text files agree: the same words and punctuation, and every number within what its rounding allows.
+
+    The generator computes in float64; another CPU or libm may differ in the
+    last bits of a transcendental function, which moves a printed number by at
+    most one unit in its last written place (when the value sits at a rounding
+    boundary) and a full-precision ``repr`` by a few ulps (1e-9 relative is far
+    above that and far below any real change).
+    """
+    assert _NUMBER.split(a) == _NUMBER.split(b), f"{rel}: the text around the numbers differs"
+    na, nb = _NUMBER.findall(a), _NUMBER.findall(b)
+    assert len(na) == len(nb), rel
+    x = np.array([float(t) for t in na])
+    y = np.array([float(t) for t in nb])
+    tol = np.array([_last_place(t) for t in na]) * 1.000001 + 1e-9 * np.maximum(np.abs(x), 1.0)
+    bad = np.abs(x - y) > tol
+    assert not bad.any(), f"{rel}: {int(bad.sum())} numbers differ beyond rounding, first {na[np.argmax(bad)]!r} " \
+                          f"vs {nb[np.argmax(bad)]!r}"
+
+
+def _assert_same_echo(a: bytes, b: bytes, rel) -> None:
+    """Echo scans agree: the same header fields, the same void samples, radii within one stored quantum."""
+    from facevis.echo import parse_echo_header
+
+    ha, oa = parse_echo_header(a, rel)
+    hb, ob = parse_echo_header(b, rel)
+    quantum = 1 << int(ha["RSHIFT"])
+    assert list(ha) == list(hb), rel
+    for key in ha:
+        if key in ("RMIN", "RMAX"):             # the radius range: as the radii, within one quantum
+            assert abs(int(ha[key]) - int(hb[key])) <= quantum, (rel, key)
+        else:
+            assert ha[key] == hb[key], (rel, key)
+    va = np.frombuffer(a[oa:], ">i2").astype(np.int64)
+    vb = np.frombuffer(b[ob:], ">i2").astype(np.int64)
+    assert va.shape == vb.shape, rel
+    void = -32768
+    np.testing.assert_array_equal(va == void, vb == void, err_msg=f"{rel}: void samples differ")
+    assert np.abs(va - vb).max() <= 1, f"{rel}: radii differ by more than one stored unit"
+
+
+def _assert_same_file(a, b, rel) -> None:
+    """``a`` and ``b`` hold the same data, compared decoded with the tolerance of each format."""
+    import pyvista as pv
+
+    from facevis.texture import read_texture
+
+    suffix = rel.suffix.lower()
+    if suffix in (".json", ".csv", ".trc", ".toml", ".md", ".txt"):
+        _assert_same_text(a.read_bytes(), b.read_bytes(), rel)
+    elif suffix == ".echo":
+        _assert_same_echo(a.read_bytes(), b.read_bytes(), rel)
+    elif suffix == ".png":                       # 8-bit colour: one grey level of rounding
+        ta, tb = read_texture(a), read_texture(b)
+        assert ta.shape == tb.shape and ta.dtype == tb.dtype, rel
+        assert np.abs(ta.astype(np.int64) - tb.astype(np.int64)).max() <= 1, rel
+    elif suffix == ".wav":                       # 16-bit PCM: one least significant bit
+        (sa, ra), (sb, rb) = read_wav(a), read_wav(b)
+        assert ra == rb and sa.shape == sb.shape, rel
+        assert np.abs(sa - sb).max() <= 1.0 / 32768 + 1e-12, rel
+    elif suffix == ".c3d":                       # float32 coordinates: a few ulps at the lab's 1.5 m
+        ma, mb = read_markers(a), read_markers(b)
+        assert ma.names == mb.names and ma.rate_hz == mb.rate_hz and ma.units == mb.units, rel
+        pa, pb = np.asarray(ma.positions), np.asarray(mb.positions)
+        np.testing.assert_array_equal(np.isnan(pa), np.isnan(pb), err_msg=str(rel))
+        np.testing.assert_allclose(pa, pb, rtol=0, atol=4 * np.spacing(np.float32(2000.0)), err_msg=str(rel))
+    elif suffix == ".vtp":                       # the generic mesh: float points, integer topology and ids
+        ma, mb = pv.read(a), pv.read(b)
+        np.testing.assert_allclose(ma.points, mb.points, rtol=1e-9, atol=1e-9, err_msg=str(rel))
+        np.testing.assert_array_equal(ma.faces, mb.faces, err_msg=str(rel))
+        assert sorted(ma.point_data) == sorted(mb.point_data) and sorted(ma.field_data) == sorted(mb.field_data)
+        for key in ma.point_data:
+            np.testing.assert_allclose(ma.point_data[key], mb.point_data[key], rtol=1e-9, atol=1e-9,
+                                       err_msg=f"{rel} {key}")
+        for key in ma.field_data:
+            va, vb = np.asarray(ma.field_data[key]), np.asarray(mb.field_data[key])
+            if va.dtype.kind in "fc":
+                np.testing.assert_allclose(va, vb, rtol=1e-9, atol=1e-9, err_msg=f"{rel} {key}")
+            else:
+                np.testing.assert_array_equal(va, vb, err_msg=f"{rel} {key}")
+    elif suffix == ".mp4":                       # H.264 of Mesa renders: within one grey level on average
+        assert probe_video(a) == probe_video(b), rel
+        n = probe_video(a)["n_frames"]
+        for (_, fa), (_, fb) in zip(read_video_frames(a, range(0, n, 25)), read_video_frames(b, range(0, n, 25))):
+            assert np.abs(fa.astype(int) - fb.astype(int)).mean() < 1.0, rel
+    else:
+        raise AssertionError(f"{rel}: no comparison for {suffix} files; add one (never compare floats as bytes)")
+
+
+def test_generator_rebuilds_the_shipped_session(rebuilt, speaker_dir):
+    """The same files holding the same data, compared decoded: never floats as text, never pixels byte for byte.
+
+    Another CPU or libm may round the last bit of a float64 differently, which
+    moves a printed number by one unit in its last written place, an echo
+    radius or an 8-bit colour by one unit, and H.264 of a Mesa render by less
+    than a grey level on average; each format is compared within exactly that
+    (documented in docs/digital_speaker.rst).
     """
     assert _files(rebuilt) == _files(speaker_dir)
     for rel in _files(speaker_dir):
-        if rel.suffix == ".mp4":
-            continue
-        assert (rebuilt / rel).read_bytes() == (speaker_dir / rel).read_bytes(), rel
-    a = probe_video(rebuilt / "recording/video.mp4")
-    b = probe_video(speaker_dir / "recording/video.mp4")
-    assert a == b
-    for (_, fa), (_, fb) in zip(read_video_frames(rebuilt / "recording/video.mp4", range(0, 156, 25)),
-                                read_video_frames(speaker_dir / "recording/video.mp4", range(0, 156, 25))):
-        assert np.abs(fa.astype(int) - fb.astype(int)).mean() < 1.0
+        _assert_same_file(rebuilt / rel, speaker_dir / rel, rel)
+
+
+def test_rebuild_comparison_catches_a_real_change(tmp_path):
+    """The tolerant comparison still fails on a change that rounding cannot explain."""
+    _assert_same_text(b'{"x": 0.481600, "n": 3}', b'{"x": 0.481601, "n": 3}', "a.json")   # one last place
+    _assert_same_text(b"[3.6555533404008513]", b"[3.6555533404008517]", "b.json")        # a few ulps
+    for a, b in ((b'{"x": 0.481600}', b'{"x": 0.481603}'), (b'{"x": 1.5}', b'{"y": 1.5}'),
+                 (b"[3.6555533404008513]", b"[3.6555533504008513]"), (b"1,2,3", b"1,2")):
+        with pytest.raises(AssertionError):
+            _assert_same_text(a, b, "c.json")
