@@ -199,11 +199,10 @@ def write_time_series(blend: BlendShapes, folder: str | os.PathLike, *, name: st
         The ``.pvd`` file.
     """
     import shutil
-    import tempfile
 
     import pyvista as pv
 
-    from ._atomic import atomic_path
+    from ._atomic import atomic_path, temporary_folder
     from ._progress import progress
 
     folder = Path(folder)
@@ -211,7 +210,7 @@ def write_time_series(blend: BlendShapes, folder: str | os.PathLike, *, name: st
     times = blend.times
     if times is None:
         raise InputError("write_time_series: the blend has no weights")
-    tmp = Path(tempfile.mkdtemp(prefix=f".{name}.", dir=folder))
+    tmp = temporary_folder(folder, prefix=f".{name}.")
     try:
         entries = []
         for k in progress(range(times.size), desc="time series", enable=show_progress):
