@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -62,14 +63,28 @@ class GenericContours:
     source: str = ""
 
 
+#: The largest marks or contours file read, in bytes (a real one is tens of kilobytes).
+MAX_JSON_BYTES = 16 << 20
+
+
 def _load_json(path, what):
     path = Path(path)
     try:
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode):
+            raise FileFormatError(path, f"not a regular file (expected a {what} JSON file)")
+        if st.st_size > MAX_JSON_BYTES:
+            raise FileFormatError(path, f"{st.st_size:,} bytes: too large for a {what} file "
+                                        f"(at most {MAX_JSON_BYTES:,})")
         return json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise FileFormatError(path, f"{what} file not found") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise FileFormatError(path, f"not valid JSON ({exc})") from None
+    except RecursionError:
+        raise FileFormatError(path, f"not a {what} file: nested too deeply") from None
+    except OSError as exc:
+        raise FileFormatError(path, f"cannot be read ({exc.strerror})") from None
 
 
 def _points(path, where, value, shape_tail):
@@ -123,13 +138,33 @@ def read_generic_contours(path: str | os.PathLike, *, n_nodes: int | None = None
     if not isinstance(d, dict) or d.get("format") != CONTOURS_FORMAT:
         raise FileFormatError(path, f"not a generic-contours file (expected \"format\": \"{CONTOURS_FORMAT}\")")
     contours = {}
+
+    def node_id(i):
+        if isinstance(i, bool) or not isinstance(i, int):
+            raise TypeError(f"node id {i!r} is not an integer")
+        return i
+
     try:
         for name, c in d["contours"].items():
-            nodes = tuple(int(i) for i in c["nodes"])
-            contours[name] = (nodes, bool(c.get("closed", False)))
-        markers = {name: int(i) for name, i in d.get("markers", {}).items()}
+            nodes = tuple(node_id(i) for i in c["nodes"])
+            closed = c.get("closed", False)
+            if not isinstance(closed, bool):
+                raise TypeError(f"contour {name!r}: closed must be true or false, got {closed!r}")
+            contours[name] = (nodes, closed)
+        markers = {name: node_id(i) for name, i in d.get("markers", {}).items()}
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
-        raise FileFormatError(path, f"contours need {{name: {{nodes: [...], closed: bool}}}} ({exc!r})") from None
+        raise FileFormatError(path, f"contours need {{name: {{nodes: [...], closed: bool}}}} ({exc})") from None
+    for name, (nodes, _) in contours.items():
+        if len(nodes) < 2:
+            raise FileFormatError(path, f"contour {name!r} has {len(nodes)} node(s); a contour needs at least 2")
+        if len(set(nodes)) != len(nodes):
+            raise FileFormatError(path, f"contour {name!r} lists a node twice")
+    contour_nodes = {i for nodes, _ in contours.values() for i in nodes}
+    both = sorted(name for name, i in markers.items() if i in contour_nodes)
+    if both:
+        raise FileFormatError(path, f"marker nodes of {both} are also contour nodes")
+    if len(set(markers.values())) != len(markers):
+        raise FileFormatError(path, "two markers share one node")
     if n_nodes is not None:
         ids = [i for nodes, _ in contours.values() for i in nodes] + list(markers.values())
         bad = [i for i in ids if not 0 <= i < n_nodes]
@@ -176,27 +211,29 @@ def match_marks(generic: GenericContours, marks: Marks, *, tolerance: float = 1e
         Naming the marks file and the contour or marker that does not match.
     """
     src = marks.source or "marks"
+    gen = f"the generic mesh's ({generic.source})" if generic.source else "the generic mesh's"
     missing = sorted(set(generic.contours) - set(marks.contours))
     extra = sorted(set(marks.contours) - set(generic.contours))
     if missing or extra:
-        raise InputError(f"{src}: contours do not match the generic mesh's: "
+        raise InputError(f"{src}: contours do not match {gen}: "
                          + (f"missing {missing}" if missing else "") + (" " if missing and extra else "")
                          + (f"unknown {extra}" if extra else ""))
     unknown_markers = sorted(set(marks.markers) - set(generic.markers))
     if unknown_markers:
-        raise InputError(f"{src}: markers {unknown_markers} are not markers of the generic mesh")
+        raise InputError(f"{src}: markers {unknown_markers} are not markers of {gen[4:]}")
     pos: dict[int, np.ndarray] = {}
     order: list[int] = []
     segments = []
     for name, (nodes, closed) in generic.contours.items():
         pts = marks.contours[name]
         if len(pts) != len(nodes):
-            raise InputError(f"{src}: contour {name!r} has {len(pts)} points, the generic mesh's has {len(nodes)}")
+            raise InputError(f"{src}: contour {name!r} has {len(pts)} points, {gen} has {len(nodes)}")
         for node, p in zip(nodes, pts):
             if node in pos:
                 if np.abs(pos[node] - p).max() > tolerance:
                     raise InputError(f"{src}: contour {name!r} marks node {node} at {p.tolist()}, "
-                                     f"but another contour marks it at {pos[node].tolist()}")
+                                     f"but another contour marks it at {pos[node].tolist()} (the node is shared "
+                                     f"in {generic.source or 'the generic contours'})")
             else:
                 pos[node] = p
                 order.append(node)
@@ -206,7 +243,8 @@ def match_marks(generic: GenericContours, marks: Marks, *, tolerance: float = 1e
     for name, node in generic.markers.items():
         if name in marks.markers:
             if node in pos:
-                raise InputError(f"{src}: marker {name!r} node {node} is also a contour node")
+                raise InputError(f"{generic.source or 'generic contours'}: marker {name!r} node {node} is also a "
+                                 f"contour node")
             pos[node] = marks.markers[name]
             order.append(node)
             point_nodes.append(node)

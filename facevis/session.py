@@ -8,14 +8,33 @@ relative to the manifest's folder.
 
 from __future__ import annotations
 
+import math
 import os
+import re
+import stat
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import FileFormatError
 
-__all__ = ["ScanEntry", "Session", "load_session"]
+#: The largest manifest read, in bytes (a real one is a few kilobytes).
+MAX_MANIFEST_BYTES = 1 << 20
+
+__all__ = ["MAX_CLOCK_OFFSET_S", "SAFE_NAME", "ScanEntry", "Session", "is_safe_name", "load_session"]
+
+#: A name that facevis turns into a file or folder name (a shape, the session): letters, digits and
+#: ``_ - . +``, starting with a letter, digit or underscore, at most 64 characters.  No path
+#: separator, no ``..``, no NUL, no leading dot: such a name can never leave its output folder.
+SAFE_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+-]{0,63}")
+
+#: The largest clock offset (``start_time_s``) accepted, in seconds: one day.
+MAX_CLOCK_OFFSET_S = 86400.0
+
+
+def is_safe_name(name) -> bool:
+    """Whether ``name`` may be used as a file name inside an output folder (see :data:`SAFE_NAME`)."""
+    return isinstance(name, str) and SAFE_NAME.fullmatch(name) is not None and ".." not in name
 
 
 @dataclass(frozen=True)
@@ -50,12 +69,38 @@ class Session:
     camera: Path | None
     video_start_s: float
     truth: Path | None
+    truth_recordings: tuple[Path, ...] = ()
     raw: dict = field(repr=False, default_factory=dict)
 
     @property
     def shapes(self) -> tuple[str, ...]:
         """Basis shape names, in manifest order."""
         return tuple(self.scans)
+
+    def truth_applies(self, markers: str | os.PathLike | None = None) -> bool:
+        """Whether the session's truth describes the recording ``markers`` (default: the session's own).
+
+        A truth belongs to the recording it was made for: the marker files listed
+        as ``[truth] recordings`` (by default the session's ``[markers] file``).
+        A solve of any other marker file is not evaluated against it.
+        """
+        if self.truth is None:
+            return False
+        path = self.markers if markers is None else Path(markers)
+        if path is None:
+            return False
+        path = Path(path).resolve()
+        return any(path == r or (path.exists() and r.exists() and os.path.samefile(path, r))
+                   for r in self.truth_recordings)
+
+    def inputs(self) -> list[Path]:
+        """Every file and folder the session reads: the manifest and each path it names."""
+        paths = [self.manifest]
+        for e in self.scans.values():
+            paths += [p for p in (e.file, e.texture, e.marks) if p is not None]
+        paths += [p for p in (self.generic_mesh, self.generic_contours, self.markers, self.audio, self.video,
+                              self.camera, self.truth) if p is not None]
+        return paths
 
     def read_scan(self, name: str):
         """Read basis scan ``name`` with its texture (a :class:`~facevis.scan.CylindricalScan`)."""
@@ -81,6 +126,7 @@ class Session:
             "audio": {"file": rel(self.audio), "start_time_s": self.audio_start_s},
             "video": {"file": rel(self.video), "camera": rel(self.camera), "start_time_s": self.video_start_s},
             "truth": rel(self.truth),
+            "truth_recordings": [rel(p) for p in self.truth_recordings],
         }
 
 
@@ -96,17 +142,26 @@ def _table(d: dict, key: str, manifest: Path, *, required: bool = False) -> dict
 
 
 def _path(root: Path, manifest: Path, table: str, tbl: dict, key: str, *, required: bool = False,
-          must_exist: bool = True) -> Path | None:
-    v = tbl.get(key)
+          kind: str = "file", value=None) -> Path | None:
+    """The path of ``tbl[key]`` (or ``value``), relative to the manifest; it must exist and be a ``kind``."""
+    v = tbl.get(key) if value is None else value
     if v is None:
         if required:
             raise FileFormatError(manifest, f"[{table}] needs '{key}'")
         return None
-    if not isinstance(v, str) or not v:
+    if not isinstance(v, str) or not v or "\0" in v:
         raise FileFormatError(manifest, f"[{table}] {key} must be a path string, got {v!r}")
-    p = (root / v).resolve()
-    if must_exist and not p.exists():
-        raise FileFormatError(manifest, f"[{table}] {key} = {v!r}: no such file ({p})")
+    try:
+        p = (root / v).resolve()
+        mode = os.stat(p).st_mode
+    except FileNotFoundError:
+        raise FileFormatError(manifest, f"[{table}] {key} = {v!r}: no such {kind} ({(root / v)})") from None
+    except (OSError, RuntimeError, ValueError) as exc:
+        raise FileFormatError(manifest, f"[{table}] {key} = {v!r}: cannot be used ({exc})") from None
+    if kind == "folder" and not stat.S_ISDIR(mode):
+        raise FileFormatError(manifest, f"[{table}] {key} = {v!r}: not a folder ({p})")
+    if kind == "file" and not stat.S_ISREG(mode):
+        raise FileFormatError(manifest, f"[{table}] {key} = {v!r}: not a regular file ({p})")
     return p
 
 
@@ -123,7 +178,17 @@ def _float(manifest: Path, table: str, tbl: dict, key: str) -> float:
     v = tbl.get(key, 0.0)
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise FileFormatError(manifest, f"[{table}] {key} must be a number (seconds), got {v!r}")
+    if not math.isfinite(v) or abs(v) > MAX_CLOCK_OFFSET_S:
+        raise FileFormatError(manifest, f"[{table}] {key} = {v!r}: a clock offset must be a finite number of "
+                                        f"seconds within +-{MAX_CLOCK_OFFSET_S:g}")
     return float(v)
+
+
+def _name(manifest: Path, where: str, name) -> str:
+    if not is_safe_name(name):
+        raise FileFormatError(manifest, f"{where} {name!r} cannot name a file: use letters, digits and _ - . + "
+                                        f"(at most 64, starting with a letter, digit or _; no '/', '..' or NUL)")
+    return name
 
 
 def load_session(path: str | os.PathLike) -> Session:
@@ -154,14 +219,21 @@ def load_session(path: str | os.PathLike) -> Session:
     """
     p = Path(path)
     manifest = p / "session.toml" if p.is_dir() else p
+    if manifest.exists() and not manifest.is_file():
+        raise FileFormatError(manifest, "not a regular file (expected a session.toml or its folder)")
     if not manifest.is_file():
         raise FileFormatError(manifest, "no session manifest here (expected a session.toml or its folder)")
+    if manifest.stat().st_size > MAX_MANIFEST_BYTES:
+        raise FileFormatError(manifest, f"{manifest.stat().st_size:,} bytes: too large for a session manifest "
+                                        f"(at most {MAX_MANIFEST_BYTES:,})")
     try:
         raw = tomllib.loads(manifest.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise FileFormatError(manifest, f"not valid TOML ({exc})") from None
     except UnicodeDecodeError:
         raise FileFormatError(manifest, "not a UTF-8 text file") from None
+    except RecursionError:
+        raise FileFormatError(manifest, "not a session manifest: its tables or arrays are nested too deeply") from None
     root = manifest.parent.resolve()
     sess = _table(raw, "session", manifest, required=True)
     scans_t = _table(raw, "scans", manifest, required=True)
@@ -169,6 +241,7 @@ def load_session(path: str | os.PathLike) -> Session:
         raise FileFormatError(manifest, "[scans] lists no scans")
     scans = {}
     for name, entry in scans_t.items():
+        _name(manifest, "scan name", name)
         if not isinstance(entry, dict):
             raise FileFormatError(manifest, f"[scans.{name}] must be a table")
         scans[name] = ScanEntry(
@@ -197,16 +270,34 @@ def load_session(path: str | os.PathLike) -> Session:
     au = _table(raw, "audio", manifest)
     vi = _table(raw, "video", manifest)
     tr = _table(raw, "truth", manifest)
+    name = sess.get("name", root.name)
+    if "name" in sess or is_safe_name(name):
+        _name(manifest, "[session] name", name)
+    else:                                   # a folder name that cannot name a file: a safe stand-in
+        name = re.sub(r"[^A-Za-z0-9_.+-]", "_", name).lstrip(".")[:64].replace("..", "_") or "session"
+    for key in ("speaker", "sentence"):
+        if not isinstance(sess.get(key, ""), str):
+            raise FileFormatError(manifest, f"[session] {key} must be a string, got {sess[key]!r}")
+    markers = _path(root, manifest, "markers", mk, "file")
+    truth = _path(root, manifest, "truth", tr, "dir", kind="folder")
+    recordings = tr.get("recordings")
+    if recordings is None:
+        truth_recordings = (markers,) if truth is not None and markers is not None else ()
+    else:
+        if not isinstance(recordings, list):
+            raise FileFormatError(manifest, f"[truth] recordings must be a list of marker-file paths, got "
+                                            f"{recordings!r}")
+        truth_recordings = tuple(_path(root, manifest, "truth", tr, "recordings", value=v) for v in recordings)
     return Session(
         root=root, manifest=manifest.resolve(),
-        name=str(sess.get("name", root.name)), speaker=str(sess.get("speaker", "")),
-        sentence=str(sess.get("sentence", "")), scans=scans,
+        name=name, speaker=sess.get("speaker", ""),
+        sentence=sess.get("sentence", ""), scans=scans,
         generic_mesh=_path(root, manifest, "generic", gen, "mesh"),
         generic_contours=_path(root, manifest, "generic", gen, "contours"),
-        markers=_path(root, manifest, "markers", mk, "file"), face_markers=face, head_markers=head,
+        markers=markers, face_markers=face, head_markers=head,
         registration_exclude=excl,
         audio=_path(root, manifest, "audio", au, "file"), audio_start_s=_float(manifest, "audio", au, "start_time_s"),
         video=_path(root, manifest, "video", vi, "file"), camera=_path(root, manifest, "video", vi, "camera"),
         video_start_s=_float(manifest, "video", vi, "start_time_s"),
-        truth=_path(root, manifest, "truth", tr, "dir"), raw=raw,
+        truth=truth, truth_recordings=truth_recordings, raw=raw,
     )

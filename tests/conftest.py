@@ -28,3 +28,40 @@ def speaker_dir() -> Path:
 @pytest.fixture(scope="session")
 def fran_dir() -> Path:
     return FRAN
+
+
+@pytest.fixture()
+def session_copy(tmp_path):
+    """A copy of the digital speaker's manifest beside links to its real files, to damage at will.
+
+    ``session_copy.own(rel)`` replaces the link of one file by a real copy (to
+    damage it), so the shipped files are never touched.
+    """
+    import shutil
+
+    root = tmp_path / "session"
+    root.mkdir()
+    for sub in ("scans", "marks", "generic", "recording", "truth"):
+        (root / sub).mkdir()
+        for f in (SPEAKER / sub).iterdir():
+            (root / sub / f.name).symlink_to(f)
+    shutil.copy(SPEAKER / "session.toml", root / "session.toml")
+
+    class Copy:
+        path = root
+        manifest = root / "session.toml"
+
+        @staticmethod
+        def own(rel: str) -> Path:
+            p = root / rel
+            p.unlink()
+            shutil.copy(SPEAKER / rel, p)
+            return p
+
+        @staticmethod
+        def edit(old: str, new: str) -> None:
+            text = (root / "session.toml").read_text()
+            assert old in text, old
+            (root / "session.toml").write_text(text.replace(old, new))
+
+    return Copy

@@ -49,3 +49,74 @@ def test_damaged_manifest_names_the_file_and_the_problem(copy, edit, message):
 def test_folder_without_manifest(tmp_path):
     with pytest.raises(FacevisError, match="no session manifest"):
         load_session(tmp_path)
+
+
+@pytest.mark.parametrize("name", ["../../escape", "/abs/path", "a/b", "x\\u0000y", ".hidden", "", "a..b"])
+def test_shape_names_that_cannot_name_a_file_are_refused(copy, name):
+    text = copy.read_text().replace("[scans.a]", f'[scans."{name}"]').replace('"a", "i"', f'"{name}", "i"')
+    copy.write_text(text)
+    with pytest.raises(FacevisError, match="cannot name a file") as err:
+        load_session(copy.parent)
+    assert str(err.value).startswith(str(copy))
+
+
+@pytest.mark.parametrize("name", ["../../X", "/tmp/X", "a\\u0000b"])
+def test_a_session_name_that_would_move_the_output_is_refused(copy, name):
+    copy.write_text(copy.read_text().replace('name = "digital_speaker"', f'name = "{name}"'))
+    with pytest.raises(FacevisError, match=r"\[session\] name .* cannot name a file"):
+        load_session(copy.parent)
+
+
+def test_an_unsafe_folder_name_gives_a_safe_default_name(tmp_path, speaker_dir):
+    root = tmp_path / "my session (2)"
+    root.mkdir()
+    for sub in ("scans", "marks", "generic", "recording", "truth"):
+        (root / sub).symlink_to(speaker_dir / sub)
+    text = (speaker_dir / "session.toml").read_text().replace('name = "digital_speaker"\n', "")
+    (root / "session.toml").write_text(text)
+    assert load_session(root).name == "my_session__2_"
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf", "1e300"])
+def test_clock_offsets_must_be_finite_and_plausible(copy, value):
+    copy.write_text(copy.read_text().replace("start_time_s = 0.0", f"start_time_s = {value}"))
+    with pytest.raises(FacevisError, match=r"\[audio\] start_time_s .* finite number of seconds"):
+        load_session(copy.parent)
+
+
+def test_deeply_nested_toml_is_refused_in_one_line(copy):
+    copy.write_text(copy.read_text() + "\nx = " + "[" * 100_000 + "]" * 100_000 + "\n")
+    with pytest.raises(FacevisError, match="nested too deeply|not valid TOML"):
+        load_session(copy.parent)
+
+
+def test_a_fifo_is_not_a_manifest_or_a_scan(tmp_path, copy):
+    import os
+
+    fifo = tmp_path / "session.toml"
+    os.mkfifo(fifo)
+    with pytest.raises(FacevisError, match="not a regular file"):
+        load_session(fifo)
+    os.mkfifo(copy.parent / "x.echo")
+    copy.write_text(copy.read_text().replace('file = "scans/a.echo"', 'file = "x.echo"'))
+    with pytest.raises(FacevisError, match="not a regular file"):
+        load_session(copy.parent)
+
+
+def test_a_truth_applies_only_to_the_recordings_it_names(speaker_dir, tmp_path, copy):
+    s = load_session(speaker_dir)
+    assert s.truth_applies() and s.truth_applies(speaker_dir / "recording" / "markers.trc")
+    other = tmp_path / "other.trc"
+    other.write_bytes((speaker_dir / "recording" / "markers.trc").read_bytes())
+    assert not s.truth_applies(other)
+    # without [truth] recordings, the truth is the session's own marker file's
+    copy.write_text(copy.read_text().replace('recordings = ["recording/markers.c3d", "recording/markers.trc"]', ""))
+    s2 = load_session(copy.parent)
+    assert s2.truth_applies() and not s2.truth_applies(speaker_dir / "recording" / "markers.trc")
+
+
+def test_inputs_lists_every_file_the_session_reads(speaker_dir):
+    s = load_session(speaker_dir)
+    inputs = s.inputs()
+    assert s.manifest in inputs and s.video in inputs and s.truth in inputs
+    assert all(e.file in inputs and e.marks in inputs for e in s.scans.values())

@@ -316,6 +316,7 @@ start_time_s = 0.0  # marker-clock time of the first sample
 {video_block}
 [truth]
 dir = "truth"
+recordings = ["recording/markers.c3d", "recording/markers.trc"]  # the marker files this truth describes
 '''
 
 
