@@ -18,9 +18,6 @@ video), else from the front of the head frame.
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import numpy as np
 
 from ._gl import ensure_offscreen
@@ -36,26 +33,18 @@ BACKGROUND = (0.16, 0.18, 0.22)
 class AnimationData:
     """What the renderers need, loaded from a solve folder: basis, weights, head poses, markers."""
 
-    def __init__(self, session, solve_dir: str | os.PathLike):
-        import pyvista as pv
+    def __init__(self, session, solve_dir):
+        from .solve import SolveResult, read_solve
 
-        from .markers import read_markers
-        from .solve import read_head_poses
-        from .weights import read_weights_csv
-
-        solve_dir = Path(solve_dir)
-        for name in ("weights.csv", "head_pose.csv", "markers_head.trc"):
-            if not (solve_dir / name).is_file():
-                raise InputError(f"{solve_dir / name}: missing; run 'facevis solve' first")
-        self.times, self.weights, self.shapes = read_weights_csv(solve_dir / "weights.csv")
-        _, self.R, self.t = read_head_poses(solve_dir / "head_pose.csv")
-        self.markers = read_markers(solve_dir / "markers_head.trc")
-        self.basis_meshes = [pv.read(solve_dir / "basis" / f"{s}.vtp") for s in self.shapes]
-        self.basis = np.stack([np.asarray(m.points, dtype=np.float64) for m in self.basis_meshes])
+        result = solve_dir if isinstance(solve_dir, SolveResult) else read_solve(solve_dir)
+        self.result = result
+        self.times, self.weights, self.shapes = result.times, result.weights, result.shapes
+        self.R, self.t = result.R, result.t
+        self.markers = result.markers
+        self.basis_meshes = result.basis_meshes
+        self.basis = result.basis
         self.session = session
-        names = [str(n) for n in np.asarray(self.basis_meshes[0].field_data["marker_names"]).ravel()]
-        marker = np.asarray(self.basis_meshes[0].point_data["marker"])
-        self.marker_nodes = np.array([int(np.nonzero(marker == names.index(n))[0][0]) for n in self.markers.names])
+        self.marker_nodes = result.marker_nodes
         scan = session.read_scan(session.shapes[0])
         self.texture = _fill_void_texture(scan.texture, scan.valid) if scan.texture is not None else None
 
@@ -94,7 +83,7 @@ def _fill_void_texture(texture, valid):
 
 
 def load_animation(session, solve_dir) -> AnimationData:
-    """Load :class:`AnimationData` from ``solve_dir`` (the ``solve`` folder of a run)."""
+    """Load :class:`AnimationData` from ``solve_dir`` (a run's ``solve`` folder, or its :class:`SolveResult`)."""
     return AnimationData(session, solve_dir)
 
 

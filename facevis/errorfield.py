@@ -461,19 +461,19 @@ def speaker_error_frames(session, solve_dir, *, frames=None, radius: float = 20.
                          method: str = "shepard", resolution: float = 2.0, distance: str = "euclidean") -> list[dict]:
     """The estimated, held-out and true error fields of chosen frames of a solved digital-speaker session.
 
-    Reads what ``facevis solve`` wrote (``basis/<shape>.vtp``, ``weights.csv``,
-    ``report.json``), removes the head motion from the session's markers with
-    the solve's settings, and, for every frame asked for, builds the
-    synthesized face, spreads the solve's marker residuals and the
-    leave-one-marker-out residuals over it (:func:`marker_error_field`) and
+    Reads what ``facevis solve`` wrote (:func:`facevis.solve.read_solve`: the
+    registered basis, the weights, the head poses, the head-frame markers and
+    the held-out errors; nothing is solved again) and, for every frame asked
+    for, builds the synthesized face, spreads the solve's marker residuals and
+    the leave-one-marker-out errors over it (:func:`marker_error_field`) and
     measures the true per-vertex error (:func:`true_vertex_error`).
 
     Parameters
     ----------
     session : Session
         The digital speaker's session (with ``truth/``).
-    solve_dir : path-like
-        The ``solve`` folder of ``facevis solve SESSION --out DIR`` (``DIR/solve``).
+    solve_dir : path-like or SolveResult
+        The ``solve`` folder of ``facevis solve SESSION --out DIR`` (``DIR/solve``), or it read.
     frames : sequence of int, optional
         Marker frames; default every 6th solved frame.
     radius, reach, method
@@ -493,47 +493,26 @@ def speaker_error_frames(session, solve_dir, *, frames=None, radius: float = 20.
         ``markers_synth`` and ``markers_measured`` (lab frame, ``(m, 3)``),
         ``residuals`` and ``held_out_residuals`` (``(m,)``) and ``names``.
     """
-    import json
-    from pathlib import Path
-
-    import pyvista as pv
-
-    from .headmotion import remove_head_motion
-    from .markers import read_markers
-    from .registration import basis_marker_positions
     from .rigid import apply_rigid
-    from .weights import blend, held_out_errors, read_weights_csv
+    from .solve import SolveResult, read_solve
+    from .weights import blend
 
-    solve_dir = Path(solve_dir)
     if session.truth is None:
         raise InputError(f"{session.manifest}: the session has no truth/ folder (only the digital speaker has)")
-    try:
-        report = json.loads((solve_dir / "report.json").read_text())
-        times, weights, shapes = read_weights_csv(solve_dir / "weights.csv")
-        registered = [pv.read(solve_dir / "basis" / f"{s}.vtp") for s in shapes]
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{solve_dir}: not the output of facevis solve ({exc})") from None
-    face = list(session.face_markers)
-    hmr = report["head_motion"]
-    rec = read_markers(report.get("markers_file") or session.markers)
-    hm = remove_head_motion(rec, head=list(session.head_markers), face=face, reference="mean",
-                            fill_gaps=int(hmr.get("fill_gaps", 0)), smooth_pose=int(hmr.get("smooth_pose", 0)))
-    measured = np.asarray(hm.markers.positions)
-    basis = np.stack([np.asarray(m.points, dtype=np.float64) for m in registered])
-    basis_markers = np.stack([basis_marker_positions(m, face) for m in registered])
-    st = report["settings"]
-    bounds = None if st.get("bounds") is None else tuple(np.asarray(b) for b in st["bounds"])
-    held = held_out_errors(basis_markers, measured, method=st["method"], bounds=bounds, ridge=st["ridge"],
-                           smooth=st["smooth"], smooth_order=st["smooth_order"], rate_hz=st["rate_hz"],
-                           reference=st.get("reference"))
+    result = solve_dir if isinstance(solve_dir, SolveResult) else read_solve(solve_dir)
+    solve_dir = result.folder
+    times, weights, registered = result.times, result.weights, result.basis_meshes
+    face = list(result.names)
+    measured = np.asarray(result.markers.positions)
+    basis = result.basis
+    basis_markers = result.basis_markers
+    held = result.held_out
     synth = blend(basis_markers, np.nan_to_num(weights))
     residuals = frame_marker_residuals(synth, measured)
-    ok = np.isfinite(weights).all(axis=1) & np.asarray(hm.valid)
+    ok = result.solved & np.isfinite(result.R).all(axis=(1, 2))
     if distance not in ("euclidean", "geodesic"):
         raise InputError(f"speaker_error_frames: unknown distance {distance!r}; expected euclidean or geodesic")
-    names = [str(n) for n in np.asarray(registered[0].field_data["marker_names"]).ravel()]
-    marker = np.asarray(registered[0].point_data["marker"])
-    nodes = np.array([int(np.nonzero(marker == names.index(n))[0][0]) for n in face])
+    nodes = result.marker_nodes
     if frames is None:
         frames = np.nonzero(ok)[0][::6]
     out = []
@@ -548,7 +527,7 @@ def speaker_error_frames(session, solve_dir, *, frames=None, radius: float = 20.
             opts["distances"] = geodesic_distances(pts, registered[0].regular_faces, nodes, limit=reach * radius)
         est, evidence = marker_error_field(pts, synth[f], residuals[f], **opts)
         hld, _ = marker_error_field(pts, synth[f], held[f], **opts)
-        R, t = hm.R[f], hm.t[f]
+        R, t = result.R[f], result.t[f]
         mesh = registered[0].copy(deep=True)
         mesh.points = apply_rigid(R, t, pts)
         for key in list(mesh.point_data):

@@ -26,34 +26,21 @@ log = logging.getLogger(__name__)
 def marker_errors(solve_dir, *, held_out: bool = True):
     """Per-frame, per-marker errors of a solve: the fit residuals and the leave-one-marker-out errors.
 
-    Returns ``(times, names, errors (n_frames, m), held (n_frames, m) or None)`` in mm.
+    Both come from what the solve wrote (:func:`facevis.solve.read_solve`);
+    nothing is solved again.  Returns ``(times, names, errors (n_frames, m),
+    held (n_frames, m) or None, synthesized (n_frames, m, 3), measured
+    (n_frames, m, 3))``, mm, head frame.
     """
-    import pyvista as pv
+    from .solve import read_solve
 
-    from .markers import read_markers
-    from .registration import basis_marker_positions
-    from .weights import blend, held_out_errors, read_weights_csv
-
-    solve_dir = Path(solve_dir)
-    times, weights, shapes = read_weights_csv(solve_dir / "weights.csv")
-    head = read_markers(solve_dir / "markers_head.trc")
-    names = list(head.names)
-    basis = np.stack([basis_marker_positions(pv.read(solve_dir / "basis" / f"{s}.vtp"), names) for s in shapes])
-    measured = np.asarray(head.positions)
-    synth = blend(basis, np.nan_to_num(weights))
+    result = read_solve(solve_dir)
+    synth = result.synthesized_markers()
+    measured = np.asarray(result.markers.positions)
     errors = np.linalg.norm(synth - measured, axis=2)
-    errors[~np.isfinite(weights).all(axis=1)] = np.nan
-    report = json.loads((solve_dir / "report.json").read_text()) if (solve_dir / "report.json").is_file() else {}
-    held = None
-    if held_out:
-        s = report.get("settings", {}) or {}
-        held = held_out_errors(basis, measured, method=report.get("method", "lstsq"),
-                               ridge=s.get("ridge", 0.0) or 0.0, smooth=s.get("smooth", 0.0) or 0.0,
-                               smooth_order=s.get("smooth_order", 2) or 2, rate_hz=head.rate_hz)
-    return times, names, errors, held, synth, measured
+    return (result.times, list(result.names), errors, result.held_out if held_out else None, synth, measured)
 
 
-def _error_figures(session, solve_dir, fig_dir, phonemes) -> dict[str, Path]:
+def _error_figures(session, result, fig_dir, phonemes) -> dict[str, Path]:
     """The error figures: the marker-based heatmap of the worst-fitted frame, and the estimate against the truth.
 
     The frame is the worst-fitted one at a lip closure when the timeline is
@@ -63,12 +50,13 @@ def _error_figures(session, solve_dir, fig_dir, phonemes) -> dict[str, Path]:
     from .animate import animation_scale, load_animation, marker_field
     from .errorviz import render_error_comparison, render_error_heatmap
 
-    data = load_animation(session, solve_dir)
-    synth_all = data.basis[:, data.marker_nodes]
-    from .weights import blend
-
-    res = np.linalg.norm(blend(synth_all, np.nan_to_num(data.weights)) - np.asarray(data.markers.positions), axis=2)
-    rms = np.sqrt(np.nanmean(res**2, axis=1))
+    data = load_animation(session, result)
+    res = result.marker_errors()
+    seen = np.isfinite(res)
+    n = seen.sum(axis=1)
+    sum_sq = (np.where(seen, res, 0.0) ** 2).sum(axis=1)
+    rms = np.full(len(res), np.nan)
+    rms[n > 0] = np.sqrt(sum_sq[n > 0] / n[n > 0])
     window = np.zeros(len(data.times), bool)
     for ph, a, b in phonemes or []:
         if ph in ("b", "m"):
@@ -85,10 +73,10 @@ def _error_figures(session, solve_dir, fig_dir, phonemes) -> dict[str, Path]:
                          path=fig_dir / "error_heatmap.png")
     figs[f"Marker-based error field at t = {data.times[k]:.2f} s (white: measured markers, black: synthesized)"] = (
         fig_dir / "error_heatmap.png")
-    if session.truth is not None and (session.truth / "model.json").is_file():
+    if session.truth_applies(result.report.get("markers_file")) and (session.truth / "model.json").is_file():
         from .errorfield import speaker_error_frames
 
-        e = speaker_error_frames(session, solve_dir, frames=[k])[0]
+        e = speaker_error_frames(session, result, frames=[k])[0]
         render_error_comparison(e["mesh"], e["estimate"], e["held_out"], e["truth"],
                                 markers_measured=e["markers_measured"], markers_synth=e["markers_synth"],
                                 vmax=vmax, path=fig_dir / "error_comparison.png",
@@ -97,12 +85,15 @@ def _error_figures(session, solve_dir, fig_dir, phonemes) -> dict[str, Path]:
     return figs
 
 
-def make_figures(session, out: str | os.PathLike, *, times=None, show_progress=None) -> dict[str, Path]:
+def make_figures(session, out: str | os.PathLike, *, times=None, dest: str | os.PathLike | None = None,
+                 show_progress=None) -> dict[str, Path]:
     """The figure set of a solved run in ``out/figures/`` (PNG at 300 dpi; plots also as PDF).
 
     ``out`` must hold ``solve/`` (and ``fit/`` for the fit heatmaps).  ``times``
     are the marker-clock times of the frame grid (default the paper's
-    0.00, 1.17, 2.43, 3.20 s).  Returns caption -> PNG path.
+    0.00, 1.17, 2.43, 3.20 s when the recording spans them, else four frames
+    spread over it).  ``dest``: write ``figures/`` there instead of into
+    ``out`` (a staging folder).  Returns caption -> PNG path.
     """
     from .animate import render_frames
     from .audio import read_wav
@@ -115,22 +106,27 @@ def make_figures(session, out: str | os.PathLike, *, times=None, show_progress=N
         plot_weights,
         read_phonemes,
     )
+    from .solve import read_solve
     from .videoio import VideoSource
-    from .weights import read_weights_csv
 
     out = Path(out)
     solve_dir = out / "solve"
-    if not (solve_dir / "weights.csv").is_file():
-        raise InputError(f"{solve_dir}: no solve here; run 'facevis solve' (or 'facevis run') first")
-    fig_dir = out / "figures"
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    times_grid = list(PAPER_TIMES_S if times is None else times)
-    t_rec, _, _ = read_weights_csv(solve_dir / "weights.csv")
-    bad = [tt for tt in times_grid if not t_rec[0] - 1e-9 <= tt <= t_rec[-1] + 1e-9]
+    result = read_solve(solve_dir)
+    t_rec = result.times
+    if times is None:
+        inside = all(t_rec[0] - 1e-9 <= tt <= t_rec[-1] + 1e-9 for tt in PAPER_TIMES_S)
+        times_grid = list(PAPER_TIMES_S) if inside else [float(t_rec[k]) for k in
+                                                          np.linspace(0, t_rec.size - 1, 4).round().astype(int)]
+    else:
+        times_grid = [float(tt) for tt in times]
+    bad = [tt for tt in times_grid if not np.isfinite(tt) or not t_rec[0] - 1e-9 <= tt <= t_rec[-1] + 1e-9]
     if bad:
         raise InputError(f"times {bad} s lie outside the recording ({t_rec[0]:.2f}..{t_rec[-1]:.2f} s)")
+    fig_dir = Path(out if dest is None else dest) / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
     phonemes = None
-    if session.truth is not None and (session.truth / "phonemes.csv").is_file():
+    truth_applies = session.truth_applies(result.report.get("markers_file"))
+    if truth_applies and (session.truth / "phonemes.csv").is_file():
         phonemes = read_phonemes(session.truth / "phonemes.csv")
     figs: dict[str, Path] = {}
 
@@ -143,10 +139,11 @@ def make_figures(session, out: str | os.PathLike, *, times=None, show_progress=N
         samples, rate = read_wav(session.audio)
         figs["Audio waveform (Fig. 9)"] = both(plot_waveform, "waveform", samples, rate,
                                                start_time_s=session.audio_start_s, phonemes=phonemes)
-    t, w, shapes = read_weights_csv(solve_dir / "weights.csv")
-    figs["Blend weights of the basis shapes (Fig. 10)"] = both(plot_weights, "weights", t, w, list(shapes),
-                                                                phonemes=phonemes)
-    t, names, err, held, synth, measured = marker_errors(solve_dir)
+    figs["Blend weights of the basis shapes (Fig. 10)"] = both(plot_weights, "weights", result.times, result.weights,
+                                                                list(result.shapes), phonemes=phonemes)
+    t, names = result.times, list(result.names)
+    synth, measured = result.synthesized_markers(), np.asarray(result.markers.positions)
+    err, held = np.linalg.norm(synth - measured, axis=2), result.held_out
     figs["Marker error over time, fit and held out"] = both(plot_marker_errors, "marker_errors", t, err, names,
                                                              held_out=held, phonemes=phonemes)
     if "ULC" in names and "LLC" in names:
@@ -157,10 +154,10 @@ def make_figures(session, out: str | os.PathLike, *, times=None, show_progress=N
     if session.video is not None:
         video = VideoSource.from_session(session)
         originals = [video.frame_at(tt)[1] for tt in times_grid]
-        synthesized = render_frames(session, solve_dir, times_grid)
+        synthesized = render_frames(session, result, times_grid)
         frame_grid(originals, synthesized, times_grid, fig_dir / "frames.png")
         figs["Original frames against synthesized ones (Fig. 11)"] = fig_dir / "frames.png"
-    figs.update(_error_figures(session, solve_dir, fig_dir, phonemes))
+    figs.update(_error_figures(session, result, fig_dir, phonemes))
     if (out / "fit" / "heatmaps.png").is_file():
         shutil.copyfile(out / "fit" / "heatmaps.png", fig_dir / "fit_heatmaps.png")
         figs["Fit: scans coloured by their distance to the fitted meshes"] = fig_dir / "fit_heatmaps.png"
@@ -215,7 +212,7 @@ def compress_run(session, out, tol: float, *, components=None, solve_options: di
 
 def run_pipeline(session, out: str | os.PathLike, *, fit_method: str = "beier-neely", crosscheck: bool = True,
                  solve_options: dict | None = None, times=None, video: bool = True, overlay: bool = False,
-                 panels=None, compress: float | None = None, compress_components=None,
+                 panels=None, compress: float | None = None, compress_components=None, check: bool = True,
                  show_progress=None) -> dict:
     """Every stage on a session into ``out``: fit, solve, animate, compare, figures, report.
 
@@ -236,6 +233,10 @@ def run_pipeline(session, out: str | os.PathLike, *, fit_method: str = "beier-ne
     ``compression`` section gives the ratio, the trajectory error and the
     difference of the synthesized face to the uncompressed one (mm, over
     every vertex and frame).
+
+    With ``check`` (the default) every input is read and checked first
+    (:func:`facevis.validate.check_session`, with the solve options and the
+    figure times), so bad input fails before any stage writes anything.
     """
     from ._atomic import atomic_path
     from .animate import render_animation, render_compare
@@ -243,6 +244,12 @@ def run_pipeline(session, out: str | os.PathLike, *, fit_method: str = "beier-ne
     from .report import report_numbers, write_report_html
     from .solve import solve_session
 
+    if check:
+        from .validate import check_session, check_solve_options
+
+        check_solve_options(**(solve_options or {}))
+        check_session(session, stages=("fit", "solve", "video") if video else ("fit", "solve"),
+                      markers=(solve_options or {}).get("markers"), times=times, show_progress=show_progress)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     timing = {}

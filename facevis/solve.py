@@ -14,13 +14,17 @@ from __future__ import annotations
 import json
 import logging
 import os
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from .errors import FileFormatError, InputError
 
-__all__ = ["read_head_poses", "solve_session", "write_head_poses"]
+__all__ = ["SOLVE_FILES", "SolveResult", "read_head_poses", "read_solve", "solve_session", "write_head_poses"]
+
+#: The files of a solve folder that :func:`read_solve` needs (besides ``basis/<shape>.vtp``).
+SOLVE_FILES = ("report.json", "weights.csv", "head_pose.csv", "markers_head.trc", "held_out.csv")
 
 log = logging.getLogger(__name__)
 
@@ -57,16 +61,188 @@ def write_head_poses(path, times, R, t) -> Path:
 
 
 def read_head_poses(path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Read :func:`write_head_poses`: ``(times, R (n, 3, 3), t (n, 3))``, NaN where no pose."""
+    """Read :func:`write_head_poses`: ``(times, R (n, 3, 3), t (n, 3))``, NaN where no pose.
+
+    Raises
+    ------
+    FileFormatError
+        When the file is missing or not a head-pose CSV (header, 7 numbers a
+        row, finite times).
+    """
+    import math
+
     from scipy.spatial.transform import Rotation
 
-    data = np.genfromtxt(path, delimiter=",", skip_header=1, missing_values="", filling_values=np.nan)
-    data = np.atleast_2d(data)
+    path = Path(path)
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except OSError as exc:
+        raise FileFormatError(path, f"cannot read the file ({exc.strerror or exc})") from None
+    except UnicodeDecodeError:
+        raise FileFormatError(path, "not a text file; expected a head-pose CSV") from None
+    header = "time_s,rx,ry,rz,tx_mm,ty_mm,tz_mm"
+    if not lines or lines[0].strip() != header:
+        raise FileFormatError(path, f"not a head-pose CSV (expected the header {header})")
+    rows = []
+    for number, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        fields = line.split(",")
+        try:
+            row = [float(f) if f.strip() else math.nan for f in fields]
+        except ValueError:
+            raise FileFormatError(path, f"line {number}: a field is not a number") from None
+        if len(row) != 7 or not math.isfinite(row[0]) or np.isinf(row).any():
+            raise FileFormatError(path, f"line {number}: expected a finite time and 6 numbers or empty fields")
+        rows.append(row)
+    data = np.array(rows, dtype=np.float64).reshape(-1, 7)
     R = np.full((len(data), 3, 3), np.nan)
-    ok = np.isfinite(data[:, 1:4]).all(axis=1)
+    ok = np.isfinite(data[:, 1:7]).all(axis=1)
     if ok.any():
         R[ok] = Rotation.from_rotvec(data[ok, 1:4]).as_matrix()
-    return data[:, 0], R, data[:, 4:7]
+    t = data[:, 4:7].copy()
+    t[~ok] = np.nan
+    return data[:, 0].copy(), R, t
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """What ``facevis solve`` wrote into a solve folder, read once and checked (:func:`read_solve`).
+
+    Every reader of a solve (the animation, the comparison, the figures, the
+    error fields, the viewer) takes its numbers from here: nothing is solved
+    again.
+
+    Attributes
+    ----------
+    folder : Path
+        The solve folder.
+    report : dict
+        ``report.json``.
+    times : ndarray (n_frames,)
+        Marker-clock times, s.
+    weights : ndarray (n_frames, n_shapes)
+        NaN in unsolved frames.
+    shapes : tuple of str
+    R, t : ndarray (n_frames, 3, 3), (n_frames, 3)
+        Lab-from-head poses (``p_lab = R p_head + t``), NaN where no pose.
+    markers : MarkerData
+        The measured face markers in the head frame.
+    held_out : ndarray (n_frames, n_markers)
+        Leave-one-marker-out errors, mm (NaN where not defined).
+    basis_meshes : list of pyvista.PolyData
+        The registered basis meshes (head frame), one per shape.
+    """
+
+    folder: Path
+    report: dict
+    times: np.ndarray
+    weights: np.ndarray
+    shapes: tuple[str, ...]
+    R: np.ndarray
+    t: np.ndarray
+    markers: object
+    held_out: np.ndarray
+    basis_meshes: list = field(repr=False)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Face marker names, in the column order of the markers and the held-out errors."""
+        return tuple(self.markers.names)
+
+    @property
+    def basis(self) -> np.ndarray:
+        """The basis points ``(n_shapes, n_points, 3)``, head frame, mm."""
+        return np.stack([np.asarray(m.points, dtype=np.float64) for m in self.basis_meshes])
+
+    @property
+    def marker_nodes(self) -> np.ndarray:
+        """The node of each face marker on the basis meshes ``(n_markers,)``."""
+        return _marker_nodes(self.basis_meshes[0], self.names)
+
+    @property
+    def basis_markers(self) -> np.ndarray:
+        """The marker nodes of every registered basis shape ``(n_shapes, n_markers, 3)``."""
+        return self.basis[:, self.marker_nodes]
+
+    @property
+    def solved(self) -> np.ndarray:
+        """Frames whose weights were solved ``(n_frames,)`` bool."""
+        return np.isfinite(self.weights).all(axis=1)
+
+    def synthesized_markers(self) -> np.ndarray:
+        """The blended marker nodes of every frame ``(n_frames, n_markers, 3)``, head frame (NaN if unsolved)."""
+        from .weights import blend
+
+        synth = blend(self.basis_markers, np.nan_to_num(self.weights))
+        synth[~self.solved] = np.nan
+        return synth
+
+    def marker_errors(self) -> np.ndarray:
+        """3-D distance of the synthesized to the measured markers ``(n_frames, n_markers)``, mm."""
+        return np.linalg.norm(self.synthesized_markers() - np.asarray(self.markers.positions), axis=2)
+
+
+def read_solve(folder: str | os.PathLike) -> SolveResult:
+    """Read and check a solve folder (``RUN/solve``): the one reader of what :func:`solve_session` writes.
+
+    Raises
+    ------
+    FileFormatError
+        Naming the file that is missing, damaged, or inconsistent with the
+        others (frame counts, shapes, marker names).
+    """
+    import pyvista as pv
+
+    from .markers import read_markers
+    from .weights import read_weights_csv
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileFormatError(folder, "no solve here; run 'facevis solve' (or 'facevis run') first")
+    for name in SOLVE_FILES:
+        if not (folder / name).is_file():
+            raise FileFormatError(folder / name, "missing from the solve folder; run 'facevis solve' again")
+    try:
+        report = json.loads((folder / "report.json").read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
+        raise FileFormatError(folder / "report.json", f"not valid JSON ({exc})") from None
+    if not isinstance(report, dict) or not isinstance(report.get("settings"), dict) or "method" not in report:
+        raise FileFormatError(folder / "report.json", "not the report of a solve (no method and settings)")
+    times, weights, shapes = read_weights_csv(folder / "weights.csv")
+    t_pose, R, t = read_head_poses(folder / "head_pose.csv")
+    markers = read_markers(folder / "markers_head.trc")
+    t_held, held, held_names = read_weights_csv(folder / "held_out.csv")
+    n = times.size
+    for path, count in ((folder / "head_pose.csv", t_pose.size), (folder / "markers_head.trc", markers.n_frames),
+                        (folder / "held_out.csv", t_held.size)):
+        if count != n:
+            raise FileFormatError(path, f"{count} frames, but weights.csv has {n}")
+    if tuple(held_names) != tuple(markers.names):
+        raise FileFormatError(folder / "held_out.csv", f"markers {list(held_names)} differ from markers_head.trc's "
+                                                       f"{list(markers.names)}")
+    meshes = []
+    for shape in shapes:
+        path = folder / "basis" / f"{shape}.vtp"
+        if not path.is_file():
+            raise FileFormatError(path, "missing from the solve folder; run 'facevis solve' again")
+        try:
+            mesh = pv.read(path)
+        except Exception as exc:  # noqa: BLE001 - VTK raises many kinds
+            raise FileFormatError(path, f"not a readable mesh ({exc})") from None
+        if not isinstance(mesh, pv.PolyData) or mesh.n_points == 0 or "marker" not in mesh.point_data \
+                or "marker_names" not in mesh.field_data:
+            raise FileFormatError(path, "not a registered basis mesh (marker point data and names needed)")
+        if meshes and mesh.n_points != meshes[0].n_points:
+            raise FileFormatError(path, f"{mesh.n_points} points, but {shapes[0]}.vtp has {meshes[0].n_points}")
+        meshes.append(mesh)
+    try:
+        _marker_nodes(meshes[0], markers.names)
+    except (ValueError, IndexError):
+        raise FileFormatError(folder / "basis" / f"{shapes[0]}.vtp", f"has no node for some of the markers "
+                                                                     f"{list(markers.names)}") from None
+    return SolveResult(folder=folder, report=report, times=times, weights=weights, shapes=tuple(shapes), R=R, t=t,
+                       markers=markers, held_out=held, basis_meshes=meshes)
 
 
 def _json_ready(obj):
@@ -167,7 +343,7 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
     else:
         fit_dir = out / "fit"
     if not all((fit_dir / f"{s}.vtp").is_file() for s in session.shapes):
-        log.info("no fit in %s: running the fit stage first", out)
+        log.info("no fitted basis meshes yet: running the fit stage first")
         fit_session(session, out, show_progress=show_progress)
     fits = _load_fits(session, fit_dir)
 
@@ -222,6 +398,7 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
     held = held_out_errors(basis, measured, **options)
     times = np.asarray(face.times)
     weights_to_csv(solve_dir / "weights.csv", times, sol.weights, list(session.shapes))
+    weights_to_csv(solve_dir / "held_out.csv", times, held, face_names)
     write_markers(face, solve_dir / "markers_head.trc")
     write_head_poses(solve_dir / "head_pose.csv", times, hm.R, hm.t)
 
@@ -256,8 +433,14 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
         "held_out": held_out_summary(held),
         "correction": {"on": bool(correction), "radius_mm": correction_radius or CORRECTION_RADIUS_MM},
         "truth": None,
+        "truth_note": None,
     }
-    if session.truth is not None and (session.truth / "model.json").is_file():
+    if session.truth is not None and not session.truth_applies(marker_path):
+        report["truth_note"] = (f"not evaluated against the session's truth: it belongs to "
+                                f"{', '.join(p.name for p in session.truth_recordings) or 'no recording'}, "
+                                f"this solve used {marker_path}")
+        log.info("%s", report["truth_note"])
+    elif session.truth is not None and (session.truth / "model.json").is_file():
         from .speaker.evaluate import evaluate_solution
 
         report["truth"] = evaluate_solution(session, registered, sol.weights, hm, face_names,

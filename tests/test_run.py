@@ -74,3 +74,27 @@ def test_report_holds_every_stage_and_the_page_is_self_contained(run):
 def test_times_outside_the_recording_are_refused(run, speaker_dir, capsys):
     assert main(["figures", str(speaker_dir), "--out", str(run), "--times", "9.0"]) == 2
     assert "outside the recording" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("method, bounds", [("nnls", None), ("bounded", (0.0, 1.0)), ("affine", None)])
+def test_the_figures_of_every_solve_method(run, speaker_dir, tmp_path, method, bounds):
+    """The figures read what the solve wrote (its held-out errors too): any method, any bounds, nothing re-solved."""
+    import numpy as np
+
+    from facevis.pipeline import make_figures
+    from facevis.session import load_session
+    from facevis.solve import read_solve, solve_session
+
+    session = load_session(speaker_dir)
+    out = tmp_path / method
+    report = solve_session(session, out, method=method, bounds=bounds, fit_dir=run / "fit", time_series=False)
+    figs = make_figures(session, out)
+    assert {p.name for p in figs.values()} >= {"weights.png", "marker_errors.png", "frames.png", "error_heatmap.png"}
+    result = read_solve(out / "solve")
+    assert np.sqrt(np.nanmean(result.held_out ** 2)) == pytest.approx(report["held_out"]["rms"], rel=1e-6)
+    if bounds is not None or method == "nnls":
+        lo, hi = bounds or (0.0, np.inf)
+        w = result.weights[result.solved]
+        assert w.min() >= lo - 1e-9 and w.max() <= hi + 1e-9
+    if method == "affine":
+        np.testing.assert_allclose(result.weights[result.solved].sum(axis=1), 1.0, atol=1e-9)

@@ -121,3 +121,68 @@ def test_too_few_face_markers_in_the_session(solved, speaker_dir, tmp_path):
     (root / "session.toml").write_text(text)
     with pytest.raises(FacevisError, match="at least 3 face markers"):
         solve_session(load_session(root), out, time_series=False)
+
+
+def test_the_solve_saves_its_held_out_errors_and_read_solve_gives_them_back(solved, speaker_dir):
+    from facevis.solve import read_solve
+    from facevis.weights import held_out_errors
+
+    out, _ = solved
+    result = read_solve(out / "solve")
+    report = result.report
+    st = report["settings"]
+    again = held_out_errors(result.basis_markers, result.markers.positions, method=st["method"], ridge=st["ridge"],
+                            smooth=st["smooth"], smooth_order=st["smooth_order"], rate_hz=st["rate_hz"])
+    # the same numbers: what the CSV keeps (%.9g) and what solving again from the written inputs allows (markers
+    # to 1e-6 mm in the TRC, basis points as float32 in the VTP: a few 1e-6 mm at 100 mm)
+    np.testing.assert_allclose(result.held_out, again, rtol=1e-8, atol=2e-5)
+    assert result.names == load_session(speaker_dir).face_markers
+    rms = np.sqrt(np.nanmean(result.held_out ** 2))
+    assert rms == pytest.approx(report["held_out"]["rms"], rel=1e-6)
+
+
+@pytest.mark.parametrize("name, damage, match", [
+    ("report.json", "{broken", "not valid JSON"),
+    ("report.json", "[1, 2]", "not the report of a solve"),
+    ("head_pose.csv", "time_s,rx,ry,rz,tx_mm,ty_mm,tz_mm\n0,1,2\n", "line 2"),
+    ("held_out.csv", None, "missing from the solve folder"),
+    ("weights.csv", "time_s,neutral\n0,x\n", "not a number"),
+])
+def test_read_solve_names_the_damaged_file(solved, tmp_path, name, damage, match):
+    from facevis.solve import read_solve
+
+    out, _ = solved
+    copy = tmp_path / "solve"
+    shutil.copytree(out / "solve", copy)
+    if damage is None:
+        (copy / name).unlink()
+    else:
+        (copy / name).write_text(damage)
+    with pytest.raises(FacevisError, match=match) as err:
+        read_solve(copy)
+    assert str(err.value).startswith(str(copy / name))
+
+
+def test_read_solve_catches_files_of_different_solves(solved, tmp_path):
+    from facevis.solve import read_solve
+
+    out, _ = solved
+    copy = tmp_path / "solve"
+    shutil.copytree(out / "solve", copy)
+    lines = (copy / "head_pose.csv").read_text().splitlines()
+    (copy / "head_pose.csv").write_text("\n".join(lines[:-5]) + "\n")
+    with pytest.raises(FacevisError, match="head_pose.csv: 295 frames, but weights.csv has 300"):
+        read_solve(copy)
+
+
+def test_another_recording_is_not_evaluated_against_the_session_truth(solved, speaker_dir, tmp_path):
+    out, _ = solved
+    rec = read_markers(speaker_dir / "recording" / "markers.trc")
+    other = write_markers(MarkerData(rec.positions[:120], rec.names, rec.rate_hz), tmp_path / "short.trc")
+    report = solve_session(load_session(speaker_dir), tmp_path / "o", markers=other, fit_dir=out / "fit",
+                           time_series=False)
+    assert report["truth"] is None and "short.trc" in report["truth_note"]
+    # the same recording in its other format is the truth's (the manifest lists both)
+    same = solve_session(load_session(speaker_dir), tmp_path / "o2", markers=speaker_dir / "recording" / "markers.trc",
+                         fit_dir=out / "fit", time_series=False)
+    assert same["truth"] is not None and same["truth_note"] is None
