@@ -13,7 +13,9 @@ import argparse
 import importlib
 import logging
 import os
+import signal
 import sys
+import threading
 
 from facevis import FacevisError, __version__
 
@@ -26,9 +28,16 @@ VERB_MODULES: tuple[str, ...] = (
 log = logging.getLogger("facevis")
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line, as every other error of facevis (and exit with status 2)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``facevis`` command, with every verb registered."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="facevis",
         description="Speech-synchronized 3D face animation from kinematic data: "
                     "scans, fitting, blend weights, synthesis and error visualization.",
@@ -44,6 +53,36 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that every staged or temporary output is removed on the way out."""
+
+
+def _terminate(signum, frame):  # noqa: ARG001 - the signal handler's signature
+    raise Terminated()
+
+
+def _quiet_libraries(debug: bool):
+    """Keep library noise off stderr: the one line of an error is the message (``--debug`` shows it all).
+
+    Python warnings (numpy's RuntimeWarnings, pyvista's, matplotlib's) go to
+    the log, shown only with ``--debug``, and VTK's output window is silenced.
+    Returns a function that restores what was changed (for in-process calls).
+    """
+    from vtkmodules.vtkCommonCore import vtkObject
+
+    logging.captureWarnings(True)
+    logging.getLogger("py.warnings").setLevel(logging.WARNING if debug else logging.CRITICAL)
+    display = vtkObject.GetGlobalWarningDisplay()
+    if not debug:
+        vtkObject.GlobalWarningDisplayOff()
+
+    def restore():
+        logging.captureWarnings(False)
+        vtkObject.SetGlobalWarningDisplay(display)
+
+    return restore
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the ``facevis`` command; returns the exit status."""
     parser = build_parser()
@@ -52,26 +91,43 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.debug else logging.WARNING,
                         format="%(message)s" if not args.debug else "%(levelname)s %(name)s: %(message)s")
     logging.getLogger("facevis").setLevel(logging.DEBUG if args.debug else logging.INFO)
+    restore = _quiet_libraries(args.debug)
+    in_main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if in_main else None
     try:
         return int(args.func(args) or 0)
     except FacevisError as exc:
         if args.debug:
             raise
-        print(f"facevis {args.verb}: error: {exc}", file=sys.stderr)
+        print(f"facevis {args.verb}: error: {_one_line(str(exc))}", file=sys.stderr)
         return 2
-    except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
-        if args.debug:
-            raise
-        print(f"facevis {args.verb}: error: {exc.filename}: {exc.strerror}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
     except BrokenPipeError:
         # the reader of our standard output went away (`facevis ... | head`): not an error of ours;
         # point stdout at devnull so the interpreter's final flush does not fail again
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except OSError as exc:
+        # the environment, not a bug: a file that vanished, a full or read-only disk, a folder where a file goes
+        if args.debug or exc.strerror is None:
+            raise
+        where = exc.filename if exc.filename is not None else "facevis"
+        print(f"facevis {args.verb}: error: {where}: {exc.strerror}", file=sys.stderr)
+        return 2
+    except Terminated:
+        print("terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    finally:
+        if in_main:
+            signal.signal(signal.SIGTERM, previous)
+        restore()
+
+
+def _one_line(text: str) -> str:
+    """An error message on one line (a library's message may carry newlines)."""
+    return " ".join(text.split()) if "\n" in text or "\r" in text else text
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -5,6 +5,8 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+from ._common import finite, run_inputs, staged_output
+
 log = logging.getLogger("facevis")
 
 
@@ -18,17 +20,28 @@ def register(subparsers) -> None:
                     "run's solve/ (and fit/) folders: run 'facevis run' or 'facevis solve' first.")
     parser.add_argument("session", type=Path, metavar="SESSION", help="a session folder or its session.toml")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="the run's output folder")
-    parser.add_argument("--times", type=float, nargs="+", default=None, metavar="S",
-                        help="marker-clock times of the frame grid (default 0.00 1.17 2.43 3.20)")
+    parser.add_argument("--times", type=finite("time in seconds"), nargs="+", default=None, metavar="S",
+                        help="marker-clock times of the frame grid (default 0.00 1.17 2.43 3.20 when the "
+                             "recording spans them, else four frames spread over it)")
     parser.set_defaults(func=run)
 
 
 def run(args) -> int:
+    from facevis._atomic import check_output_folder
     from facevis.pipeline import make_figures
     from facevis.session import load_session
+    from facevis.solve import read_solve
+    from facevis.validate import check_session, check_times
 
-    figs = make_figures(load_session(args.session), args.out, times=args.times)
+    session = load_session(args.session)
+    inputs = run_inputs(session)
+    check_output_folder(args.out, inputs)
+    result = read_solve(args.out / "solve")
+    check_times(args.times, float(result.times[0]), float(result.times[-1]))
+    check_session(session, stages=("video",))
+    with staged_output(args.out, inputs) as stage:
+        figs = make_figures(session, args.out, times=args.times, dest=stage)
     for caption, path in figs.items():
-        print(f"{path}  {caption}")
+        print(f"{args.out / path.relative_to(stage)}  {caption}")
     log.info("wrote %d figures to %s", len(figs), args.out / "figures")
     return 0

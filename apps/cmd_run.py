@@ -8,8 +8,10 @@ import logging
 import time
 from pathlib import Path
 
+from ._common import finite, run_inputs, staged_output
 from .cmd_compress import _components, _positive
-from .cmd_solve import add_solve_options
+from .cmd_session import format_text
+from .cmd_solve import add_solve_options, solve_options
 
 log = logging.getLogger("facevis")
 
@@ -27,10 +29,12 @@ def register(subparsers) -> None:
     parser.add_argument("--fit-method", dest="fit_method", choices=("beier-neely", "tps"), default="beier-neely",
                         help="fitting warp (see 'facevis fit')")
     add_solve_options(parser)
-    parser.add_argument("--tolerance", type=float, default=None, metavar="MM", help="heatmap tolerance band")
+    parser.add_argument("--tolerance", type=finite("tolerance in mm", positive=True), default=None, metavar="MM",
+                        help="heatmap tolerance band")
     parser.add_argument("--no-crosscheck", action="store_true", help="skip the pymeshlab cross-check of the fit")
-    parser.add_argument("--times", type=float, nargs="+", default=None, metavar="S",
-                        help="marker-clock times of the frame grid figure (default 0.00 1.17 2.43 3.20)")
+    parser.add_argument("--times", type=finite("time in seconds"), nargs="+", default=None, metavar="S",
+                        help="marker-clock times of the frame grid figure (default 0.00 1.17 2.43 3.20 when the "
+                             "recording spans them, else four frames spread over it)")
     parser.add_argument("--no-video", action="store_true", help="skip animation.mp4 and compare.mp4")
     parser.add_argument("--overlay", action="store_true",
                         help="in compare.mp4, project the synthesized wireframe and markers onto the video frames")
@@ -57,42 +61,58 @@ def _panels(text: str) -> tuple[str, ...]:
 
 
 def run(args) -> int:
+    from facevis._atomic import check_output_folder
+    from facevis.session import load_session
+    from facevis.validate import check_session, session_stages
+
+    t0 = time.perf_counter()
+    options = solve_options(args)
+    session = load_session(args.session)
+    inputs = run_inputs(session, args.markers)
+    check_output_folder(args.out, inputs)
+    stages = session_stages(session, markers=args.markers)
+    fit, solve = "fit" in stages, "solve" in stages
+    summary = check_session(session, stages=stages, markers=args.markers, times=args.times if solve else None,
+                            show_progress=args.progress)
+    print(format_text(summary), flush=True)
+    with staged_output(args.out, inputs) as stage:
+        report = _run(session, summary, stage, args, options, fit=fit, solve=solve)
+    if report is not None:
+        _log_summary(report, args, t0)
+    return 0
+
+
+def _run(session, summary, stage: Path, args, options, *, fit: bool, solve: bool):
+    """Every stage into the staging folder ``stage``; the report, or None when the session allows no solve."""
     from facevis._atomic import atomic_path
     from facevis.fitquality import format_report_table
     from facevis.pipeline import run_pipeline
     from facevis.render import render_scan_grid
     from facevis.scanio import scan_to_mesh
-    from facevis.session import load_session
 
-    from .cmd_session import describe, format_text
-
-    t0 = time.perf_counter()
-    session = load_session(args.session)
-    summary = describe(session)
-    print(format_text(summary), flush=True)
-    args.out.mkdir(parents=True, exist_ok=True)
-    with atomic_path(args.out / "session.json") as tmp:
+    with atomic_path(stage / "session.json") as tmp:
         tmp.write_text(json.dumps(summary, indent=2) + "\n")
     items = [(name, scan_to_mesh(session.read_scan(name))) for name in session.shapes]
-    render_scan_grid(items, path=args.out / "scans.png")
+    render_scan_grid(items, path=stage / "scans.png")
     log.info("wrote %s and %s", args.out / "session.json", args.out / "scans.png")
-    if session.generic_mesh is None or any(e.marks is None for e in session.scans.values()):
+    if not fit:
         log.info("no generic mesh or marks in the session: the rest of the pipeline is skipped")
-        return 0
-    if session.markers is None and args.markers is None:
+        return None
+    if not solve:
         log.info("no markers in the session: only the fit runs")
-        from .cmd_fit import fit
+        from .cmd_fit import fit as fit_stage
 
-        fit(session, args.out, args, method=args.fit_method)
-        return 0
-    solve_options = {"markers": args.markers, "method": args.method, "bounds": args.bounds, "ridge": args.ridge,
-                     "smooth": args.smooth, "registration": args.registration, "fill_gaps": args.fill_gaps,
-                     "correction": args.correct}
-    report = run_pipeline(session, args.out, fit_method=args.fit_method, crosscheck=not args.no_crosscheck,
-                          solve_options=solve_options, times=args.times, video=not args.no_video, overlay=args.overlay,
-                          panels=args.panels, compress=args.compress,
-                          compress_components=args.compress_components, show_progress=args.progress)
+        fit_stage(session, stage, args, method=args.fit_method, shown=args.out)
+        return None
+    report = run_pipeline(session, stage, fit_method=args.fit_method, crosscheck=not args.no_crosscheck,
+                          solve_options=options, times=args.times, video=not args.no_video, overlay=args.overlay,
+                          panels=args.panels, compress=args.compress, compress_components=args.compress_components,
+                          check=False, show_progress=args.progress)
     print(format_report_table(report["fit"]["scans"]), flush=True)
+    return report
+
+
+def _log_summary(report: dict, args, t0: float) -> None:
     s = report["solve"]
     msg = (f"solve ({s['method']}): marker RMS {s['marker_rms_mm']:.2f} mm, held-out RMS {s['held_out']['rms']:.2f} mm")
     if s.get("truth"):
@@ -100,6 +120,8 @@ def run(args) -> int:
         msg += (f"; against the truth: surface RMS {tr['surface']['rms_mm']:.2f} mm, lip gap at /b/ /m/ off by "
                 f"{tr['closure_max_abs_difference_mm']['blend']:.2f} mm (blend), "
                 f"{tr['closure_max_abs_difference_mm']['corrected_held_out']:.2f} mm (corrected)")
+    elif s.get("truth_note"):
+        msg += f" ({s['truth_note']})"
     log.info(msg)
     if report.get("compression"):
         c = report["compression"]
@@ -109,4 +131,3 @@ def run(args) -> int:
     log.info("wrote %s: fit/, solve/, %sanimation.mp4%s, figures/, report.json, report.html (%.1f s)", args.out,
              "compress/, " if report.get("compression") else "",
              ", compare.mp4" if (args.out / "compare.mp4").is_file() else "", time.perf_counter() - t0)
-    return 0

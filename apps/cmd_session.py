@@ -11,36 +11,22 @@ def register(subparsers) -> None:
                                    description="Inspect a session: its manifest and the files it names.")
     sub = parser.add_subparsers(dest="session_verb", metavar="SUBVERB", required=True)
     info = sub.add_parser("info", help="print the session's shapes, scans, markers, audio and video",
-                          description="Read and validate a session manifest and summarize it: the basis scans "
-                                      "(grid, valid samples), the markers (names, rate, frames), audio and video.")
+                          description="Read and validate a session manifest and every file it names, as a run "
+                                      "would before its first stage (scans, marks against the generic mesh, markers "
+                                      "and their names, audio samples, the video covering the recording, the "
+                                      "camera's size), and summarize it: the basis scans (grid, valid samples), the "
+                                      "markers (names, rate, frames), audio and video. A problem exits with status "
+                                      "2 and one line naming its file.")
     info.add_argument("session", type=Path, metavar="SESSION", help="a session folder or its session.toml")
     info.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     info.set_defaults(func=run_info)
 
 
 def describe(session) -> dict:
-    """The manifest summary plus facts read from the files (scan grids, marker counts, media lengths)."""
-    from facevis.markers import markers_info, read_markers
-    from facevis.scanio import scan_summary
+    """The manifest summary plus facts read from the files, every input checked as a run would check it."""
+    from facevis.validate import check_session, session_stages
 
-    d = session.summary()
-    for name in session.shapes:
-        s = scan_summary(session.read_scan(name))
-        d["scans"][name].update({k: s[k] for k in ("nlg", "nlt", "n_valid", "void_fraction", "r_min_mm", "r_max_mm")})
-    if session.markers is not None:
-        info = markers_info(read_markers(session.markers))
-        d["markers"].update({k: info[k] for k in ("n_markers", "n_frames", "rate_hz", "duration_s", "units")})
-    if session.audio is not None:
-        from facevis.audio import read_wav
-
-        samples, rate = read_wav(session.audio)
-        d["audio"].update({"rate_hz": rate, "duration_s": len(samples) / rate})
-    if session.video is not None:
-        from facevis.videoio import probe_video
-
-        v = probe_video(session.video)
-        d["video"].update({k: v[k] for k in ("fps", "n_frames", "width", "height", "duration_s", "has_audio")})
-    return d
+    return check_session(session, stages=session_stages(session))
 
 
 def format_text(d: dict) -> str:

@@ -2,11 +2,35 @@
 
 from __future__ import annotations
 
+import argparse
 import logging
 import time
 from pathlib import Path
 
+from ._common import bound, default_out, finite, run_inputs, staged_output
+
 log = logging.getLogger("facevis")
+
+
+def _frames(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of frames") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a number of frames >= 0")
+    return n
+
+
+def solve_options(args) -> dict:
+    """The solve options of parsed arguments, checked together (``--bounds`` needs ``--method bounded``...)."""
+    from facevis.validate import check_solve_options
+
+    options = {"markers": args.markers, "method": args.method, "bounds": args.bounds, "ridge": args.ridge,
+               "smooth": args.smooth, "registration": args.registration, "fill_gaps": args.fill_gaps,
+               "correction": args.correct}
+    check_solve_options(**options)
+    return options
 
 
 def register(subparsers) -> None:
@@ -32,27 +56,27 @@ def add_solve_options(parser) -> None:
                         help="use this marker file (C3D, TRC or CSV, the session's marker names) instead")
     parser.add_argument("--method", choices=("lstsq", "affine", "bounded", "nnls"), default="lstsq",
                         help="weight solver (default: lstsq, the paper's; negative weights allowed)")
-    parser.add_argument("--bounds", type=float, nargs=2, default=None, metavar=("LO", "HI"),
-                        help="weight bounds for --method bounded")
-    parser.add_argument("--ridge", type=float, default=0.0, metavar="L", help="Tikhonov penalty on the weights")
-    parser.add_argument("--smooth", type=float, default=0.0, metavar="S",
-                        help="temporal smoothing penalty (second differences), solved over the whole sequence")
+    parser.add_argument("--bounds", type=bound, nargs=2, default=None, metavar=("LO", "HI"),
+                        help="weight bounds for --method bounded (LO < HI; -inf and inf allowed)")
+    parser.add_argument("--ridge", type=finite("penalty", minimum=0.0), default=0.0, metavar="L",
+                        help="Tikhonov penalty on the weights (>= 0)")
+    parser.add_argument("--smooth", type=finite("penalty", minimum=0.0), default=0.0, metavar="S",
+                        help="temporal smoothing penalty (second differences, >= 0), solved over the whole sequence")
     parser.add_argument("--registration", choices=("lstsq", "irls", "trimmed"), default="lstsq",
                         help="rigid registration of the basis meshes (default: closed-form least squares)")
-    parser.add_argument("--fill-gaps", type=int, default=5, metavar="N",
+    parser.add_argument("--fill-gaps", type=_frames, default=5, metavar="N",
                         help="fill marker gaps of at most N frames (default 5; 0: none)")
     parser.add_argument("--correct", action="store_true",
                         help="apply the local correction so the animated face meets the measured markers")
 
 
-def solve(session, out: Path, args) -> dict:
-    """Run the solve stage and log its summary (shared with ``facevis run``)."""
+def solve(session, out: Path, args, *, shown: Path | None = None, fit_dir: Path | None = None) -> dict:
+    """Run the solve stage into ``out`` and log its summary (``shown``: the folder named in the log)."""
     from facevis.solve import solve_session
 
     t0 = time.perf_counter()
-    report = solve_session(session, out, markers=args.markers, method=args.method, bounds=args.bounds,
-                           ridge=args.ridge, smooth=args.smooth, registration=args.registration,
-                           fill_gaps=args.fill_gaps, correction=args.correct, show_progress=args.progress)
+    options = solve_options(args)
+    report = solve_session(session, out, fit_dir=fit_dir, show_progress=args.progress, **options)
     ho = report["held_out"]
     msg = (f"solve ({report['method']}): marker RMS {report['marker_rms_mm']:.2f} mm, held-out RMS "
            f"{ho['rms']:.2f} mm, condition number {report['condition_number']:.0f}")
@@ -64,13 +88,26 @@ def solve(session, out: Path, args) -> dict:
         if worst["blend"] is not None:
             msg += (f", lip gap at /b/ /m/ off by at most {worst['blend']:.2f} mm "
                     f"({worst['corrected_held_out']:.2f} corrected without the lip markers)")
-    log.info("%s; wrote %s (%.1f s)", msg, out / "solve", time.perf_counter() - t0)
+    if report.get("truth_note"):
+        msg += f" ({report['truth_note']})"
+    log.info("%s; wrote %s (%.1f s)", msg, (shown or out) / "solve", time.perf_counter() - t0)
     return report
 
 
 def run(args) -> int:
+    from facevis._atomic import check_output_folder
     from facevis.session import load_session
+    from facevis.validate import check_session
 
+    solve_options(args)
     session = load_session(args.session)
-    solve(session, args.out if args.out is not None else Path("out") / session.name, args)
+    out = default_out(args, session)
+    inputs = run_inputs(session, args.markers)
+    check_output_folder(out, inputs)
+    fit_dir = out / "fit"
+    have_fit = all((fit_dir / f"{s}.vtp").is_file() for s in session.shapes)
+    check_session(session, stages=("solve",) if have_fit else ("fit", "solve"), markers=args.markers,
+                  show_progress=args.progress)
+    with staged_output(out, inputs) as stage:
+        solve(session, stage, args, shown=out, fit_dir=fit_dir if have_fit else None)
     return 0

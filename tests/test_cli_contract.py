@@ -1,0 +1,143 @@
+"""The command line's promise on bad input: exit 2, one line naming the file, nothing written, nothing changed."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from facevis_apps.cli import main
+
+
+def _facevis(*args, timeout=600, **kw):
+    env = {**os.environ, "VTK_DEFAULT_OPENGL_WINDOW": "vtkEGLRenderWindow"}
+    return subprocess.run([sys.executable, "-m", "facevis_apps.cli", *map(str, args)], capture_output=True,
+                          text=True, timeout=timeout, env=env, **kw)
+
+
+def _tree(root: Path) -> dict:
+    """Every file under ``root`` (links followed) with the hash of its content."""
+    return {p.relative_to(root): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _one_line(r, *names):
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2, r.stderr
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    for name in names:
+        assert str(name) in lines[0], (name, lines[0])
+    return lines[0]
+
+
+def test_run_into_the_session_folder_is_refused_and_nothing_changes(session_copy):
+    video = session_copy.own("recording/video.mp4")
+    compare = video.with_name("compare.mp4")
+    video.rename(compare)
+    session_copy.edit('file = "recording/video.mp4"', 'file = "recording/compare.mp4"')
+    before = _tree(session_copy.path)
+    for out in (session_copy.path, session_copy.path / "recording"):
+        line = _one_line(_facevis("run", session_copy.path, "--out", out), "holds an input of the run")
+        assert line.startswith("facevis run: error: ")
+    assert _tree(session_copy.path) == before
+
+
+@pytest.mark.parametrize("name", ["../../escape", "/tmp/facevis-escape"])
+def test_a_shape_name_cannot_write_outside_out(session_copy, tmp_path, name):
+    text = session_copy.manifest.read_text().replace("[scans.a]", f'[scans."{name}"]')
+    session_copy.manifest.write_text(text.replace('"a", "i"', f'"{name}", "i"'))
+    out = tmp_path / "deep" / "out"
+    _one_line(_facevis("fit", session_copy.path, "--out", out), "session.toml", "cannot name a file")
+    assert not (tmp_path / "deep").exists() and not Path("/tmp/facevis-escape.vtp").exists()
+
+
+@pytest.mark.parametrize("options, message", [
+    (["--method", "bounded", "--bounds", "1", "0"], "expected LO < HI"),
+    (["--method", "bounded"], "needs --bounds"),
+    (["--ridge", "nan"], "--ridge"),
+    (["--smooth", "-5"], "--smooth"),
+    (["--fill-gaps", "-2"], "--fill-gaps"),
+    (["--bounds", "0", "nan", "--method", "bounded"], "--bounds"),
+])
+def test_bad_solve_options_fail_before_any_work(speaker_dir, tmp_path, options, message):
+    out = tmp_path / "out"
+    for verb in ("solve", "run"):
+        r = _facevis(verb, speaker_dir, "--out", out, *options)
+        _one_line(r, message)
+        assert not out.exists()
+
+
+def test_times_outside_the_recording_fail_before_the_fit(speaker_dir, tmp_path):
+    out = tmp_path / "out"
+    _one_line(_facevis("run", speaker_dir, "--out", out, "--times", "1.0", "9.0"), "9 s lies outside the recording")
+    assert not out.exists()
+    r = _facevis("run", speaker_dir, "--out", out, "--times", "nan")
+    _one_line(r, "--times")
+
+
+def test_a_file_where_the_output_folder_goes(speaker_dir, tmp_path):
+    f = tmp_path / "file"
+    f.write_text("keep")
+    for verb in ("fit", "solve", "run"):
+        _one_line(_facevis(verb, speaker_dir, "--out", f / "out"), "is not a folder")
+    assert f.read_text() == "keep"
+
+
+def test_a_late_failure_leaves_the_output_folder_as_it_was(speaker_dir, tmp_path, monkeypatch, capsys):
+    """A stage that fails after others wrote their files: nothing of the call lands in --out."""
+    import facevis.fitfigures
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+
+    def broken(*a, **k):
+        raise OSError(28, "No space left on device", str(out / "fit" / "histogram.png"))
+
+    monkeypatch.setattr(facevis.fitfigures, "plot_fit_histograms", broken)
+    assert main(["fit", str(speaker_dir), "--out", str(out), "--no-crosscheck"]) == 2
+    assert "No space left on device" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+
+def test_sigterm_leaves_no_partial_output(speaker_dir, tmp_path):
+    out = tmp_path / "out"
+    env = {**os.environ, "VTK_DEFAULT_OPENGL_WINDOW": "vtkEGLRenderWindow"}
+    p = subprocess.Popen([sys.executable, "-m", "facevis_apps.cli", "fit", str(speaker_dir), "--out", str(out),
+                          "--no-crosscheck"], stderr=subprocess.PIPE, text=True, env=env)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not list(out.glob(".facevis-*.part/fit/*.vtp")):
+        time.sleep(0.05)
+    assert list(out.glob(".facevis-*.part/fit/*.vtp")), "the fit never started writing"
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 128 + signal.SIGTERM and err.strip().splitlines()[-1] == "terminated"
+    assert not out.exists()
+
+
+def test_figures_on_a_damaged_solve_report(speaker_dir, tmp_path):
+    solve = tmp_path / "run" / "solve"
+    solve.mkdir(parents=True)
+    (solve / "report.json").write_text("{not json")
+    for name in ("weights.csv", "head_pose.csv", "markers_head.trc", "held_out.csv"):
+        (solve / name).write_text("")
+    _one_line(_facevis("figures", speaker_dir, "--out", tmp_path / "run"), "report.json", "not valid JSON")
+    assert not (tmp_path / "run" / "figures").exists()
+
+
+def test_library_noise_stays_off_stderr(session_copy, tmp_path):
+    """A damaged mesh makes VTK's XML reader print pages of errors; the user sees the one line."""
+    mesh = session_copy.own("generic/generic_mesh.vtp")
+    raw = mesh.read_bytes()
+    mesh.write_bytes(raw[: len(raw) // 2])
+    out = tmp_path / "out"
+    for verb in ("fit", "session"):
+        args = ("session", "info", session_copy.path) if verb == "session" else ("fit", session_copy.path, "--out", out)
+        _one_line(_facevis(*args), "generic_mesh.vtp")
+    assert not out.exists()
