@@ -57,7 +57,7 @@ def test_compare_needs_a_video_and_a_camera(run, tmp_path):
 
 def test_missing_solve_output_is_named(run, tmp_path):
     session, _ = run
-    with pytest.raises(FacevisError, match="weights.csv: missing"):
+    with pytest.raises(FacevisError, match="report.json: missing from the solve folder"):
         render_animation(session, tmp_path, tmp_path / "a.mp4")
 
 

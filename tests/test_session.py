@@ -7,7 +7,7 @@ import shutil
 import pytest
 
 from facevis import FacevisError
-from facevis.session import load_session
+from facevis.session import is_safe_name, load_session
 
 
 def test_shipped_session_loads_with_absolute_paths(speaker_dir):
@@ -120,3 +120,46 @@ def test_inputs_lists_every_file_the_session_reads(speaker_dir):
     inputs = s.inputs()
     assert s.manifest in inputs and s.video in inputs and s.truth in inputs
     assert all(e.file in inputs and e.marks in inputs for e in s.scans.values())
+
+
+def _manifest_mutations():
+    from hypothesis import strategies as st
+
+    values = st.one_of(st.just("nan"), st.just("inf"), st.just("-1e300"), st.just('"../../x"'), st.just("[]"),
+                       st.just("{}"), st.just("true"), st.just('"/etc/passwd"'), st.just('"\\u0000"'),
+                       st.integers(-10, 10).map(str), st.text(max_size=8).map(lambda t: '"' + t.replace('"', "")
+                                                                                  .replace("\\", "") + '"'))
+    return st.tuples(st.integers(0, 10_000), st.integers(0, 200), st.text(max_size=20), values, st.booleans())
+
+
+def test_damaged_manifests_give_a_session_or_one_clear_error(copy):
+    """Property: whatever is cut, inserted or replaced, load_session returns a Session or a FacevisError naming the
+    manifest; never another exception, never a write."""
+    hypothesis = pytest.importorskip("hypothesis")
+
+    good = copy.read_text()
+    before = {p: p.stat().st_mtime_ns for p in copy.parent.rglob("*")}
+
+    @hypothesis.settings(max_examples=150, deadline=None, derandomize=True,
+                         suppress_health_check=[hypothesis.HealthCheck.function_scoped_fixture])
+    @hypothesis.given(_manifest_mutations())
+    def check(mutation):
+        at, cut, insert, value, replace_value = mutation
+        at = at % (len(good) + 1)
+        if replace_value and "=" in good[at:]:
+            eq = good.index("=", at)
+            end = good.index("\n", eq)
+            text = good[:eq + 1] + " " + value + good[end:]
+        else:
+            text = good[:at] + insert + good[at + cut:]
+        copy.write_text(text, encoding="utf-8", errors="surrogatepass")
+        try:
+            s = load_session(copy.parent)
+        except FacevisError as exc:
+            assert str(exc).startswith(str(copy)) and "\n" not in str(exc)
+        else:
+            assert all(is_safe_name(n) for n in s.shapes) and is_safe_name(s.name)
+
+    check()
+    assert {p: p.stat().st_mtime_ns for p in copy.parent.rglob("*") if p.name != "session.toml"} == {
+        p: t for p, t in before.items() if p.name != "session.toml"}
