@@ -5,12 +5,45 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 from pathlib import Path
 
 from facevis import InputError
 from facevis._atomic import check_not_input
 
+from .cmd_compress import check_output_file
+
 log = logging.getLogger("facevis")
+
+#: The largest ``--video-start`` (seconds, either sign): a video offset beyond about 11 days is a typo.
+MAX_VIDEO_START_S = 1.0e6
+#: The largest video frame index ``--frames`` accepts.
+MAX_FRAME_INDEX = 10**9
+
+
+def _seconds(text: str) -> float:
+    """An argparse type: a finite number of seconds within +-MAX_VIDEO_START_S."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number of seconds")
+    if abs(v) > MAX_VIDEO_START_S:
+        raise argparse.ArgumentTypeError(f"{text!r} s is not a plausible video offset (at most "
+                                         f"{MAX_VIDEO_START_S:g} s either way)")
+    return v
+
+
+def _frame(text: str) -> int:
+    """An argparse type: a video frame index, 0 .. MAX_FRAME_INDEX."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole frame number") from None
+    if not 0 <= v <= MAX_FRAME_INDEX:
+        raise argparse.ArgumentTypeError(f"{text!r}: video frames are numbered 0 .. {MAX_FRAME_INDEX}")
+    return v
 
 
 def register(subparsers) -> None:
@@ -33,13 +66,13 @@ def register(subparsers) -> None:
                      help="2D marker positions: a CSV with the columns frame, marker, u, v (pixels, (0,0) the "
                           "top-left corner of the image)")
     cal.add_argument("--out", type=Path, required=True, metavar="JSON", help="camera JSON to write")
-    cal.add_argument("--frames", type=int, nargs="+", metavar="K",
+    cal.add_argument("--frames", type=_frame, nargs="+", metavar="K",
                      help="use only these video frames of the CSV (default: all)")
     cal.add_argument("--markers", type=Path, metavar="FILE",
                      help="use this marker file instead of the session's (same marker names)")
     cal.add_argument("--video", type=Path, metavar="FILE",
                      help="the video the points were picked in (frame rate and size; default: the session's)")
-    cal.add_argument("--video-start", type=float, metavar="S", dest="video_start",
+    cal.add_argument("--video-start", type=_seconds, metavar="S", dest="video_start",
                      help="marker-clock time of video frame 0 in seconds (default: the session's "
                           "[video] start_time_s, or 0 for a marker file)")
     cal.add_argument("--square-pixels", action="store_true", help="estimate one focal length (fx = fy)")
@@ -65,7 +98,7 @@ def _inputs(args):
         if video is None:
             raise InputError(f"{session.manifest}: the session has no [video] file (give --video)")
         start = session.video_start_s if args.video_start is None else args.video_start
-        protected += [session.manifest] + [p for p in (session.markers, session.video, session.camera) if p]
+        protected += session.inputs()  # the manifest and every file it names (its camera included)
     else:
         markers = args.markers or src
         if args.video is None:
@@ -79,20 +112,45 @@ def _inputs(args):
 def run_calibrate(args: argparse.Namespace) -> int:
     from facevis.camera import calibrate_dlt, marker_correspondences, read_points2d, write_camera
     from facevis.markers import read_markers
-    from facevis.videoio import video_info
 
+    from .cmd_video import checked_video_info
+
+    check_output_file(args.out, "--out")
     markers_path, video_path, start, protected = _inputs(args)
     check_not_input(args.out, protected)
-    info = video_info(video_path)
+    info = checked_video_info(video_path)
+    if args.frames:
+        beyond = sorted({k for k in args.frames if k >= info["n_frames"]})
+        if beyond:
+            raise InputError(f"--frames {' '.join(map(str, beyond[:10]))}: beyond the {info['n_frames']} frames "
+                             f"of {video_path} (0..{info['n_frames'] - 1})")
     markers = read_markers(markers_path)
     points = read_points2d(args.points2d)
     X, uv, pairs = marker_correspondences(markers, points, fps=info["fps"], video_start_s=start, frames=args.frames,
-                                          source=str(args.points2d))
+                                          source=str(args.points2d), n_video_frames=info["n_frames"],
+                                          image_size=(info["width"], info["height"]))
     if pairs["n_points"] < 6:
+        outside = pairs["frames_outside_markers"]
+        why = ""
+        if outside:
+            t0 = markers.start_time_s
+            t1 = t0 + (markers.n_frames - 1) / markers.rate_hz
+            if args.video_start is not None:
+                given = "--video-start"
+            elif args.source.is_dir() or args.source.suffix.lower() == ".toml":
+                given = "the session's [video] start_time_s; override it with --video-start"
+            else:
+                given = "the default; give --video-start"
+            why = (f"; {len(outside)} of the frames lie outside the marker recording ({t0:.3f} .. {t1:.3f} s) "
+                   f"with video frame 0 at {start:g} s ({given})")
         raise InputError(f"{args.points2d}: {pairs['n_points']} usable correspondences (frames within the marker "
-                         f"recording, markers present in 3D); the calibration needs at least 6")
-    camera, report = calibrate_dlt(X, uv, width=info["width"], height=info["height"], refine=not args.no_refine,
-                                   square_pixels=args.square_pixels, centre_principal_point=args.centre_principal_point)
+                         f"recording, markers present in 3D); the calibration needs at least 6{why}")
+    try:
+        camera, report = calibrate_dlt(X, uv, width=info["width"], height=info["height"], refine=not args.no_refine,
+                                       square_pixels=args.square_pixels,
+                                       centre_principal_point=args.centre_principal_point)
+    except InputError as exc:
+        raise InputError(f"{args.points2d}: {exc}") from exc
     write_camera(camera, args.out)
     report = {"camera": str(args.out), "points2d": str(args.points2d), "markers": str(markers_path),
               "video": str(video_path), "video_start_s": start, **report,

@@ -5,35 +5,89 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 from pathlib import Path
+
+from facevis.errors import InputError
 
 log = logging.getLogger("facevis")
 
 #: What ``facevis compress --out DIR`` writes into DIR.
 _OUTPUTS = ("via_points.json", "reconstructed.trc", "sweep.png", "sweep.pdf", "sweep.json", "trajectory.png",
             "trajectory.pdf")
+#: The largest tolerance (mm) accepted: beyond it a face has no motion left to keep.
+MAX_TOL_MM = 1.0e4
+#: The most principal components ``--components`` accepts (3 per marker is checked once the markers are read).
+MAX_COMPONENTS = 10_000
+#: The file types ``decompress --out`` writes.
+_MARKER_SUFFIXES = (".trc", ".c3d", ".csv")
 
 
 def _positive(text: str) -> float:
+    """An argparse type: a positive finite number (a tolerance in mm), at most MAX_TOL_MM."""
     try:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be positive")
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive finite number")
+    if v > MAX_TOL_MM:
+        raise argparse.ArgumentTypeError(f"{text!r} mm is not a plausible tolerance (at most {MAX_TOL_MM:g} mm)")
+    return v
+
+
+def _rate(text: str) -> float:
+    """An argparse type: a frame rate in MIN_RATE_HZ .. MAX_RATE_HZ Hz (a plausible marker rate)."""
+    from facevis.viapoints import MAX_RATE_HZ, MIN_RATE_HZ
+
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of Hz") from None
+    if not (math.isfinite(v) and MIN_RATE_HZ <= v <= MAX_RATE_HZ):
+        raise argparse.ArgumentTypeError(f"{text!r}: a marker frame rate must be {MIN_RATE_HZ:g} to {MAX_RATE_HZ:g} "
+                                         f"Hz")
     return v
 
 
 def _components(text: str):
+    """An argparse type: 'auto' or a number of principal components, 1 .. MAX_COMPONENTS."""
     if text == "auto":
         return "auto"
     try:
         k = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r}: a number of components or 'auto'") from None
-    if k < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: at least 1 component")
+    if not 1 <= k <= MAX_COMPONENTS:
+        raise argparse.ArgumentTypeError(f"{text!r}: from 1 to {MAX_COMPONENTS} components (3 per marker at most)")
     return k
+
+
+def _existing_non_folder(path: Path) -> Path | None:
+    """The first of ``path``'s existing ancestors (``path`` excluded) that is not a folder, or None."""
+    for parent in path.absolute().parents:
+        if parent.exists():
+            return None if parent.is_dir() else parent
+    return None
+
+
+def check_output_file(path: Path, option: str) -> None:
+    """Refuse, before any work, an output file path that cannot be written: a folder, or below a file."""
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{option} {path}: is a folder; expected the path of a file to write")
+    if path.exists() and not path.is_file():
+        raise InputError(f"{option} {path}: not a regular file; expected the path of a file to write")
+    blocker = _existing_non_folder(path)
+    if blocker is not None:
+        raise InputError(f"{option} {path}: {blocker} is a file, not a folder")
+
+
+def _no_folder_where_a_file_goes(out: Path, option: str, names) -> None:
+    """Refuse, before any work, an output folder holding a folder under the name of one of its output files."""
+    for name in names:
+        if (Path(out) / name).is_dir():
+            raise InputError(f"{option} {out}: {Path(out) / name} is a folder where the file {name} goes")
 
 
 def add_compress_options(parser) -> None:
@@ -71,7 +125,8 @@ def register(subparsers) -> None:
         epilog="With --out DIR: DIR/via_points.json (times, positions, gaps, settings, statistics), "
                "DIR/reconstructed.trc (at the input's rate; gaps of the input stay missing), "
                "DIR/sweep.png/.pdf (ratio against error over a tolerance sweep) and DIR/trajectory.png/.pdf "
-               "(the marker with the most motion, its via points and reconstruction).")
+               "(the marker with the most motion, its via points and reconstruction). The files are staged and "
+               "move into DIR only when all are written; DIR may not be a file or hold the input.")
     p.add_argument("markers", type=Path, metavar="MARKERS", help="a marker file (.c3d, .trc or .csv)")
     p.add_argument("--tol", type=_positive, default=0.3, metavar="MM", help="error tolerance in mm (default 0.3)")
     add_compress_options(p)
@@ -90,7 +145,9 @@ def register(subparsers) -> None:
         description="Evaluate the minimum-jerk splines of a via-point file (facevis compress) at a frame rate "
                     "and write them as a TRC file.")
     d.add_argument("via", type=Path, metavar="VIA", help="a via_points.json of facevis compress")
-    d.add_argument("--rate", type=_positive, required=True, metavar="HZ", help="frame rate of the output")
+    d.add_argument("--rate", type=_rate, required=True, metavar="HZ",
+                   help="frame rate of the output, 0.01 to 10000 Hz; the output may hold at most 10,000,000 marker "
+                        "samples (frames x markers)")
     d.add_argument("--out", type=Path, required=True, metavar="FILE.trc", help="the TRC file to write")
     d.add_argument("--fill-gaps", action="store_true",
                    help="reconstruct through the gaps of the original recording (default: leave them missing)")
@@ -103,25 +160,36 @@ def _settings(args, tol) -> dict:
 
 
 def run_compress(args) -> int:
-    from facevis.errors import InputError
+    from facevis._atomic import check_not_input, check_output_folder, staged_folder
     from facevis.markers import read_markers, write_markers
     from facevis.viafigures import write_compression_figures
-    from facevis.viapoints import compress_markers, write_via_points
+    from facevis.viapoints import MAX_SAMPLES, compress_markers, write_via_points
 
+    if args.out is not None:  # before any work: a file, a folder holding the input (or a link to it), ...
+        check_output_folder(args.out, [args.markers])
+        _no_folder_where_a_file_goes(args.out, "--out", _OUTPUTS)
+        for name in _OUTPUTS:
+            check_not_input(args.out / name, [args.markers])
     markers = read_markers(args.markers)
     if args.marker is not None and args.marker not in markers.names:
         raise InputError(f"{args.markers}: no marker {args.marker!r} (markers: {', '.join(markers.names)})")
-    if args.out is not None and args.markers.resolve() in {(args.out / n).resolve() for n in _OUTPUTS}:
-        raise InputError(f"{args.markers}: --out {args.out} would overwrite the input; choose another folder")
+    if isinstance(args.components, int) and args.components > 3 * markers.n_markers:
+        raise InputError(f"--components {args.components}: {args.markers} has {markers.n_markers} markers, so at "
+                         f"most {3 * markers.n_markers} components")
+    samples = markers.n_frames * markers.n_markers
+    if args.out is not None and samples > MAX_SAMPLES:
+        raise InputError(f"--out {args.out}: the reconstruction of {args.markers} would hold {markers.n_frames:,} "
+                         f"frames x {markers.n_markers} markers = {samples:,} marker samples; at most "
+                         f"{MAX_SAMPLES:,} (compress without --out, or a shorter recording)")
     via = compress_markers(markers, tol=args.tol, show_progress=args.progress, **compress_kwargs(args))
     s = via.stats
     if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        write_via_points(via, args.out / "via_points.json")
-        write_markers(via.reconstruct(), args.out / "reconstructed.trc")
-        if not args.no_figures:
-            write_compression_figures(markers, via, args.out, show_progress=args.progress, marker=args.marker,
-                                   **compress_kwargs(args))
+        with staged_folder(args.out, inputs=[args.markers]) as stage:  # all the files, or none
+            write_via_points(via, stage / "via_points.json")
+            write_markers(via.reconstruct(), stage / "reconstructed.trc")
+            if not args.no_figures:
+                write_compression_figures(markers, via, stage, show_progress=args.progress, marker=args.marker,
+                                          **compress_kwargs(args))
     out = {k: s[k] for k in ("ratio", "rms_mm", "max_mm", "n_via", "numbers_in", "numbers_kept")}
     out.update({k: s[k] for k in ("components", "truncation_rms_mm") if k in s})
     out["settings"] = _settings(args, args.tol)
@@ -140,10 +208,20 @@ def run_compress(args) -> int:
 
 
 def run_decompress(args) -> int:
+    from facevis._atomic import check_not_input
     from facevis.markers import write_markers
     from facevis.viapoints import read_via_points
 
+    if args.out.suffix.lower() not in _MARKER_SUFFIXES:
+        raise InputError(f"--out {args.out}: expected a marker file to write, {', '.join(_MARKER_SUFFIXES[:-1])} or "
+                         f"{_MARKER_SUFFIXES[-1]}")
+    check_output_file(args.out, "--out")
+    check_not_input(args.out, [args.via])
     via = read_via_points(args.via)
+    try:
+        via.frames_at(args.rate)  # the size of the output, checked before anything is made
+    except InputError as exc:
+        raise InputError(f"--rate {args.rate:g}: {exc}") from exc
     data = via.reconstruct(args.rate, fill_gaps=args.fill_gaps)
     write_markers(data, args.out)
     print(f"wrote {args.out}: {data.n_markers} markers x {data.n_frames} frames at {args.rate:g} Hz "

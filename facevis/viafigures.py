@@ -15,10 +15,12 @@ import numpy as np
 from .errors import InputError
 from .figures import _WIDTH_IN, OKABE_ITO, _check_dpi, _check_path, _new_figure, _save, _time_axis, figure_style
 
-__all__ = ["SWEEP_MM", "plot_tolerance_sweep", "plot_via_trajectory", "write_compression_figures"]
+__all__ = ["FINE_POINTS", "SWEEP_MM", "plot_tolerance_sweep", "plot_via_trajectory", "write_compression_figures"]
 
 #: Tolerances (mm) of the sweep of :func:`write_compression_figures`.
 SWEEP_MM = (0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.75, 1.0)
+#: The most points of the reconstruction drawn by :func:`plot_via_trajectory`.
+FINE_POINTS = 20_001
 
 
 def plot_tolerance_sweep(sweeps: dict, path: str | os.PathLike, *, target=None, title: str | None = None,
@@ -78,7 +80,15 @@ def plot_via_trajectory(markers, via, marker: str, path: str | os.PathLike, *, t
         raise InputError(f"{who}: no marker {marker!r} among {', '.join(markers.names)}")
     j = markers.names.index(marker)
     track = next(tr for tr in via.tracks if marker in tr.markers)
-    fine = via.reconstruct(via.rate_hz * 10, fill_gaps=True)
+    # the spline between the frames: at 10 times the frame rate, at most FINE_POINTS points, and only the
+    # drawn marker's track (the figure of a long recording costs no more than a few megabytes)
+    span = (via.n_frames - 1) / via.rate_hz
+    rate = via.rate_hz * 10
+    if span * rate + 1 > FINE_POINTS:
+        rate = (FINE_POINTS - 1) / span
+    k = int(np.floor(span * rate + 1e-9)) + 1
+    fine_t = via.start_time_s + np.arange(k) / rate
+    fine = via._evaluate(track, fine_t)[:, track.markers.index(marker)]
     at_via = via._evaluate(track, track.times)[:, track.markers.index(marker)]
     y = np.asarray(markers.positions)[:, j]
     t = markers.times
@@ -87,17 +97,23 @@ def plot_via_trajectory(markers, via, marker: str, path: str | os.PathLike, *, t
         axes = fig.subplots(3, 1, sharex=True)
         for c, (ax, axis) in enumerate(zip(axes, "xyz")):
             ax.plot(t, y[:, c], ".", ms=1.8, color="0.55", label="recording (frames)")
-            ax.plot(fine.times, np.asarray(fine.positions)[:, j, c], color=OKABE_ITO[0], lw=0.9,
+            ax.plot(fine_t, fine[:, c], color=OKABE_ITO[0], lw=0.9,
                     label="minimum-jerk reconstruction")
             ax.plot(track.times, at_via[:, c], "o", ms=2.6, color=OKABE_ITO[1], label="via points")
             ax.set_ylabel(f"{axis} (mm)")
         _time_axis(axes[-1], float(t[0]), float(t[-1]))
         s = via.stats
         axes[0].legend(loc="lower left", bbox_to_anchor=(0.0, 1.02), ncol=3)
-        head = f"{marker}: {track.times.size} via points, ratio {s.get('ratio', float('nan')):.1f}x, " \
-               f"RMS {s.get('rms_mm', float('nan')):.2f} mm (all markers)"
+        ratio, rms = s.get("ratio"), s.get("rms_mm")
+        head = f"{marker}: {track.times.size} via points, ratio {_fmt(ratio, '.1f')}x, " \
+               f"RMS {_fmt(rms, '.2f')} mm (all markers)"
         fig.suptitle(title or head)
         return _save(fig, path, ext, dpi)
+
+
+def _fmt(value, spec: str) -> str:
+    """A statistic for a title: formatted when it is a number, else ``?``."""
+    return format(value, spec) if isinstance(value, (int, float)) and not isinstance(value, bool) else "?"
 
 
 def write_compression_figures(markers, via, out: Path, *, show_progress=None, **kwargs) -> dict:

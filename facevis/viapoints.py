@@ -67,19 +67,43 @@ import numpy as np
 from .errors import FileFormatError, InputError
 from .markers import MarkerData
 
-__all__ = ["CRITERIA", "ENDS", "ViaPoints", "ViaTrack", "compress_markers", "extract_via_points",
-           "fit_via_positions", "min_jerk_states", "min_jerk_trajectory", "principal_components", "read_via_points",
-           "tolerance_sweep", "write_via_points"]
+__all__ = ["CRITERIA", "ENDS", "FILE_RATE_RANGE_HZ", "MAX_FRAMES", "MAX_RATE_HZ", "MAX_SAMPLES", "MAX_VIA_FILE_BYTES",
+           "MIN_RATE_HZ", "MODES",
+           "ViaPoints", "ViaTrack", "compress_markers", "extract_via_points", "fit_via_positions", "min_jerk_states",
+           "min_jerk_trajectory", "principal_components", "read_via_points", "tolerance_sweep", "write_via_points"]
 
 #: Error criteria of the extraction.
 CRITERIA = ("rms", "max")
 #: End conditions of the spline.
 ENDS = ("natural", "rest")
+#: Modes: one set of via-point times for all markers, or one per marker.
+MODES = ("joint", "per-marker")
 
 FORMAT = "facevis-via-points"
-#: The most frames a via-point file may ask to reconstruct (a day at 1 kHz).
-MAX_FRAMES = 86_400_000
 VERSION = 1
+#: The model a via-point file names (``"model"``).
+MODEL = "minimum-jerk quintic spline"
+#: The most frames a via-point file may describe (a day at 1 kHz).
+MAX_FRAMES = 86_400_000
+#: The frame rates (Hz) a reconstruction may be asked for: plausible marker rates.  The recording's own
+#: rate is always allowed.
+MIN_RATE_HZ = 0.01
+MAX_RATE_HZ = 10_000.0
+#: The frame rates (Hz) of the recording a via-point file may name (those of the marker readers).
+FILE_RATE_RANGE_HZ = (0.01, 100_000.0)
+#: The most marker samples (frames x markers) one reconstruction may hold: 240 MB of positions (a TRC
+#: file of them takes about as much again), 10 minutes at 120 Hz of 100 markers, say.
+MAX_SAMPLES = 10_000_000
+#: The largest via-point file read (bytes).
+MAX_VIA_FILE_BYTES = 256 << 20
+#: The largest start time (seconds, either sign) of a via-point file.
+MAX_TIME_S = 1.0e9
+#: The largest coordinate (mm; also a principal-component score or a component entry) of a via-point file.
+MAX_COORDINATE_MM = 1.0e9
+#: The least spacing of two via-point times, in frames of the recording.
+MIN_SPACING_FRAMES = 1.0e-6
+#: Evaluation times per block (bounds the memory of the evaluation whatever their number).
+_EVAL_BLOCK_VALUES = 1 << 21
 
 
 def _hermite_matrix() -> np.ndarray:
@@ -194,7 +218,10 @@ def min_jerk_states(times, positions, *, ends: str = "natural") -> np.ndarray:
         if free.size:
             huu = H[free][:, free].tocsc()
             rhs = -(H[free][:, pos] @ y)
-            states[free] = splu(huu).solve(rhs)
+            try:
+                states[free] = splu(huu).solve(rhs)
+            except RuntimeError as exc:  # exactly singular: via-point times too unevenly spaced for float64
+                raise InputError(f"{who}: the via-point times give no solvable spline ({exc})") from None
     return states.reshape((n, 3) + tail)
 
 
@@ -245,9 +272,13 @@ def min_jerk_trajectory(times, positions, t_eval, *, ends: str = "natural", stat
     if n == 1:
         return np.broadcast_to(flat[0, 0], (te.size, flat.shape[2])).reshape((te.size,) + tail).copy()
     tc = np.clip(te, t[0], t[-1])
-    seg, w = _segment_basis(t, tc)
-    q = np.concatenate([flat[seg], flat[seg + 1]], axis=1)           # (k, 6, d)
-    out = np.einsum("ks,ksd->kd", w, q)
+    d = flat.shape[2]
+    out = np.empty((te.size, d))
+    block = max(1024, _EVAL_BLOCK_VALUES // (6 * max(d, 1)))         # the (k, 6, d) stack is made in blocks
+    for a in range(0, te.size, block):
+        seg, w = _segment_basis(t, tc[a:a + block])
+        q = np.concatenate([flat[seg], flat[seg + 1]], axis=1)       # (k, 6, d)
+        out[a:a + block] = np.einsum("ks,ksd->kd", w, q)
     return out.reshape((te.size,) + tail)
 
 
@@ -440,19 +471,44 @@ class ViaPoints:
             n = sum(t.times.size + int(np.isfinite(t.positions).all(axis=2).sum()) * 3 for t in self.tracks)
         return int(n + 2 * sum(len(g) for g in self.gaps.values()))
 
+    def frames_at(self, rate_hz: float) -> int:
+        """The frames of a reconstruction at ``rate_hz`` over the input's time span, checked before anything is made.
+
+        Raises
+        ------
+        InputError
+            When the rate is not in :data:`MIN_RATE_HZ` .. :data:`MAX_RATE_HZ`
+            Hz (nor the recording's own), or the reconstruction would hold more
+            than :data:`MAX_SAMPLES` marker samples (the message gives the
+            numbers).
+        """
+        try:
+            rate = float(rate_hz)
+        except (TypeError, ValueError):
+            rate = math.nan
+        own = rate == self.rate_hz
+        if not (math.isfinite(rate) and (own or MIN_RATE_HZ <= rate <= MAX_RATE_HZ)):
+            raise InputError(f"reconstruction rate must be a number of Hz in {MIN_RATE_HZ:g}..{MAX_RATE_HZ:g} (or the "
+                             f"recording's {self.rate_hz:g}), got {rate_hz!r}")
+        span = (self.n_frames - 1) / self.rate_hz
+        frames = math.floor(span * rate + 1e-9) + 1 if math.isfinite(span * rate) else math.inf
+        samples = frames * len(self.names)
+        if frames > MAX_FRAMES or samples > MAX_SAMPLES:
+            gb = samples * 3 * 8 / 1e9
+            limit = f"{MAX_SAMPLES:,} marker samples" + (f" and {MAX_FRAMES:,} frames" if frames > MAX_FRAMES else "")
+            raise InputError(f"reconstruction at {rate:g} Hz over {span:g} s would hold {frames:,} frames x "
+                             f"{len(self.names)} markers = {samples:,} marker samples ({gb:,.1f} GB of positions); "
+                             f"at most {limit}: lower the rate")
+        return int(frames)
+
     def reconstruct(self, rate_hz: float | None = None, *, fill_gaps: bool = False) -> MarkerData:
         """The trajectories sampled at ``rate_hz`` (default the input's) over the input's time span.
 
         Frames within a gap of the input (by time) are NaN unless
         ``fill_gaps``; outside any track's span the markers hold still.
         """
+        k = self.frames_at(self.rate_hz if rate_hz is None else rate_hz)
         rate = float(self.rate_hz if rate_hz is None else rate_hz)
-        if not (math.isfinite(rate) and rate > 0):
-            raise InputError(f"reconstruction rate must be a positive number of Hz, got {rate_hz!r}")
-        span = (self.n_frames - 1) / self.rate_hz
-        k = int(math.floor(span * rate + 1e-9)) + 1
-        if k > MAX_FRAMES:
-            raise InputError(f"reconstruction at {rate:g} Hz would hold {k} frames (at most {MAX_FRAMES})")
         t = self.start_time_s + np.arange(k) / rate
         pos = np.full((k, len(self.names), 3), np.nan)
         index = {n: i for i, n in enumerate(self.names)}
@@ -788,6 +844,22 @@ def compress_markers(markers: MarkerData, *, tol: float = 0.3, criterion: str = 
     """
     from ._progress import progress
 
+    who = "compress"
+    try:
+        tol = float(tol)
+    except (TypeError, ValueError):
+        raise InputError(f"{who}: the tolerance must be a number of mm, got {tol!r}") from None
+    if not (math.isfinite(tol) and tol > 0):
+        raise InputError(f"{who}: the tolerance must be a positive finite number of mm, got {tol!r}")
+    if criterion not in CRITERIA:
+        raise InputError(f"{who}: unknown criterion {criterion!r}; expected one of {', '.join(CRITERIA)}")
+    _check_ends(ends, who)
+    if components is not None and components != "auto":
+        available = 3 * markers.n_markers
+        if isinstance(components, bool) or not isinstance(components, (int, np.integer)) \
+                or not 1 <= components <= available:
+            raise InputError(f"{who}: components must be 'auto' or a whole number in 1..{available} (3 per "
+                             f"marker), got {components!r}")
     t = markers.times
     y = np.asarray(markers.positions)
     gaps = {n: [list(r) for r in runs] for n, runs in markers.gaps().items() if runs}
@@ -892,23 +964,38 @@ def _track_json(via: ViaPoints, tr: ViaTrack) -> dict:
     return out
 
 
+def _finite_json(v):
+    """``v`` with every non-finite float (and numpy scalar) made JSON: NaN and infinities become null."""
+    if isinstance(v, dict):
+        return {str(k): _finite_json(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_finite_json(x) for x in v]
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return float(v) if math.isfinite(v) else None
+    return v
+
+
 def write_via_points(via: ViaPoints, path: str | os.PathLike) -> Path:
     """Write via points as JSON (atomically); see ``docs/via_points.rst`` for the format."""
     from ._atomic import atomic_path
 
     doc = {
-        "format": FORMAT, "version": VERSION, "model": "minimum-jerk quintic spline",
+        "format": FORMAT, "version": VERSION, "model": MODEL,
         "ends": via.ends, "mode": via.mode, "criterion": via.criterion, "tolerance_mm": via.tolerance_mm,
         "refine": via.refine, "units": "mm", "rate_hz": via.rate_hz, "start_time_s": via.start_time_s,
         "n_frames": via.n_frames, "markers": list(via.names),
         "tracks": [_track_json(via, tr) for tr in via.tracks],
         "gaps": {k: [[int(a), int(b)] for a, b in v] for k, v in via.gaps.items()},
-        "stats": via.stats,
+        "stats": _finite_json(via.stats),
     }
     if via.components is not None:
         doc["principal_components"] = {
             "n": int(via.components.shape[0]),
-            "mean_mm": [[float(c) for c in p] for p in via.mean],
+            "mean_mm": _json_positions([via.mean])[0],                # null: a marker never seen
             "components": [[[float(c) for c in p] for p in comp] for comp in via.components]}
     path = Path(path)
     with atomic_path(path) as tmp:
@@ -916,63 +1003,247 @@ def write_via_points(via: ViaPoints, path: str | os.PathLike) -> Path:
     return path
 
 
+class _Fields:
+    """Typed access to the fields of a via-point document; every failure a FileFormatError naming the field."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def fail(self, where: str, problem: str):
+        raise FileFormatError(self.path, f"{where}: {problem}" if where else problem)
+
+    def get(self, d: dict, key: str, where: str = ""):
+        if key not in d:
+            self.fail(where + key if not where else f"{where}.{key}", "missing")
+        return d[key]
+
+    def number(self, v, where: str, *, positive: bool = False, limit: float | None = None) -> float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            self.fail(where, f"expected a number, got {_describe(v)}")
+        try:
+            x = float(v)
+        except OverflowError:
+            self.fail(where, f"{_short(v)} is out of range")
+        if not math.isfinite(x):
+            self.fail(where, f"expected a finite number, got {x!r}")
+        if positive and not x > 0:
+            self.fail(where, f"expected a positive number, got {x:g}")
+        if limit is not None and abs(x) > limit:
+            self.fail(where, f"{x:g} is beyond the {limit:g} accepted")
+        return x
+
+    def integer(self, v, where: str, lo: int, hi: int) -> int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            self.fail(where, f"expected a whole number, got {_describe(v)}")
+        if not lo <= v <= hi:
+            self.fail(where, f"{_short(v)} is outside {lo}..{hi}")
+        return v
+
+    def string(self, v, where: str, choices=None) -> str:
+        if not isinstance(v, str):
+            self.fail(where, f"expected a string, got {_describe(v)}")
+        if choices is not None and v not in choices:
+            self.fail(where, f"unknown {_short(v)}; expected {' or '.join(repr(c) for c in choices)}")
+        return v
+
+    def listing(self, v, where: str, length: int | None = None) -> list:
+        if not isinstance(v, list):
+            self.fail(where, f"expected a list, got {_describe(v)}")
+        if length is not None and len(v) != length:
+            self.fail(where, f"expected a list of {length}, got {len(v)} item(s)")
+        return v
+
+    def mapping(self, v, where: str) -> dict:
+        if not isinstance(v, dict):
+            self.fail(where, f"expected an object, got {_describe(v)}")
+        return v
+
+    def vectors(self, rows, where: str, n: int, width: int, *, nullable: bool) -> np.ndarray:
+        """``n`` vectors of ``width`` finite numbers within MAX_COORDINATE_MM (``null``: NaN, if ``nullable``)."""
+        self.listing(rows, where, n)
+        out = np.full((n, width), np.nan)
+        for i, row in enumerate(rows):
+            if row is None and nullable:
+                continue
+            self.listing(row, f"{where}[{i}]", width)
+            for c, v in enumerate(row):
+                out[i, c] = self.number(v, f"{where}[{i}][{c}]", limit=MAX_COORDINATE_MM)
+        return out
+
+
+def _describe(v) -> str:
+    return {type(None): "null", bool: "a boolean", str: "a string", list: "a list", dict: "an object"}.get(
+        type(v), type(v).__name__) + ("" if isinstance(v, (list, dict)) or v is None else f" {_short(v)}")
+
+
+def _short(v) -> str:
+    text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _read_json(path: Path, what: str, limit: int):
+    """The JSON of a regular file of at most ``limit`` bytes, or a FileFormatError naming it (never blocks)."""
+    import stat
+
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        raise FileFormatError(path, "no such file") from None
+    except OSError as exc:
+        raise FileFormatError(path, f"cannot be read ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise FileFormatError(path, "not a regular file" + (" (a folder)" if stat.S_ISDIR(st.st_mode) else ""))
+    if st.st_size > limit:
+        raise FileFormatError(path, f"a {what} of {st.st_size} bytes is larger than the {limit} bytes accepted")
+    try:
+        return json.loads(path.read_bytes().decode("utf-8-sig"))
+    except OSError as exc:
+        raise FileFormatError(path, f"cannot be read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise FileFormatError(path, f"not a {what} (not UTF-8 text: byte {exc.start})") from None
+    except RecursionError:
+        raise FileFormatError(path, f"not a {what} (JSON nested too deeply)") from None
+    except ValueError as exc:  # json.JSONDecodeError, or an integer of more than 4300 digits
+        raise FileFormatError(path, f"not a {what} (not valid JSON: {str(exc)[:100]})") from None
+
+
 def read_via_points(path: str | os.PathLike) -> ViaPoints:
-    """Read a via-point JSON file written by :func:`write_via_points`.
+    """Read and fully validate a via-point JSON file written by :func:`write_via_points`.
+
+    This is the one validating reader of the format (``docs/via_points.rst``
+    lists every check): what it returns reconstructs without error at any
+    rate of :data:`MIN_RATE_HZ` .. :data:`MAX_RATE_HZ` within :data:`MAX_SAMPLES`.
 
     Raises
     ------
     FileFormatError
-        Not such a file, or a damaged one (named field).
+        Naming the file and the field: missing, not a regular file, larger
+        than :data:`MAX_VIA_FILE_BYTES`, not UTF-8 JSON, another format or
+        version, an unknown model, end condition, mode or criterion, a
+        missing key, a value of the wrong type or shape, a non-finite
+        number (NaN), via-point times that are not strictly increasing or lie
+        outside the recording, markers unknown, repeated or in no track,
+        gaps outside the recording.
     """
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise FileFormatError(path, f"not a via-point JSON file ({exc})") from None
+    doc = _read_json(path, "via-point file", MAX_VIA_FILE_BYTES)
+    f = _Fields(path)
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise FileFormatError(path, f"not a via-point file (no \"format\": \"{FORMAT}\")")
-    if doc.get("version") != VERSION:
-        raise FileFormatError(path, f"via-point format version {doc.get('version')!r}; this facevis reads {VERSION}")
-    try:
-        names = tuple(str(n) for n in doc["markers"])
-        pcs = doc.get("principal_components")
-        mean = comps = None
-        if pcs is not None:
-            mean = np.asarray(pcs["mean_mm"], dtype=np.float64).reshape(len(names), 3)
-            comps = np.asarray(pcs["components"], dtype=np.float64).reshape(int(pcs["n"]), len(names), 3)
-        tracks = []
-        for i, tr in enumerate(doc["tracks"]):
-            ms = tuple(str(n) for n in tr["markers"])
-            times = np.asarray(tr["times_s"], dtype=np.float64)
-            if comps is None:
-                pos = np.array([[p if p is not None else [np.nan] * 3 for p in row] for row in tr["positions_mm"]],
-                               dtype=np.float64).reshape(times.size, len(ms), 3)
-            else:
-                pos = _pad(np.asarray(tr["scores"], dtype=np.float64).reshape(times.size, comps.shape[0]))
-            if times.size > 1 and np.any(np.diff(times) <= 0):
-                raise ValueError(f"track {i}: times do not increase")
-            unknown = [n for n in ms if n not in names]
-            if unknown:
-                raise ValueError(f"track {i}: markers {unknown} are not among 'markers'")
-            tracks.append(ViaTrack(ms, times, pos))
-        via = ViaPoints(names, tracks, float(doc["rate_hz"]), float(doc["start_time_s"]), int(doc["n_frames"]),
-                        ends=_check_ends(doc["ends"], str(path)), mode=str(doc["mode"]),
-                        criterion=str(doc["criterion"]), tolerance_mm=float(doc["tolerance_mm"]),
-                        refine=bool(doc.get("refine", False)),
-                        gaps={str(k): [(int(a), int(b)) for a, b in v] for k, v in dict(doc.get("gaps", {})).items()},
-                        stats=dict(doc.get("stats", {})), mean=mean, components=comps)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise FileFormatError(path, f"damaged via-point file ({type(exc).__name__}: {exc})") from None
-    if not (math.isfinite(via.rate_hz) and via.rate_hz > 0 and 1 <= via.n_frames <= MAX_FRAMES):
-        raise FileFormatError(path, f"rate_hz must be positive and n_frames within 1..{MAX_FRAMES}")
-    if via.mode not in ("joint", "per-marker") or via.criterion not in CRITERIA:
-        raise FileFormatError(path, f"mode {via.mode!r} or criterion {via.criterion!r} unknown")
-    unknown = [k for k in via.gaps if k not in names]
-    if unknown:
-        raise FileFormatError(path, f"gaps of markers {unknown} that are not among 'markers'")
-    covered = [n for tr in via.tracks for n in tr.markers]
-    if sorted(covered) != sorted(names):
-        raise FileFormatError(path, "every marker must belong to exactly one track")
-    return via
+    version = doc.get("version")
+    if isinstance(version, bool) or version != VERSION:
+        raise FileFormatError(path, f"via-point format version {_short(version)}; this facevis reads {VERSION}")
+    f.string(f.get(doc, "model"), "model", (MODEL,))
+    if "units" in doc:
+        f.string(doc["units"], "units", ("mm",))
+    ends = f.string(f.get(doc, "ends"), "ends", ENDS)
+    mode = f.string(f.get(doc, "mode"), "mode", MODES)
+    criterion = f.string(f.get(doc, "criterion"), "criterion", CRITERIA)
+    tolerance = f.number(f.get(doc, "tolerance_mm"), "tolerance_mm", positive=True)
+    refine = doc.get("refine", False)
+    if not isinstance(refine, bool):
+        f.fail("refine", f"expected true or false, got {_describe(refine)}")
+    rate = f.number(f.get(doc, "rate_hz"), "rate_hz", positive=True, limit=FILE_RATE_RANGE_HZ[1])
+    if rate < FILE_RATE_RANGE_HZ[0]:
+        f.fail("rate_hz", f"{rate:g} Hz is below the {FILE_RATE_RANGE_HZ[0]:g} Hz of any marker recording")
+    start = f.number(f.get(doc, "start_time_s"), "start_time_s", limit=MAX_TIME_S)
+    n_frames = f.integer(f.get(doc, "n_frames"), "n_frames", 1, MAX_FRAMES)
+    names = f.listing(f.get(doc, "markers"), "markers")
+    if not names:
+        f.fail("markers", "no markers")
+    for i, name in enumerate(names):
+        if not f.string(name, f"markers[{i}]"):
+            f.fail(f"markers[{i}]", "an empty name")
+    if len(set(names)) != len(names):
+        f.fail("markers", f"repeated name(s) {sorted({n for n in names if names.count(n) > 1})[:5]}")
+    names = tuple(names)
+    m = len(names)
+
+    mean = comps = None
+    pcs = doc.get("principal_components")
+    if pcs is not None:
+        f.mapping(pcs, "principal_components")
+        if mode != "joint":
+            f.fail("principal_components", f"go with mode 'joint', not {mode!r}")
+        k = f.integer(f.get(pcs, "n", "principal_components"), "principal_components.n", 1, 3 * m)
+        mean = f.vectors(f.get(pcs, "mean_mm", "principal_components"), "principal_components.mean_mm", m, 3,
+                         nullable=True)
+        raw = f.listing(f.get(pcs, "components", "principal_components"), "principal_components.components", k)
+        comps = np.stack([f.vectors(c, f"principal_components.components[{i}]", m, 3, nullable=False)
+                          for i, c in enumerate(raw)])
+
+    end = start + (n_frames - 1) / rate
+    slack = 0.5 / rate
+    tracks = []
+    owner: dict[str, int] = {}
+    for i, tr in enumerate(f.listing(f.get(doc, "tracks"), "tracks")):
+        where = f"tracks[{i}]"
+        f.mapping(tr, where)
+        ms = f.listing(f.get(tr, "markers", where), f"{where}.markers")
+        if not ms:
+            f.fail(f"{where}.markers", "no markers")
+        for j, name in enumerate(ms):
+            f.string(name, f"{where}.markers[{j}]")
+            if name not in names:
+                f.fail(f"{where}.markers[{j}]", f"{_short(name)} is not among 'markers'")
+            if name in owner:
+                f.fail(f"{where}.markers[{j}]", f"{name!r} is already in tracks[{owner[name]}] (every marker "
+                                                f"belongs to exactly one track)")
+            owner[name] = i
+        raw_times = f.listing(f.get(tr, "times_s", where), f"{where}.times_s")
+        times = np.array([f.number(v, f"{where}.times_s[{j}]") for j, v in enumerate(raw_times)], dtype=np.float64)
+        steps = np.diff(times)
+        if np.any(steps <= 0):
+            j = int(np.argmax(steps <= 0)) + 1
+            what = "repeats" if steps[j - 1] == 0 else "is before"
+            f.fail(f"{where}.times_s[{j}]", f"{times[j]:g} s {what} the time before it ({times[j - 1]:g} s): via-"
+                                            f"point times must increase strictly")
+        if np.any(steps < MIN_SPACING_FRAMES / rate):
+            j = int(np.argmax(steps < MIN_SPACING_FRAMES / rate)) + 1
+            f.fail(f"{where}.times_s[{j}]", f"{times[j]!r} s is within {MIN_SPACING_FRAMES:g} of a frame of the time "
+                                            f"before it ({times[j - 1]!r} s)")
+        if times.size and (times[0] < start - slack or times[-1] > end + slack):
+            f.fail(f"{where}.times_s", f"via points at {times[0]:g} .. {times[-1]:g} s, outside the recording "
+                                       f"({start:g} .. {end:g} s)")
+        if comps is None:
+            if "positions_mm" not in tr:
+                f.fail(f"{where}.positions_mm", "missing")
+            rows = f.listing(tr["positions_mm"], f"{where}.positions_mm", times.size)
+            pos = np.stack([f.vectors(row, f"{where}.positions_mm[{j}]", len(ms), 3, nullable=True)
+                            for j, row in enumerate(rows)]) if rows else np.empty((0, len(ms), 3))
+        else:
+            if len(ms) != m:
+                f.fail(f"{where}.markers", "with principal components the one track holds every marker")
+            scores = f.vectors(f.get(tr, "scores", where), f"{where}.scores", times.size, comps.shape[0],
+                               nullable=False)
+            pos = _pad(scores.reshape(times.size, comps.shape[0]))
+        tracks.append(ViaTrack(tuple(ms), times, pos))
+    if not tracks:
+        f.fail("tracks", "no tracks")
+    lost = [n for n in names if n not in owner]
+    if lost:
+        f.fail("tracks", f"marker(s) {', '.join(lost[:10])} belong to no track (every marker belongs to exactly "
+                         f"one)")
+    if mode == "joint" and len(tracks) != 1:
+        f.fail("tracks", f"mode 'joint' has one track, got {len(tracks)}")
+    if mode == "per-marker" and any(len(tr.markers) != 1 for tr in tracks):
+        f.fail("tracks", "mode 'per-marker' has one marker per track")
+
+    gaps: dict[str, list[tuple[int, int]]] = {}
+    for name, runs in f.mapping(doc.get("gaps", {}), "gaps").items():
+        if name not in names:
+            f.fail(f"gaps.{name}", "a marker that is not among 'markers'")
+        out = []
+        for j, run in enumerate(f.listing(runs, f"gaps.{name}")):
+            f.listing(run, f"gaps.{name}[{j}]", 2)
+            a = f.integer(run[0], f"gaps.{name}[{j}][0]", 0, n_frames - 1)
+            b = f.integer(run[1], f"gaps.{name}[{j}][1]", 1, n_frames - a)
+            out.append((a, b))
+        gaps[name] = out
+    stats = f.mapping(doc.get("stats", {}), "stats")
+    for key in ("ratio", "rms_mm", "max_mm"):                         # what figures and reports print
+        if stats.get(key) is not None:
+            f.number(stats[key], f"stats.{key}")
+    return ViaPoints(names, tracks, rate, start, n_frames, ends=ends, mode=mode, criterion=criterion,
+                     tolerance_mm=tolerance, refine=refine, gaps=gaps, stats=dict(stats), mean=mean,
+                     components=comps)

@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import math
+import os
 
 import numpy as np
 import pytest
 
 from facevis import FacevisError
-from facevis.markers import MarkerData, read_markers
+from facevis.errors import FileFormatError, InputError
+from facevis.markers import MarkerData, read_markers, write_markers
 from facevis.viapoints import (
+    MAX_SAMPLES,
     compress_markers,
     extract_via_points,
     fit_via_positions,
@@ -188,11 +192,19 @@ def test_files_round_trip_and_reconstruct_at_any_rate(speaker_markers, tmp_path,
 def test_damaged_via_file_is_named(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
-    with pytest.raises(FacevisError, match="bad.json"):
+    with pytest.raises(FileFormatError, match="bad.json: not a via-point file"):
         read_via_points(bad)
     bad.write_text(json.dumps({"format": "facevis-via-points", "version": 1, "markers": ["a"]}))
-    with pytest.raises(FacevisError, match="damaged via-point file"):
+    with pytest.raises(FileFormatError, match="bad.json: model: missing"):
         read_via_points(bad)
+    with pytest.raises(FileFormatError, match="missing.json: no such file"):
+        read_via_points(tmp_path / "missing.json")
+    with pytest.raises(FileFormatError, match="not a regular file"):
+        read_via_points(tmp_path)
+    fifo = tmp_path / "fifo.json"
+    os.mkfifo(fifo)  # reading would block until a writer came
+    with pytest.raises(FileFormatError, match="fifo.json: not a regular file"):
+        read_via_points(fifo)
 
 
 def test_compress_and_decompress_commands(speaker_dir, tmp_path, capsys):
@@ -283,18 +295,376 @@ def test_principal_components_with_gaps_and_with_still_data():
     assert still.stats["components"] == 1 and still.stats["rms_mm"] < 1e-9
 
 
-@pytest.mark.parametrize("change, message", [
-    (lambda d: d.update(gaps={"zz": [[0, 2]]}), "not among 'markers'"),
-    (lambda d: d.update(gaps=[1, 2]), "damaged"),
-    (lambda d: d.update(n_frames=10 ** 12), "n_frames"),
-    (lambda d: d.update(mode="sideways"), "mode"),
-    (lambda d: d["tracks"][0].update(times_s=[1.0, 0.5]), "damaged"),
+def _small_markers(n=120, m=3, seed=2):
+    t, y = _speaker_like(n=n, noise=0.02, seed=seed)
+    return MarkerData(y[:, :m], tuple("abcd"[:m]), 60.0)
+
+
+@pytest.fixture(scope="module")
+def via_docs(tmp_path_factory):
+    """The JSON of a small joint, per-marker and principal-component compression."""
+    folder = tmp_path_factory.mktemp("via_docs")
+    docs = {}
+    for name, kw in (("joint", {}), ("per-marker", {"joint": False}), ("pcs", {"components": "auto"})):
+        path = write_via_points(compress_markers(_small_markers(), tol=0.3, **kw), folder / f"{name}.json")
+        docs[name] = json.loads(path.read_text())
+    return docs
+
+
+def _at(path, value=None, *, delete=False):
+    """A change of the document: set (or delete) the entry at ``path`` (keys and indices)."""
+    def change(d):
+        node = d
+        for key in path[:-1]:
+            node = node[key]
+        if delete:
+            del node[path[-1]]
+        else:
+            node[path[-1]] = value
+    return change
+
+
+NAN = float("nan")
+
+
+@pytest.mark.parametrize("which, change, message", [
+    # NaN and infinities (JSON's NaN / Infinity literals)
+    ("joint", _at(["tracks", 0, "positions_mm", 0, 1, 2], NAN), r"tracks\[0\]\.positions_mm\[0\]\[1\]\[2\]: "
+                                                                 r"expected a finite number, got nan"),
+    ("joint", _at(["tracks", 0, "times_s", 1], float("inf")), r"tracks\[0\]\.times_s\[1\]: expected a finite"),
+    ("joint", _at(["rate_hz"], NAN), "rate_hz: expected a finite"),
+    ("joint", _at(["start_time_s"], float("-inf")), "start_time_s: expected a finite"),
+    ("pcs", _at(["tracks", 0, "scores", 0, 0], NAN), r"tracks\[0\]\.scores\[0\]\[0\]: expected a finite"),
+    ("pcs", _at(["principal_components", "components", 0, 0, 0], NAN), "components.*expected a finite"),
+    ("joint", _at(["tracks", 0, "positions_mm", 0, 0, 0], 1e300), r"beyond the 1e\+09 accepted"),
+    # unknown names
+    ("joint", _at(["model"], "cubic spline"), "model: unknown 'cubic spline'; expected 'minimum-jerk quintic"),
+    ("joint", _at(["ends"], "free"), "ends: unknown 'free'"),
+    ("joint", _at(["mode"], "sideways"), "mode: unknown 'sideways'"),
+    ("joint", _at(["criterion"], "mean"), "criterion: unknown 'mean'"),
+    ("joint", _at(["units"], "inch"), "units: unknown 'inch'"),
+    ("joint", _at(["format"], "facevis-camera"), "not a via-point file"),
+    ("joint", _at(["version"], 2), "version 2"),
+    ("joint", _at(["version"], True), "version True"),
+    # times: unsorted, repeated, too close, outside the recording
+    ("joint", lambda d: d["tracks"][0]["times_s"].reverse(), r"times_s\[1\]: .* is before the time before it"),
+    ("joint", lambda d: d["tracks"][0]["times_s"].__setitem__(1, d["tracks"][0]["times_s"][0]),
+     r"times_s\[1\]: .* repeats the time before it"),
+    ("joint", lambda d: d["tracks"][0]["times_s"].__setitem__(1, d["tracks"][0]["times_s"][0] + 1e-12),
+     r"times_s\[1\]: .* within 1e-06 of a frame"),
+    ("joint", lambda d: d["tracks"][0]["times_s"].__setitem__(-1, 99.0), "outside the recording"),
+    ("per-marker", lambda d: d.update(start_time_s=10.0), "outside the recording"),
+    # shapes
+    ("joint", lambda d: d["tracks"][0]["positions_mm"].pop(), r"positions_mm: expected a list of \d+, got"),
+    ("joint", lambda d: d["tracks"][0]["positions_mm"][0].pop(), r"positions_mm\[0\]: expected a list of 3"),
+    ("joint", _at(["tracks", 0, "positions_mm", 0, 0], [1.0, 2.0]), r"positions_mm\[0\]\[0\]: expected a list of 3"),
+    ("pcs", lambda d: d["principal_components"]["components"].pop(), r"components: expected a list of 8"),
+    ("pcs", _at(["principal_components", "mean_mm"], [[0, 0, 0]]), r"mean_mm: expected a list of 3"),
+    ("pcs", _at(["principal_components", "n"], 99), r"principal_components\.n: 99 is outside 1\.\.9"),
+    # types
+    ("joint", _at(["rate_hz"], "60"), "rate_hz: expected a number, got a string '60'"),
+    ("joint", _at(["n_frames"], 120.0), "n_frames: expected a whole number"),
+    ("joint", _at(["n_frames"], 10**12), "n_frames: .* is outside 1..86400000"),
+    ("joint", _at(["markers"], "abc"), "markers: expected a list"),
+    ("joint", _at(["markers", 0], 7), r"markers\[0\]: expected a string"),
+    ("joint", _at(["tracks"], {}), "tracks: expected a list"),
+    ("joint", _at(["tracks", 0], []), r"tracks\[0\]: expected an object"),
+    ("joint", _at(["tracks", 0, "times_s"], None), r"times_s: expected a list, got null"),
+    ("joint", _at(["tracks", 0, "times_s", 0], "0"), r"times_s\[0\]: expected a number"),
+    ("joint", _at(["tracks", 0, "times_s", 0], True), r"times_s\[0\]: expected a number, got a boolean"),
+    ("joint", _at(["refine"], "yes"), "refine: expected true or false"),
+    ("joint", _at(["tolerance_mm"], -0.3), "tolerance_mm: expected a positive number"),
+    ("joint", _at(["rate_hz"], 1e7), r"rate_hz: 1e\+07 is beyond"),
+    ("joint", _at(["stats"], []), "stats: expected an object"),
+    ("joint", _at(["stats", "ratio"], "big"), "stats.ratio: expected a number"),
+    ("joint", _at(["gaps"], [1, 2]), "gaps: expected an object"),
+    # missing keys
+    *[("joint", _at([key], delete=True), f"{key}: missing")
+      for key in ("model", "ends", "mode", "criterion", "tolerance_mm", "rate_hz", "start_time_s", "n_frames",
+                  "markers", "tracks")],
+    ("joint", _at(["tracks", 0, "positions_mm"], delete=True), r"tracks\[0\]\.positions_mm: missing"),
+    ("pcs", _at(["tracks", 0, "scores"], delete=True), r"tracks\[0\]\.scores: missing"),
+    ("pcs", _at(["principal_components", "mean_mm"], delete=True), "principal_components.mean_mm: missing"),
+    # markers and tracks that do not add up
+    ("joint", lambda d: d["markers"].append("a"), r"markers: repeated name\(s\) \['a'\]"),
+    ("joint", lambda d: d["markers"].append("z"), r"tracks: marker\(s\) z belong to no track"),
+    ("joint", _at(["tracks", 0, "markers", 0], "z"), "'z' is not among 'markers'"),
+    ("per-marker", _at(["tracks", 1, "markers", 0], "a"), r"'a' is already in tracks\[0\]"),
+    ("per-marker", _at(["mode"], "joint"), "mode 'joint' has one track"),
+    ("joint", _at(["mode"], "per-marker"), "mode 'per-marker' has one marker per track"),
+    ("pcs", _at(["mode"], "per-marker"), "principal_components: go with mode 'joint'"),
+    ("joint", _at(["markers"], []), "markers: no markers"),
+    ("joint", _at(["tracks"], []), "tracks: no tracks"),
+    # gaps
+    ("joint", _at(["gaps"], {"zz": [[0, 2]]}), "gaps.zz: a marker that is not among 'markers'"),
+    ("joint", _at(["gaps"], {"a": [[0, 0]]}), r"gaps\.a\[0\]\[1\]: 0 is outside 1\.\.120"),
+    ("joint", _at(["gaps"], {"a": [[110, 20]]}), r"gaps\.a\[0\]\[1\]: 20 is outside 1\.\.10"),
+    ("joint", _at(["gaps"], {"a": [[-1, 2]]}), r"gaps\.a\[0\]\[0\]: -1 is outside"),
+    ("joint", _at(["gaps"], {"a": [[1, 2, 3]]}), r"gaps\.a\[0\]: expected a list of 2"),
 ])
-def test_damaged_via_files_name_the_problem(speaker_markers, tmp_path, change, message):
-    via = compress_markers(speaker_markers, tol=1.0)
-    path = write_via_points(via, tmp_path / "v.json")
-    doc = json.loads(path.read_text())
+def test_damaged_via_files_name_the_file_and_field(via_docs, tmp_path, which, change, message):
+    doc = copy.deepcopy(via_docs[which])
     change(doc)
+    path = tmp_path / "v.json"
     path.write_text(json.dumps(doc))
-    with pytest.raises(FacevisError, match=message):
+    with pytest.raises(FileFormatError, match=message) as err:
         read_via_points(path)
+    assert str(err.value).startswith(f"{path}: ") and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("content, message", [
+    (b"", "not valid JSON"), (b"\xff\xfe\x00", "not UTF-8"), (b"[]", "not a via-point file"),
+    (b"[" * 100_000 + b"]" * 100_000, "nested too deeply|not valid JSON"), (b"9" * 5000, "not valid JSON"),
+])
+def test_damaged_via_bytes_give_one_line(tmp_path, content, message):
+    path = tmp_path / "v.json"
+    path.write_bytes(content)
+    with pytest.raises(FileFormatError, match=message):
+        read_via_points(path)
+
+
+def test_a_truncated_via_file_gives_one_line(via_docs, tmp_path):
+    text = json.dumps(via_docs["joint"])
+    path = tmp_path / "v.json"
+    for cut in range(0, len(text), max(1, len(text) // 37)):
+        path.write_text(text[:cut])
+        with pytest.raises(FileFormatError, match="v.json: "):
+            read_via_points(path)
+
+
+def _json_values():
+    from hypothesis import strategies as st
+
+    leaves = (st.none() | st.booleans() | st.integers(-10**20, 10**20) | st.floats() | st.text(max_size=6))
+    return st.recursive(leaves, lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=6), c,
+                                                                                      max_size=4), max_leaves=10)
+
+
+def _mutated(data, doc):
+    """``doc`` with a few random entries replaced, deleted or added (drawn by Hypothesis)."""
+    from hypothesis import strategies as st
+
+    doc = copy.deepcopy(doc)
+    for _ in range(data.draw(st.integers(1, 3), label="changes")):
+        parent, key, node = None, None, doc
+        for _ in range(data.draw(st.integers(0, 6), label="depth")):
+            if isinstance(node, dict) and node:
+                k = data.draw(st.sampled_from(sorted(node)), label="key")
+            elif isinstance(node, list) and node:
+                k = data.draw(st.integers(0, len(node) - 1), label="index")
+            else:
+                break
+            parent, key, node = node, k, node[k]
+        action = data.draw(st.sampled_from(["replace", "delete", "add", "number"]), label="action")
+        if parent is None:
+            if action == "replace":
+                doc = data.draw(_json_values(), label="document")
+            continue
+        if action == "delete":
+            parent.pop(key)
+        elif action == "add" and isinstance(parent, dict):
+            parent[data.draw(st.text(max_size=8), label="new key")] = data.draw(_json_values(), label="value")
+        elif action == "number":  # a plausible-looking but wrong number: the subtle damage
+            parent[key] = data.draw(st.sampled_from([0, -1, 1, 2, 1e-300, 1e300, 0.5, 3, 10**9, -0.0, float("nan")]),
+                                    label="number")
+        else:
+            parent[key] = data.draw(_json_values(), label="value")
+    return doc
+
+
+def test_property_damaged_via_json_is_valid_or_one_file_error(via_docs, tmp_path_factory):
+    pytest.importorskip("hypothesis")
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    folder = tmp_path_factory.mktemp("via_property")
+
+    @settings(max_examples=40, deadline=None, derandomize=True,
+              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+    @given(data=st.data())
+    def check(data):
+        doc = via_docs[data.draw(st.sampled_from(sorted(via_docs)), label="file")]
+        how = data.draw(st.sampled_from(["mutate", "mutate", "truncate", "flip"]), label="damage")
+        text = json.dumps(doc).encode()
+        if how == "mutate":
+            content = json.dumps(_mutated(data, doc)).encode()
+        elif how == "truncate":
+            content = text[:data.draw(st.integers(0, len(text)), label="cut")]
+        else:
+            content = bytearray(text)
+            for _ in range(data.draw(st.integers(1, 4), label="flips")):
+                content[data.draw(st.integers(0, len(text) - 1), label="at")] = data.draw(st.integers(0, 255))
+        path = folder / "via.json"
+        path.write_bytes(bytes(content))
+        try:
+            via = read_via_points(path)
+        except FileFormatError as exc:
+            assert str(exc).startswith(f"{path}: ") and "\n" not in str(exc)
+            return
+        # a valid result reconstructs (at a rate that keeps it small)
+        span = (via.n_frames - 1) / via.rate_hz
+        rate = via.rate_hz if span * via.rate_hz <= 1000 else 1000 / span
+        rec = via.reconstruct(rate, fill_gaps=bool(data.draw(st.booleans(), label="fill")))
+        assert rec.n_frames >= 1 and rec.names == via.names
+
+    check()
+
+
+def test_writing_principal_components_with_a_marker_never_seen(tmp_path):
+    """The mean of a marker never seen is null in the file (NaN once made the writer fail)."""
+    m = _small_markers(m=3)
+    y = np.array(m.positions)
+    y[:, 2] = np.nan
+    via = compress_markers(MarkerData(y, m.names, 60.0), tol=0.3, components="auto")
+    again = read_via_points(write_via_points(via, tmp_path / "v.json"))
+    assert np.isnan(again.mean[2]).all() and np.isnan(np.asarray(again.reconstruct().positions)[:, 2]).all()
+    np.testing.assert_allclose(np.asarray(again.reconstruct().positions)[:, :2], np.asarray(
+        via.reconstruct().positions)[:, :2])
+
+
+# --------------------------------------------------------------------------------------------
+# What a request may cost
+# --------------------------------------------------------------------------------------------
+
+def test_a_reconstruction_is_bounded_before_anything_is_allocated():
+    via = compress_markers(_small_markers(), tol=0.5)
+    for rate in (0.0, -1.0, 1e-3, float("nan"), float("inf"), 1e7, "x"):
+        with pytest.raises(InputError, match=r"rate must be a number of Hz in 0\.01\.\.10000 \(or the recording's "
+                                             r"60\)"):
+            via.reconstruct(rate)
+    via.n_frames = 50_000_000                                  # a long recording claimed by a file
+    with pytest.raises(InputError, match=r"50,000,000 frames x 3 markers = 150,000,000 marker samples .* at most "
+                                         r"10,000,000 marker samples"):
+        via.reconstruct(60.0)
+    assert via.frames_at(0.01) == 8334 and 8334 * 3 <= MAX_SAMPLES
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"tol": float("nan")}, "positive finite"), ({"tol": float("inf")}, "positive finite"), ({"tol": 0}, "positive"),
+    ({"tol": "x"}, "a number of mm"), ({"components": 0}, r"1\.\.9"), ({"components": 10}, r"1\.\.9"),
+    ({"components": True}, "components"), ({"criterion": "mean"}, "criterion"), ({"ends": "free"}, "end condition"),
+])
+def test_compress_refuses_bad_settings_before_any_work(kw, message):
+    with pytest.raises(InputError, match=message):
+        compress_markers(_small_markers(), **kw)
+
+
+def _run(argv, capsys):
+    try:
+        code = main([str(a) for a in argv])
+    except SystemExit as exc:  # argparse refusing an option
+        code = exc.code
+    return code, capsys.readouterr()
+
+
+@pytest.fixture()
+def small_trc(tmp_path):
+    return write_markers(_small_markers(), tmp_path / "in" / "m.trc")
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--tol", "inf"], "argument --tol: 'inf' must be a positive finite number"),
+    (["--tol", "nan"], "argument --tol: 'nan' must be a positive finite number"),
+    (["--tol", "0"], "argument --tol"), (["--tol", "1e300"], "argument --tol: .* not a plausible tolerance"),
+    (["--components", "0"], "argument --components"), (["--components", "1e9"], "argument --components"),
+    (["--components", "10"], "--components 10: .* has 3 markers, so at most 9 components"),
+])
+def test_compress_command_refuses_absurd_options(small_trc, tmp_path, capsys, argv, message):
+    code, io = _run(["compress", small_trc, "--out", tmp_path / "out", *argv], capsys)
+    assert code == 2 and "Traceback" not in io.err and __import__("re").search(message, io.err), io.err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("rate", ["1e7", "0", "-5", "1e-300", "0.001", "nan", "inf", "fast", "10000.5"])
+def test_decompress_refuses_an_absurd_rate_at_the_parser(via_docs, tmp_path, capsys, rate):
+    via = tmp_path / "v.json"
+    via.write_text(json.dumps(via_docs["joint"]))
+    code, io = _run(["decompress", via, "--rate", rate, "--out", tmp_path / "r.trc"], capsys)
+    assert code == 2 and "argument --rate" in io.err and io.err.count("\n") == 1
+    assert not (tmp_path / "r.trc").exists()
+
+
+def test_decompress_says_what_an_output_would_cost_before_making_it(via_docs, tmp_path, capsys):
+    doc = copy.deepcopy(via_docs["joint"])
+    doc["n_frames"] = 5_000_000                                # 23 hours at 60 Hz: the via points still fit in
+    via = tmp_path / "v.json"
+    via.write_text(json.dumps(doc))
+    code, io = _run(["decompress", via, "--rate", "1000", "--out", tmp_path / "r.trc"], capsys)
+    assert code == 2 and io.err.count("\n") == 1, io.err
+    assert "--rate 1000: " in io.err and "83,333,317 frames x 3 markers" in io.err and "10,000,000" in io.err
+    assert not (tmp_path / "r.trc").exists()
+
+
+def test_decompress_never_writes_over_its_input_or_into_a_folder(via_docs, tmp_path, capsys):
+    via = tmp_path / "v.trc"                                   # a via-point file under a marker file's name
+    via.write_text(json.dumps(via_docs["joint"]))
+    before = via.read_bytes()
+    afile = tmp_path / "afile"
+    afile.write_text("keep")
+    for out, message in ((via, "overwrite the input"), (tmp_path, "expected a marker file"),
+                         (tmp_path / "x.json", "expected a marker file"), (tmp_path / "d.trc", "is a folder"),
+                         (afile / "r.trc", "afile is a file, not a folder")):
+        if out.name == "d.trc":
+            out.mkdir()
+        code, io = _run(["decompress", via, "--rate", "30", "--out", out], capsys)
+        assert code == 2 and message in io.err and io.err.count("\n") == 1, (out, io.err)
+    assert via.read_bytes() == before and afile.read_text() == "keep"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "d.trc", "v.trc"]
+    code, io = _run(["decompress", via, "--rate", "30", "--out", tmp_path / "r.trc"], capsys)
+    assert code == 0 and read_markers(tmp_path / "r.trc").n_frames == 60
+
+
+# --------------------------------------------------------------------------------------------
+# compress --out: never over an input, all the files or none
+# --------------------------------------------------------------------------------------------
+
+def test_compress_refuses_an_out_folder_that_holds_its_input_or_is_a_file(small_trc, tmp_path, capsys):
+    before = small_trc.read_bytes()
+    inside = small_trc.parent / "reconstructed.trc"
+    os.link(small_trc, inside)                                 # the input, under an output's name
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    os.link(small_trc, elsewhere / "reconstructed.trc")        # a hard link of the input inside --out
+    (tmp_path / "dirs").mkdir()
+    (tmp_path / "dirs" / "via_points.json").mkdir()
+    afile = tmp_path / "afile"
+    afile.write_text("keep")
+    cases = [(small_trc, small_trc.parent, "holds an input"), (inside, small_trc.parent, "holds an input"),
+             (small_trc, elsewhere, "overwrite the input"), (small_trc, small_trc, "not a folder"),
+             (small_trc, afile, "not a folder"), (small_trc, afile / "sub", "not a folder"),
+             (small_trc, tmp_path / "dirs", "is a folder where the file via_points.json goes")]
+    for markers, out, message in cases:
+        code, io = _run(["compress", markers, "--out", out, "--no-figures"], capsys)
+        assert code == 2 and message in io.err and io.err.count("\n") == 1, (out, io.err)
+    assert small_trc.read_bytes() == before and afile.read_text() == "keep"
+    assert sorted(p.name for p in small_trc.parent.iterdir()) == ["m.trc", "reconstructed.trc"]
+    assert sorted(p.name for p in elsewhere.iterdir()) == ["reconstructed.trc"]
+
+
+@pytest.mark.parametrize("existing", [False, True])
+def test_a_failed_compress_leaves_no_half_written_folder(small_trc, tmp_path, capsys, monkeypatch, existing):
+    import facevis.viafigures
+
+    out = tmp_path / "deep" / "out"
+    if existing:
+        out.mkdir(parents=True)
+        (out / "via_points.json").write_text("old")
+        (out / "notes.txt").write_text("mine")
+
+    def fail(markers, via, folder, **kw):
+        (folder / "sweep.png").write_bytes(b"half")
+        raise FileFormatError(folder / "sweep.png", "the figure failed halfway")
+
+    monkeypatch.setattr(facevis.viafigures, "write_compression_figures", fail)
+    code, io = _run(["compress", small_trc, "--out", out], capsys)
+    assert code == 2 and "the figure failed halfway" in io.err
+    if existing:
+        assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "via_points.json"]
+        assert (out / "via_points.json").read_text() == "old"
+    else:
+        assert not (tmp_path / "deep").exists()
+    monkeypatch.undo()
+    code, io = _run(["compress", small_trc, "--out", out, "--no-figures"], capsys)
+    assert code == 0 and read_via_points(out / "via_points.json").n_via > 0
+    assert read_markers(out / "reconstructed.trc").n_frames == 120
+    assert [p.name for p in out.iterdir() if p.name.startswith(".")] == []
