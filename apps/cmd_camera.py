@@ -9,9 +9,7 @@ import math
 from pathlib import Path
 
 from facevis import InputError
-from facevis._atomic import check_not_input
-
-from .cmd_compress import check_output_file
+from facevis._atomic import check_not_input, check_output_file
 
 log = logging.getLogger("facevis")
 

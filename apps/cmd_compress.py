@@ -8,6 +8,7 @@ import logging
 import math
 from pathlib import Path
 
+from facevis._atomic import check_output_file
 from facevis.errors import InputError
 
 log = logging.getLogger("facevis")
@@ -61,26 +62,6 @@ def _components(text: str):
     if not 1 <= k <= MAX_COMPONENTS:
         raise argparse.ArgumentTypeError(f"{text!r}: from 1 to {MAX_COMPONENTS} components (3 per marker at most)")
     return k
-
-
-def _existing_non_folder(path: Path) -> Path | None:
-    """The first of ``path``'s existing ancestors (``path`` excluded) that is not a folder, or None."""
-    for parent in path.absolute().parents:
-        if parent.exists():
-            return None if parent.is_dir() else parent
-    return None
-
-
-def check_output_file(path: Path, option: str) -> None:
-    """Refuse, before any work, an output file path that cannot be written: a folder, or below a file."""
-    path = Path(path)
-    if path.is_dir():
-        raise InputError(f"{option} {path}: is a folder; expected the path of a file to write")
-    if path.exists() and not path.is_file():
-        raise InputError(f"{option} {path}: not a regular file; expected the path of a file to write")
-    blocker = _existing_non_folder(path)
-    if blocker is not None:
-        raise InputError(f"{option} {path}: {blocker} is a file, not a folder")
 
 
 def _no_folder_where_a_file_goes(out: Path, option: str, names) -> None:

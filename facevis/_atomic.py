@@ -16,7 +16,8 @@ from pathlib import Path
 
 from .errors import InputError
 
-__all__ = ["AtomicFile", "StagedFolder", "atomic_path", "check_not_input", "check_output_folder", "confined",
+__all__ = ["AtomicFile", "StagedFolder", "atomic_path", "check_not_input", "check_output_file", "check_output_folder",
+           "confined",
            "staged_folder", "temporary_folder"]
 
 _UMASK = os.umask(0)
@@ -71,6 +72,25 @@ def check_output_folder(out: str | os.PathLike, inputs: Iterable[str | os.PathLi
     if not os.access(existing, os.W_OK | os.X_OK):
         raise InputError(f"{out}: the output folder is not writable ({existing})")
     return resolved
+
+
+def check_output_file(path: str | os.PathLike, option: str = "output") -> Path:
+    """Refuse, before any work, an output file path that cannot be written.
+
+    A folder, an existing path that is not a regular file, or a path below a
+    file; ``option`` names it in the message (e.g. ``--out``).
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{option} {path}: is a folder; expected the path of a file to write")
+    if path.exists() and not path.is_file():
+        raise InputError(f"{option} {path}: not a regular file; expected the path of a file to write")
+    for parent in path.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(f"{option} {path}: {parent} is a file, not a folder")
+            break
+    return path
 
 
 def confined(folder: str | os.PathLike, *parts: str) -> Path:

@@ -3,12 +3,18 @@
 from __future__ import annotations
 
 import json
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from facevis.markers import MarkerData, write_markers
 from facevis_apps.cli import main
+
+VICON = Path(__file__).resolve().parents[1] / "sample_data" / "vicon" / "Vicon.c3d"
+TRC_AT_1E300_HZ = ("PathFileType\t4\t(X/Y/Z)\tx.trc\nDataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\n"
+                   "1e300\t1e300\t1\t1\tmm\nFrame#\tTime\tA\t\t\n\t\tX1\tY1\tZ1\n\n1\t0\t1\t2\t3\n")
 
 
 @pytest.fixture()
@@ -44,16 +50,40 @@ def test_info_json_has_the_documented_keys(marker_file, capsys):
     assert info["gaps"]["ULIP"]["runs"] == []
 
 
-@pytest.mark.parametrize("name, content", [("bad.trc", "not a trc\n"), ("bad.xyz", "x"), ("none.c3d", None)])
-def test_bad_input_exits_2_with_one_line_naming_the_file(tmp_path, capsys, name, content):
+@pytest.mark.parametrize("name, content, says", [
+    ("bad.trc", "not a trc\n", "not a TRC file"),
+    ("bad.xyz", "x", "unknown marker file extension"),
+    ("none.c3d", None, "no such file"),
+    ("fast.trc", TRC_AT_1E300_HZ, "TRC header DataRate is 1e+300 Hz; expected a marker frame rate from 0.01 to "
+                                  "100000 Hz"),
+    ("cut.c3d", "vicon-cut", "truncated C3D file: ezc3d would read 580 frames"),
+    ("params.c3d", "vicon-params-cut", "truncated C3D file"),
+    ("pipe.c3d", "fifo", "a FIFO (named pipe), not a regular file"),
+])
+def test_bad_input_exits_2_with_one_line_naming_the_file(tmp_path, capsys, name, content, says):
     path = tmp_path / name
-    if content is not None:
+    if content == "fifo":
+        if not hasattr(os, "mkfifo"):
+            pytest.skip("no FIFOs on this system")
+        os.mkfifo(path)
+    elif content == "vicon-cut":
+        path.write_bytes(VICON.read_bytes()[:1_000_000])
+    elif content == "vicon-params-cut":
+        path.write_bytes(VICON.read_bytes()[:904])          # ezc3d 1.7.2 alone loops forever on this one
+    elif content is not None:
         path.write_text(content)
     assert main(["markers", "info", str(path)]) == 2
     captured = capsys.readouterr()
     assert captured.out == ""
     err = captured.err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("facevis markers: error: ") and str(path) in err[0]
+    assert len(err) == 1 and err[0].startswith(f"facevis markers: error: {path}: ") and says in err[0]
+
+
+def test_info_of_the_real_vicon_file(capsys):
+    assert main(["markers", "info", str(VICON), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert (info["n_markers"], info["n_frames"], info["rate_hz"], info["units"]) == (51, 580, 100.0, "mm")
+    assert info["gaps"]["boite:droite_int"] == {"n_missing": 10, "runs": [[211, 2], [215, 3], [221, 1], [224, 4]]}
 
 
 def test_markers_without_a_subverb_is_a_usage_error(capsys):
