@@ -17,6 +17,7 @@ from __future__ import annotations
 import logging
 import os
 import re
+import struct
 import wave
 from pathlib import Path
 
@@ -24,10 +25,17 @@ import numpy as np
 
 from ._atomic import atomic_path
 from .errors import FileFormatError, InputError
+from .scan import open_regular_file
 
-__all__ = ["read_wav", "write_wav"]
+__all__ = ["MAX_CHANNELS", "MAX_RATE_HZ", "MIN_RATE_HZ", "read_wav", "write_wav"]
 
 log = logging.getLogger(__name__)
+
+#: The plausible sample rates of a recording, in Hz (read and written); outside, the header is damaged.
+MIN_RATE_HZ = 1_000
+MAX_RATE_HZ = 1_000_000
+#: The most channels a WAV file may have (64: third-order ambisonics and more; a damaged header says 65535).
+MAX_CHANNELS = 64
 
 #: WAVE format tags that the wave module refuses, for a helpful message.
 _FORMAT_NAMES = {
@@ -64,6 +72,45 @@ def _encode(x: np.ndarray, width: int) -> bytes:
     return codes.astype("<i4").tobytes()
 
 
+def _fmt_chunk(fh) -> tuple[int, int, int, int, int, int] | None:
+    """``(format tag, channels, rate, byte rate, block align, bits per sample)`` of a RIFF/WAVE file's fmt chunk.
+
+    None when the file is not RIFF/WAVE or has no complete fmt chunk (the
+    :mod:`wave` module then says what is wrong).  The wave module rounds the
+    bits per sample up to whole bytes and ignores the block align; facevis
+    checks both.
+    """
+    head = fh.read(12)
+    if len(head) < 12 or head[:4] != b"RIFF" or head[8:] != b"WAVE":
+        return None
+    for _ in range(1000):                           # chunks before fmt: LIST, JUNK, bext, ... never this many
+        chunk = fh.read(8)
+        if len(chunk) < 8:
+            return None
+        name, size = struct.unpack("<4sI", chunk)
+        if name == b"fmt ":
+            body = fh.read(16)
+            return struct.unpack("<HHIIHH", body) if size >= 16 and len(body) == 16 else None
+        fh.seek(size + (size & 1), os.SEEK_CUR)
+    return None
+
+
+def _check_wav_header(path: Path, channels: int, width: int, rate: int, n: int, fmt=None) -> None:
+    if not 1 <= channels <= MAX_CHANNELS:
+        raise FileFormatError(path, f"damaged WAV header: {channels} channels; expected 1..{MAX_CHANNELS}")
+    bits = fmt[5] if fmt is not None else 8 * width
+    if bits not in (8, 16, 24, 32) or width not in (1, 2, 3, 4):
+        raise FileFormatError(path, f"damaged WAV header: {bits} bits per sample; expected 8, 16, 24 or 32")
+    if fmt is not None and fmt[4] != channels * width:
+        raise FileFormatError(path, f"damaged WAV header: block align {fmt[4]} bytes, but {channels} channel(s) of "
+                                    f"{bits}-bit samples make frames of {channels * width} bytes")
+    if not MIN_RATE_HZ <= rate <= MAX_RATE_HZ:
+        raise FileFormatError(path, f"damaged WAV header: sample rate {rate} Hz; a recording is sampled at "
+                                    f"{MIN_RATE_HZ} Hz to {MAX_RATE_HZ} Hz")
+    if n < 1:
+        raise FileFormatError(path, "the WAV file holds no samples (an empty data chunk)")
+
+
 def read_wav(path: str | os.PathLike) -> tuple[np.ndarray, int]:
     """Read an uncompressed PCM WAV file.
 
@@ -83,8 +130,10 @@ def read_wav(path: str | os.PathLike) -> tuple[np.ndarray, int]:
     Raises
     ------
     FileFormatError
-        When the file is missing, not a WAV file, damaged or truncated, or
-        compressed / floating point (convert it to integer PCM first, e.g.
+        When the file is missing or not a regular file, not a WAV file,
+        damaged or truncated, holds no samples, has a sample rate outside
+        1 kHz..1 MHz or more than 64 channels, or is compressed / floating
+        point (convert it to integer PCM first, e.g.
         ``ffmpeg -i in.wav -c:a pcm_s16le out.wav``).
 
     Examples
@@ -94,29 +143,35 @@ def read_wav(path: str | os.PathLike) -> tuple[np.ndarray, int]:
     (10000, dtype('float64'))
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileFormatError(path, "no such file" if not path.exists() else "not a regular file")
-    try:
-        with wave.open(str(path), "rb") as w:
-            channels, width, rate, n = w.getnchannels(), w.getsampwidth(), w.getframerate(), w.getnframes()
-            raw = w.readframes(n)
-    except wave.Error as exc:
-        message = str(exc)
-        match = re.search(r"unknown format: (\d+)", message)
-        if match:
-            code = int(match.group(1))
-            name = _FORMAT_NAMES.get(code, f"format tag {code}")
-            raise FileFormatError(path, f"{name} WAV is not supported; expected uncompressed integer PCM "
-                                        "(convert with: ffmpeg -i IN -c:a pcm_s16le OUT.wav)") from None
-        if "RIFF" in message or "WAVE" in message:
-            raise FileFormatError(path, "not a WAV file (no RIFF/WAVE header)") from None
-        raise FileFormatError(path, f"damaged WAV file ({message})") from None
-    except EOFError:
-        raise FileFormatError(path, "truncated WAV file: the header ends early") from None
-    except OSError as exc:
-        raise FileFormatError(path, f"cannot read the file ({exc.strerror or exc})") from None
-    if channels < 1 or width not in (1, 2, 3, 4) or rate <= 0:
-        raise FileFormatError(path, f"damaged WAV header: {channels} channels, {8 * width}-bit samples, {rate} Hz")
+    with open_regular_file(path, "a WAV file") as fh:
+        try:
+            fmt = _fmt_chunk(fh)
+            fh.seek(0)
+            with wave.open(fh, "rb") as w:
+                channels, width, rate, n = w.getnchannels(), w.getsampwidth(), w.getframerate(), w.getnframes()
+                _check_wav_header(path, channels, width, rate, n, fmt)
+                raw = w.readframes(n)
+        except wave.Error as exc:
+            message = " ".join(str(exc).split())
+            match = re.search(r"unknown format: (\d+)", message)
+            if match:
+                code = int(match.group(1))
+                name = _FORMAT_NAMES.get(code, f"format tag {code}")
+                raise FileFormatError(path, f"{name} WAV is not supported; expected uncompressed integer PCM "
+                                            "(convert with: ffmpeg -i IN -c:a pcm_s16le OUT.wav)") from None
+            if "RIFF" in message or "WAVE" in message:
+                raise FileFormatError(path, "not a WAV file (no RIFF/WAVE header)") from None
+            raise FileFormatError(path, f"damaged WAV file ({message})") from None
+        except (EOFError, struct.error):
+            raise FileFormatError(path, "truncated WAV file: the header ends early") from None
+        except RuntimeError:        # the wave module's chunk reader, on a size past its parent chunk
+            raise FileFormatError(path, "damaged WAV file: a chunk's size runs past the end of the RIFF data") \
+                from None
+        except (ValueError, OverflowError, MemoryError) as exc:
+            raise FileFormatError(path, f"damaged WAV file ({type(exc).__name__}: {' '.join(str(exc).split())})") \
+                from None
+        except OSError as exc:
+            raise FileFormatError(path, f"cannot read the file ({exc.strerror or exc})") from None
     frame_bytes = channels * width
     if len(raw) < n * frame_bytes:
         raise FileFormatError(path, f"truncated WAV file: the header declares {n} frames, the data hold "
@@ -135,9 +190,11 @@ def write_wav(path: str | os.PathLike, samples, rate_hz: float, *, sample_width:
         The output file.
     samples : array_like, shape (n,) or (n, channels)
         Values in ``[-1, 1]``; larger magnitudes are clipped, with a logged
-        warning.  The input is not modified.
+        warning.  The input is not modified.  At least one sample and at
+        most 64 channels (:func:`read_wav` refuses the others).
     rate_hz : float
-        Samples per second; must be a positive whole number.
+        Samples per second; a whole number from 1000 to 1000000
+        (:data:`MIN_RATE_HZ`, :data:`MAX_RATE_HZ`).
     sample_width : {1, 2, 3, 4}, optional
         Bytes per sample: 2 (16-bit, the default), 1 (8-bit unsigned),
         3 (24-bit) or 4 (32-bit).
@@ -163,18 +220,22 @@ def write_wav(path: str | os.PathLike, samples, rate_hz: float, *, sample_width:
         raise InputError(f"{path}: audio samples must be numeric") from None
     if x.ndim == 1:
         channels = 1
-    elif x.ndim == 2 and x.shape[1] >= 1:
+    elif x.ndim == 2 and 1 <= x.shape[1] <= MAX_CHANNELS:
         channels = x.shape[1]
     else:
-        raise InputError(f"{path}: audio samples must have shape (n,) or (n, channels), got {x.shape}")
+        raise InputError(f"{path}: audio samples must have shape (n,) or (n, channels) with 1..{MAX_CHANNELS} "
+                         f"channels, got {x.shape}")
+    if x.shape[0] == 0:
+        raise InputError(f"{path}: no audio samples to write (read_wav refuses a WAV file without samples)")
     if not np.isfinite(x).all():
         raise InputError(f"{path}: audio samples contain NaN or infinite values")
     try:
         rate = float(rate_hz)
     except (TypeError, ValueError):
         raise InputError(f"{path}: rate_hz must be a number, got {rate_hz!r}") from None
-    if not (rate > 0 and rate == int(rate)):
-        raise InputError(f"{path}: rate_hz must be a positive whole number of samples per second, got {rate_hz!r}")
+    if not (rate > 0 and rate == int(rate) and MIN_RATE_HZ <= rate <= MAX_RATE_HZ):
+        raise InputError(f"{path}: rate_hz must be a positive whole number of samples per second, "
+                         f"{MIN_RATE_HZ}..{MAX_RATE_HZ}, got {rate_hz!r}")
     over = int(np.count_nonzero(np.abs(x) > 1.0))
     if over:
         log.warning("%s: clipping %d of %d samples with |x| > 1 (peak %.3g)", path, over, x.size,

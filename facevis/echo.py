@@ -28,14 +28,16 @@ recognized and refused.
 from __future__ import annotations
 
 import logging
+import math
 import os
+import re
 from pathlib import Path
 
 import numpy as np
 
 from ._atomic import atomic_path
 from .errors import FileFormatError, InputError
-from .scan import CylindricalScan
+from .scan import CylindricalScan, grid_problem, open_regular_file, radius_problem
 
 __all__ = [
     "ECHO_SIGNATURE",
@@ -67,6 +69,12 @@ _BINARY_HEADER_OFFSETS = (122, 114, 128)
 _CANONICAL_ORDER = ("NAME", "SPACE", "NLG", "LGINCR", "LGMIN", "LGMAX", "NLT", "LTINCR", "LTMIN", "LTMAX",
                     "RMIN", "RMAX", "RSHIFT", "LGSHIFT")
 _INT16_MAX = 32767
+# Header integers: optional sign and up to 10 decimal digits (Cyberware's are C ints), blanks around.
+_INTEGER = re.compile(r"\s*[+-]?[0-9]{1,10}\s*")
+_DECIMAL = re.compile(r"\s*[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]{1,3})?\s*")
+#: Decimal fields facevis does not use but checks for damage: present, they must be in (0, 10000].
+_SCALE_FIELDS = ("SCALE", "RPROP")
+_MAX_SCALE = 10_000.0
 
 
 # --------------------------------------------------------------------------------------------- kernels
@@ -159,10 +167,15 @@ def encode_radius(radius: np.ndarray, rshift: int, *, name: str = "scan") -> np.
 # --------------------------------------------------------------------------------------------- header
 
 def _int_field(header: dict, key: str, path) -> int:
-    try:
-        return int(header[key])
-    except ValueError:
-        raise FileFormatError(path, f"header field {key}={header[key]!r} is not an integer") from None
+    value = header[key]
+    if not _INTEGER.fullmatch(value):
+        raise FileFormatError(path, f"header field {key}={_short(value)} is not an integer (of at most 10 digits)")
+    return int(value)
+
+
+def _short(value: str, limit: int = 40) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 4] + "...'"
 
 
 def parse_echo_header(buf: bytes, path: str | os.PathLike = "<bytes>") -> tuple[dict, int]:
@@ -180,7 +193,7 @@ def parse_echo_header(buf: bytes, path: str | os.PathLike = "<bytes>") -> tuple[
     header : dict of str to str
         Every ``KEY=VALUE`` field, verbatim, in file order.
     data_offset : int
-        Where the radius table starts (just after ``DATA=\\n``).
+        Where the radius table starts (just after ``DATA=\n``).
 
     Raises
     ------
@@ -191,7 +204,7 @@ def parse_echo_header(buf: bytes, path: str | os.PathLike = "<bytes>") -> tuple[
 
     Examples
     --------
-    >>> parse_echo_header(b"Cyberware Digitizer Data\\nNLG=2\\nDATA=\\n\\x80\\x00")
+    >>> parse_echo_header(b"Cyberware Digitizer Data\nNLG=2\nDATA=\n\x80\x00")
     ({'NLG': '2'}, 37)
     """
     sig = ECHO_SIGNATURE.encode("ascii") + b"\n"
@@ -229,8 +242,20 @@ def _grid_from_header(header: dict, path) -> dict:
     for key in ("NLG", "NLT", "LGINCR", "LTINCR"):
         if v[key] <= 0:
             raise FileFormatError(path, f"damaged echo header: {key}={header[key]!r} must be positive")
+    labels = {"nlg": f"NLG={v['NLG']}", "nlt": f"NLT={v['NLT']}", "lgincr": f"LGINCR={v['LGINCR']} urad",
+              "ltincr": f"LTINCR={v['LTINCR']} um"}
+    problem = grid_problem(v["NLG"], v["NLT"], v["LGINCR"] * 1e-6, v["LTINCR"] / 1000.0, labels)
+    if problem:
+        raise FileFormatError(path, f"implausible echo header: {problem}")
     if not 0 <= v["RSHIFT"] <= 15:
         raise FileFormatError(path, f"damaged echo header: RSHIFT={header['RSHIFT']!r} must be 0..15")
+    for key in _SCALE_FIELDS:
+        if key in header:
+            text = header[key]
+            value = float(text) if _DECIMAL.fullmatch(text) else math.nan
+            if not 0.0 < value <= _MAX_SCALE:
+                raise FileFormatError(path, f"damaged echo header: {key}={_short(text)} must be a number above 0 and "
+                                            f"at most {_MAX_SCALE:g} (100.00 in Cyberware's files)")
     space = header.get("SPACE", "CYLINDRICAL").strip()
     if space != "CYLINDRICAL":
         raise FileFormatError(path, f"SPACE={space!r}: only CYLINDRICAL echo scans are supported")
@@ -291,28 +316,36 @@ def read_echo(path: str | os.PathLike, *, texture: str | os.PathLike | None = No
     if trailing not in ("error", "warn"):
         raise InputError(f"trailing must be 'error' or 'warn', got {trailing!r}")
     path = Path(path)
-    try:
-        buf = path.read_bytes()
-    except FileNotFoundError:
-        raise FileFormatError(path, "no such file") from None
-    except IsADirectoryError:
-        raise FileFormatError(path, "is a directory, expected an echo file") from None
-    header, offset = parse_echo_header(buf, path)
-    grid = _grid_from_header(header, path)
-    nlg, nlt = grid["nlg"], grid["nlt"]
-    need = nlg * nlt * 2
-    have = len(buf) - offset
-    if have < need:
-        raise FileFormatError(path, f"truncated echo data: {have} bytes after the header, NLG={nlg} x NLT={nlt} "
-                                    f"needs {need}")
-    if have > need:
-        msg = (f"{have - need} bytes after the {need} data bytes that NLG={nlg} x NLT={nlt} ask for "
-               f"(damaged header or foreign data)")
-        if trailing == "error":
-            raise FileFormatError(path, msg + "; pass trailing='warn' to read the grid anyway")
-        log.warning("%s: %s; ignored", path, msg)
-    values = np.frombuffer(buf, dtype=">i2", count=nlg * nlt, offset=offset).reshape(nlg, nlt)
+    with open_regular_file(path, "an echo file") as fh:
+        try:
+            size = os.fstat(fh.fileno()).st_size
+            head = fh.read(MAX_HEADER_BYTES + len(_HEADER_END))
+            header, offset = parse_echo_header(head, path)
+            grid = _grid_from_header(header, path)
+            nlg, nlt = grid["nlg"], grid["nlt"]
+            need = nlg * nlt * 2
+            have = size - offset
+            if have < need:
+                raise FileFormatError(path, f"truncated echo data: {have} bytes after the header, NLG={nlg} x "
+                                            f"NLT={nlt} needs {need}")
+            if have > need:
+                msg = (f"{have - need} bytes after the {need} data bytes that NLG={nlg} x NLT={nlt} ask for "
+                       f"(damaged header or foreign data)")
+                if trailing == "error":
+                    raise FileFormatError(path, msg + "; pass trailing='warn' to read the grid anyway")
+                log.warning("%s: %s; ignored", path, msg)
+            fh.seek(offset)
+            data = fh.read(need)
+        except OSError as exc:
+            raise FileFormatError(path, f"cannot read the file ({exc.strerror or exc})") from None
+    if len(data) < need:
+        raise FileFormatError(path, f"truncated echo data: {len(data)} bytes after the header (the file shrank while "
+                                    f"it was read), NLG={nlg} x NLT={nlt} needs {need}")
+    values = np.frombuffer(data, dtype=">i2", count=nlg * nlt).reshape(nlg, nlt)
     radius = decode_radius(values, grid["rshift"])
+    problem = radius_problem(radius)
+    if problem:
+        raise FileFormatError(path, f"implausible echo data: {problem}")
     tex = None
     if texture is not None:
         from .texture import read_texture
@@ -445,8 +478,11 @@ def write_echo(scan: CylindricalScan, path: str | os.PathLike) -> Path:
     ------
     InputError
         A radius that does not fit 16 bits with the scan's ``rshift``, a
-        header field that cannot be written, or a header longer than
-        4096 bytes.  Nothing is written.
+        header field that cannot be written, a header longer than
+        4096 bytes, or a scan :func:`read_echo` would refuse (an
+        implausible grid, no positive radius: see
+        :func:`facevis.scan.grid_problem` and
+        :func:`facevis.scan.radius_problem`).  Nothing is written.
 
     Examples
     --------
@@ -461,6 +497,13 @@ def write_echo(scan: CylindricalScan, path: str | os.PathLike) -> Path:
     name = str(path)
     stored = encode_radius(scan.radius, scan.rshift, name=name)
     header = echo_header(scan, stored=stored)
+    try:                                    # what facevis writes, it reads back: the reader's checks, first
+        _grid_from_header(header, name)
+        problem = radius_problem(decode_radius(stored, scan.rshift))
+    except FileFormatError as exc:
+        problem = exc.problem
+    if problem:
+        raise InputError(f"{name}: scan {scan.name!r} cannot be written, since read_echo would refuse it: {problem}")
     lines = [ECHO_SIGNATURE] + [f"{k}={v}" for k, v in header.items()] + ["DATA=", ""]
     try:
         head = "\n".join(lines).encode("latin-1")

@@ -29,13 +29,15 @@ import numpy as np
 import OpenImageIO as oiio
 
 from ._atomic import atomic_path
-from .errors import FileFormatError, InputError
-from .scan import CylindricalScan
+from .errors import FacevisError, FileFormatError, InputError
+from .scan import CylindricalScan, grid_problem, open_regular_file, radius_problem, require_regular_file
+from .texture import OIIO_DAMAGE_ERRORS, CapturedStderrFd, oiio_error_text
 
 __all__ = [
     "RANGE_IMAGE_EXTENSIONS",
     "RANGE_IMAGE_FORMAT",
     "RANGE_IMAGE_VERSION",
+    "MAX_SIDECAR_BYTES",
     "read_range_image",
     "sidecar_path",
     "write_range_image",
@@ -54,6 +56,8 @@ _LAYOUT = ("one float32 channel, radius in mm, NaN = void sample; image NLT pixe
            "sample (lg, lt) is pixel row NLG-1-lg (from the top), column lt; "
            "theta = lg * lgincr_rad, height = (lt - NLT // 2) * ltincr_mm; "
            "x = r sin(theta), y = height, z = -r cos(theta)")
+#: The largest sidecar read (an echo header is at most 4 KiB; the rest is a few hundred bytes).
+MAX_SIDECAR_BYTES = 1 << 20
 _REQUIRED = {"format": str, "version": int, "nlg": int, "nlt": int, "lgincr_rad": (int, float),
              "ltincr_mm": (int, float), "lg_window": list, "lt_window": list, "rshift": int, "name": str,
              "header": dict, "units": dict}
@@ -106,6 +110,11 @@ def write_range_image(scan: CylindricalScan, path: str | os.PathLike) -> Path:
     finite = radius[~np.isnan(radius)]
     if finite.size and not np.all(np.isfinite(finite)):
         raise InputError(f"{path}: scan {scan.name!r} holds infinite radii; void samples must be NaN")
+    problem = grid_problem(scan.nlg, scan.nlt, float(scan.lgincr), float(scan.ltincr), _labels(
+        scan.nlg, scan.nlt, scan.lgincr, scan.ltincr)) or radius_problem(radius)
+    if problem:
+        raise InputError(f"{path}: scan {scan.name!r} cannot be written, since read_range_image would refuse it: "
+                         f"{problem}")
     sidecar = sidecar_path(path)
     meta = {
         "format": RANGE_IMAGE_FORMAT,
@@ -157,14 +166,32 @@ def _write_float_image(pixels: np.ndarray, tmp: Path, path: Path) -> None:
         raise FileFormatError(path, f"cannot write the image: {err}")
 
 
+def _labels(nlg, nlt, lgincr, ltincr) -> dict[str, str]:
+    """How the sidecar calls the grid values, for :func:`facevis.scan.grid_problem`."""
+    return {"nlg": f"nlg = {_short(nlg)}", "nlt": f"nlt = {_short(nlt)}", "lgincr": f"lgincr_rad = {_short(lgincr)}",
+            "ltincr": f"ltincr_mm = {_short(ltincr)}"}
+
+
 def _load_sidecar(sidecar: Path, image: Path) -> dict:
-    if not sidecar.is_file():
+    if not os.path.lexists(sidecar):
         raise FileFormatError(image, f"its JSON sidecar {sidecar.name} is missing; a range image needs it for the "
                                      f"grid (nlg, nlt, lgincr_rad, ltincr_mm, ...)")
+    with open_regular_file(sidecar, "the JSON sidecar of a range image") as fh:
+        try:
+            raw = fh.read(MAX_SIDECAR_BYTES + 1)
+        except OSError as exc:
+            raise FileFormatError(sidecar, f"cannot read the file ({exc.strerror or exc})") from None
+    if len(raw) > MAX_SIDECAR_BYTES:
+        raise FileFormatError(sidecar, f"more than {MAX_SIDECAR_BYTES} bytes; a range image sidecar is a small "
+                                       f"JSON object")
     try:
-        meta = json.loads(sidecar.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise FileFormatError(sidecar, f"not valid JSON: {exc}") from None
+        meta = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise FileFormatError(sidecar, f"not valid JSON: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except RecursionError:
+        raise FileFormatError(sidecar, "not valid JSON: nested too deeply") from None
+    except ValueError as exc:                       # json.JSONDecodeError, or an integer of too many digits
+        raise FileFormatError(sidecar, f"not valid JSON: {' '.join(str(exc).split())}") from None
     if not isinstance(meta, dict):
         raise FileFormatError(sidecar, "expected a JSON object")
     missing = [k for k in _REQUIRED if k not in meta]
@@ -174,30 +201,75 @@ def _load_sidecar(sidecar: Path, image: Path) -> dict:
     for key, kind in _REQUIRED.items():
         value = meta[key]
         if not isinstance(value, kind) or isinstance(value, bool):
-            raise FileFormatError(sidecar, f"key {key!r} is {value!r}, expected a {_kind_name(kind)}")
+            raise FileFormatError(sidecar, f"key {key!r} is {_short(value)}, expected a {_kind_name(kind)}")
     if meta["format"] != RANGE_IMAGE_FORMAT:
-        raise FileFormatError(sidecar, f"format is {meta['format']!r}, expected {RANGE_IMAGE_FORMAT!r}")
+        raise FileFormatError(sidecar, f"format is {_short(meta['format'])}, expected {RANGE_IMAGE_FORMAT!r}")
     if meta["version"] != RANGE_IMAGE_VERSION:
-        raise FileFormatError(sidecar, f"version {meta['version']} is not supported (this facevis reads version "
-                                       f"{RANGE_IMAGE_VERSION})")
+        raise FileFormatError(sidecar, f"version {_short(meta['version'])} is not supported (this facevis reads "
+                                       f"version {RANGE_IMAGE_VERSION})")
     if meta["units"] != _UNITS:
-        raise FileFormatError(sidecar, f"units are {meta['units']}, expected {_UNITS}")
-    for key in ("nlg", "nlt"):
-        if meta[key] <= 0:
-            raise FileFormatError(sidecar, f"{key} = {meta[key]} must be positive")
-    for key in ("lgincr_rad", "ltincr_mm"):
-        if not (math.isfinite(meta[key]) and meta[key] > 0):
-            raise FileFormatError(sidecar, f"{key} = {meta[key]} must be a positive number")
+        raise FileFormatError(sidecar, f"units are {_short(meta['units'])}, expected {_UNITS}")
+    nlg, nlt = meta["nlg"], meta["nlt"]
+    lgincr, ltincr = (_as_float(meta[key]) for key in ("lgincr_rad", "ltincr_mm"))
+    problem = grid_problem(nlg, nlt, lgincr, ltincr, _labels(nlg, nlt, meta["lgincr_rad"], meta["ltincr_mm"]))
+    if problem:
+        raise FileFormatError(sidecar, problem)
     if not 0 <= meta["rshift"] <= 15:
-        raise FileFormatError(sidecar, f"rshift = {meta['rshift']} must be 0..15")
-    for key, n in (("lg_window", meta["nlg"]), ("lt_window", meta["nlt"])):
+        raise FileFormatError(sidecar, f"rshift = {_short(meta['rshift'])} must be 0..15")
+    for key, n in (("lg_window", nlg), ("lt_window", nlt)):
         w = meta[key]
         if len(w) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) for v in w) \
                 or not 0 <= w[0] <= w[1] <= n - 1:
-            raise FileFormatError(sidecar, f"{key} = {w} must be two integers lo <= hi inside 0..{n - 1}")
+            raise FileFormatError(sidecar, f"{key} = {_short(w)} must be two integers lo <= hi inside 0..{n - 1}")
     if not all(isinstance(k, str) and isinstance(v, str) for k, v in meta["header"].items()):
         raise FileFormatError(sidecar, "header must map strings to strings")
     return meta
+
+
+def _as_float(value) -> float:
+    try:
+        return float(value)
+    except OverflowError:                           # an integer too large for a float
+        return math.inf
+
+
+def _short(value, limit: int = 60) -> str:
+    """``repr(value)``, shortened for a message."""
+    try:
+        text = repr(value)
+    except ValueError:                              # an int with more digits than Python will print
+        text = f"an integer of about {int(value.bit_length() * 0.30103)} digits"
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _read_float_image(path: Path, sidecar: Path, nlg: int, nlt: int, noise) -> np.ndarray:
+    """The float32 pixels of a one-channel image of ``nlt x nlg`` pixels."""
+    oiio_error_text()                               # forget any stale message
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise FileFormatError(path, f"cannot read the image: {oiio_error_text(noise=noise, default='unknown format')}")
+    try:
+        spec = inp.spec()
+        if (spec.height, spec.width, spec.depth) != (nlg, nlt, 1):
+            raise FileFormatError(path, f"image is {spec.width} x {spec.height} pixels"
+                                        f"{f' x {spec.depth} slices' if spec.depth != 1 else ''}, but its sidecar "
+                                        f"{sidecar.name} gives the grid NLG x NLT = {nlg} x {nlt} (needs an image "
+                                        f"{nlt} wide and {nlg} high)")
+        if spec.nchannels != 1:
+            raise FileFormatError(path, f"image has {spec.nchannels} channels, a range image has one (radius)")
+        if spec.format.basetype not in (oiio.FLOAT, oiio.HALF):
+            raise FileFormatError(path, f"pixels are {spec.format}, a range image holds float32 radii in mm")
+        pixels = inp.read_image(0, 0, 0, 1, "float")
+        if pixels is None:
+            problem = oiio_error_text(inp, noise=noise, default="the pixel data are damaged or truncated")
+            raise FileFormatError(path, f"cannot read the pixels: {problem}")
+        pixels = np.asarray(pixels, dtype=np.float32)
+        if pixels.size != nlg * nlt:
+            raise FileFormatError(path, f"OpenImageIO gave {pixels.size} values for a {nlt} x {nlg} image")
+        return pixels
+    finally:
+        inp.close()
+        oiio_error_text(inp)                        # a message left behind would be printed at exit
 
 
 def _kind_name(kind) -> str:
@@ -224,9 +296,16 @@ def read_range_image(path: str | os.PathLike, *, texture: str | os.PathLike | No
     Raises
     ------
     FileFormatError
-        Missing image or sidecar, a sidecar with missing or wrong keys, an
-        image whose size or channel count does not match the sidecar's
-        grid, or pixels that are not float; the message names the file.
+        Missing image or sidecar, or one that is not a regular file; a
+        sidecar that is not a JSON object of at most 1 MiB, with missing or
+        wrong keys, or an implausible grid (see
+        :func:`facevis.scan.grid_problem`: NaN, infinite, zero or negative
+        steps, more than one turn of longitude, more than 10 m of height,
+        more than 16384 samples a side); an image OpenImageIO cannot read
+        or decode, whose size or channel count does not match the sidecar's
+        grid, or whose pixels are not float; radii that are infinite, above
+        10 m, or none of them positive (:func:`facevis.scan.radius_problem`).
+        The message names the file.
 
     Examples
     --------
@@ -234,30 +313,23 @@ def read_range_image(path: str | os.PathLike, *, texture: str | os.PathLike | No
     """
     path = Path(path)
     _check_extension(path)
-    if not path.is_file():
-        raise FileFormatError(path, "no such range image file" if not path.exists() else "not a file")
+    require_regular_file(path, "a range image", missing="no such range image file")
     sidecar = sidecar_path(path)
     meta = _load_sidecar(sidecar, path)
     nlg, nlt = meta["nlg"], meta["nlt"]
-    inp = oiio.ImageInput.open(str(path))
-    if inp is None:
-        raise FileFormatError(path, f"cannot read the image: {oiio.geterror() or 'unknown format'}")
     try:
-        spec = inp.spec()
-        if (spec.height, spec.width) != (nlg, nlt):
-            raise FileFormatError(path, f"image is {spec.width} x {spec.height} pixels, but its sidecar "
-                                        f"{sidecar.name} gives the grid NLG x NLT = {nlg} x {nlt} (needs an image "
-                                        f"{nlt} wide and {nlg} high)")
-        if spec.nchannels != 1:
-            raise FileFormatError(path, f"image has {spec.nchannels} channels, a range image has one (radius)")
-        if spec.format.basetype not in (oiio.FLOAT, oiio.HALF):
-            raise FileFormatError(path, f"pixels are {spec.format}, a range image holds float32 radii in mm")
-        pixels = inp.read_image(0, 0, 0, 1, "float")
-        if pixels is None:
-            raise FileFormatError(path, f"cannot read the pixels: {inp.geterror() or oiio.geterror()}")
-    finally:
-        inp.close()
-    radius = np.asarray(pixels, dtype=np.float32).reshape(nlg, nlt)[::-1].astype(np.float64)
+        with CapturedStderrFd() as noise:
+            pixels = _read_float_image(path, sidecar, nlg, nlt, noise)
+    except FacevisError:
+        raise
+    except OIIO_DAMAGE_ERRORS as exc:
+        raise FileFormatError(path, f"cannot read the image ({type(exc).__name__}: "
+                                    f"{oiio_error_text(default=str(exc))})") from None
+    with np.errstate(invalid="ignore"):             # damaged bits may be signalling NaNs: void samples all the same
+        radius = pixels.reshape(nlg, nlt)[::-1].astype(np.float64)
+    problem = radius_problem(radius)
+    if problem:
+        raise FileFormatError(path, problem)
     tex = None
     if texture is not None:
         from .texture import read_texture

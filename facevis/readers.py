@@ -57,7 +57,7 @@ from vtkmodules.vtkCommonDataModel import vtkDataObject, vtkImageData, vtkPolyDa
 from vtkmodules.vtkCommonExecutionModel import vtkStreamingDemandDrivenPipeline
 
 from .errors import FacevisError, FileFormatError, InputError
-from .scan import CylindricalScan
+from .scan import CylindricalScan, open_regular_file, require_regular_file
 
 __all__ = ["CylindricalScanReader", "grid_to_scan", "pyvista_read_scan", "read_scan_grid", "scan_to_grid"]
 
@@ -76,19 +76,16 @@ def _grid_shape(path: Path) -> tuple[int, int, float, float]:
 
     ext = path.suffix.lower()
     if ext == ".echo":
-        try:
-            with open(path, "rb") as fh:
+        with open_regular_file(path, "an echo file") as fh:
+            try:
                 buf = fh.read(echo.MAX_HEADER_BYTES + len("\nDATA=\n"))
-        except FileNotFoundError:
-            raise FileFormatError(path, "no such file") from None
-        except IsADirectoryError:
-            raise FileFormatError(path, "is a directory, expected an echo file") from None
+            except OSError as exc:
+                raise FileFormatError(path, f"cannot read the file ({exc.strerror or exc})") from None
         header, _ = echo.parse_echo_header(buf, path)
         grid = echo._grid_from_header(header, path)
         return grid["nlg"], grid["nlt"], grid["lgincr"], grid["ltincr"]
     if ext in rangeimage.RANGE_IMAGE_EXTENSIONS:
-        if not path.is_file():
-            raise FileFormatError(path, "no such range image file" if not path.exists() else "not a file")
+        require_regular_file(path, "a range image", missing="no such range image file")
         meta = rangeimage._load_sidecar(rangeimage.sidecar_path(path), path)
         return meta["nlg"], meta["nlt"], float(meta["lgincr_rad"]), float(meta["ltincr_mm"])
     raise FileFormatError(path, f"unknown scan file extension {path.suffix!r}; expected one of "

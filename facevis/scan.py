@@ -1,15 +1,244 @@
-"""The in-memory cylindrical scan: a radius grid with its sampling and colour map."""
+"""The in-memory cylindrical scan, and the checks every scan (and input file) reader applies.
+
+:class:`CylindricalScan` is a radius grid with its sampling and colour map.
+
+The readers of scan files (:mod:`facevis.echo`, :mod:`facevis.rangeimage`)
+share the plausibility rules of this module, so a damaged file is refused the
+same way whatever its format (:func:`grid_problem`, :func:`radius_problem`),
+and every reader of facevis refuses what is not a regular file before opening
+it (:func:`require_regular_file`, :func:`open_regular_file`): a named pipe
+would block the reader forever, a device could feed it without end.
+"""
 
 from __future__ import annotations
 
+import math
+import os
+import stat
 from dataclasses import dataclass, field
+from typing import BinaryIO
 
 import numpy as np
 
 from .conventions import cylindrical_to_cartesian, grid_height, grid_theta
-from .errors import InputError
+from .errors import FileFormatError, InputError
 
-__all__ = ["CylindricalScan"]
+__all__ = [
+    "LGINCR_ROUNDING_RAD",
+    "MAX_GRID_SAMPLES",
+    "MAX_GRID_SIDE",
+    "MAX_HEIGHT_MM",
+    "MAX_RADIUS_MM",
+    "CylindricalScan",
+    "grid_problem",
+    "open_regular_file",
+    "radius_problem",
+    "require_regular_file",
+]
+
+#: The largest NLG or NLT a scan file may declare (checked before anything is allocated).
+MAX_GRID_SIDE = 16384
+#: The largest number of samples ``NLG * NLT`` of a scan file (64 Mi: 512 MiB of float64 radii).
+MAX_GRID_SAMPLES = 1 << 26
+#: The tallest plausible grid, ``NLT * ltincr``, in mm (10 m).
+MAX_HEIGHT_MM = 10_000.0
+#: The largest plausible radius, in mm (10 m).
+MAX_RADIUS_MM = 10_000.0
+#: Echo files store the longitude step in whole microradians: a closed grid may exceed one turn
+#: by up to this much per longitude.
+LGINCR_ROUNDING_RAD = 0.5e-6
+
+
+# --------------------------------------------------------------------------------------------- input files
+
+_FILE_KINDS = ((stat.S_ISFIFO, "a named pipe (FIFO)"), (stat.S_ISSOCK, "a socket"),
+               (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"))
+
+
+def _not_regular(path, mode: int, expected: str) -> FileFormatError:
+    if stat.S_ISDIR(mode):
+        return FileFormatError(path, f"is a directory, expected {expected}")
+    kind = next((name for test, name in _FILE_KINDS if test(mode)), "not a regular file")
+    return FileFormatError(path, f"is {kind}, not a regular file; expected {expected}")
+
+
+def require_regular_file(path: str | os.PathLike, expected: str, *, missing: str = "no such file") -> os.stat_result:
+    """Refuse, before anything opens it, what is not an existing regular file.
+
+    For readers that hand a path to a library (OpenImageIO, FFmpeg): a named
+    pipe would block them forever, a device could feed them without end.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    expected : str
+        What the file should be, for the message (``"an echo file"``).
+    missing : str
+        The message for a path that does not exist.
+
+    Returns
+    -------
+    os.stat_result
+        The file's status (``st_size`` is its size in bytes).
+
+    Raises
+    ------
+    FileFormatError
+        The path does not exist, cannot be examined, or is a directory, a
+        named pipe, a socket or a device.
+
+    Examples
+    --------
+    >>> require_regular_file("/", "an echo file")
+    Traceback (most recent call last):
+    ...
+    facevis.errors.FileFormatError: /: is a directory, expected an echo file
+    """
+    try:
+        st = os.stat(path)
+    except (FileNotFoundError, NotADirectoryError):
+        raise FileFormatError(path, missing) from None
+    except OSError as exc:
+        raise FileFormatError(path, f"cannot read the file ({exc.strerror or exc})") from None
+    except ValueError as exc:               # a NUL byte in the name
+        raise FileFormatError(os.fsdecode(path).replace("\0", "\\0"), f"not a valid file name ({exc})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise _not_regular(path, st.st_mode, expected)
+    return st
+
+
+def open_regular_file(path: str | os.PathLike, expected: str, *, missing: str = "no such file") -> BinaryIO:
+    """Open a regular file for binary reading, refusing anything else without blocking.
+
+    Like :func:`require_regular_file`, but the check is made on the opened
+    file itself (opened non-blocking, so that a named pipe put in the
+    file's place in between cannot block either).
+
+    Returns
+    -------
+    BinaryIO
+        The open file (the caller closes it).
+
+    Raises
+    ------
+    FileFormatError
+        As :func:`require_regular_file`, or the file cannot be opened.
+    """
+    require_regular_file(path, expected, missing=missing)
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0)
+    try:
+        fd = os.open(path, flags)
+    except (FileNotFoundError, NotADirectoryError):
+        raise FileFormatError(path, missing) from None
+    except OSError as exc:
+        raise FileFormatError(path, f"cannot open the file ({exc.strerror or exc})") from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            raise _not_regular(path, mode, expected)
+        if hasattr(os, "set_blocking"):
+            os.set_blocking(fd, True)
+        return os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+
+
+# --------------------------------------------------------------------------------------------- plausibility
+
+def grid_problem(nlg: int, nlt: int, lgincr: float, ltincr: float, labels: dict[str, str]) -> str | None:
+    """What makes a scan grid implausible, or None; the rule every scan reader applies.
+
+    A grid is plausible when NLG and NLT are 1..:data:`MAX_GRID_SIDE` with
+    at most :data:`MAX_GRID_SAMPLES` samples, both steps are positive and
+    finite, the longitudes cover at most one turn (``NLG * lgincr <= 2 pi``
+    once each step is allowed :data:`LGINCR_ROUNDING_RAD` of rounding) and
+    the grid is at most :data:`MAX_HEIGHT_MM` high (``NLT * ltincr``).
+
+    Parameters
+    ----------
+    nlg, nlt : int
+    lgincr : float
+        Longitude step, radians.
+    ltincr : float
+        Latitude step, mm.
+    labels : dict
+        How the file calls each value, with the value as the file holds it,
+        for the message: keys ``nlg``, ``nlt``, ``lgincr``, ``ltincr``
+        (``{"lgincr": "LGINCR=12272 (urad)", ...}``).
+
+    Returns
+    -------
+    str or None
+        The problem, as the end of a :class:`FileFormatError` message.
+
+    Examples
+    --------
+    >>> labels = {"nlg": "NLG=512", "nlt": "NLT=512", "lgincr": "LGINCR=12272000", "ltincr": "LTINCR=800"}
+    >>> grid_problem(512, 512, 12272e-6, 0.8, labels) is None
+    True
+    >>> grid_problem(512, 512, 12.272, 0.8, labels).split(";")[0]
+    'NLG=512 longitudes of LGINCR=12272000 cover 360005 degrees'
+    """
+    for key, n in (("nlg", nlg), ("nlt", nlt)):
+        if not 1 <= n <= MAX_GRID_SIDE:
+            return f"{labels[key]} must be 1..{MAX_GRID_SIDE}"
+    if nlg * nlt > MAX_GRID_SAMPLES:
+        return (f"{labels['nlg']} x {labels['nlt']} is {nlg * nlt} samples, more than the {MAX_GRID_SAMPLES} of the "
+                f"largest grid facevis reads")
+    for key, step in (("lgincr", lgincr), ("ltincr", ltincr)):
+        if not (math.isfinite(step) and step > 0):
+            return f"{labels[key]} must be a positive step"
+    if nlg * (lgincr - LGINCR_ROUNDING_RAD) > 2.0 * math.pi * (1.0 + 1e-12):
+        return (f"{labels['nlg']} longitudes of {labels['lgincr']} cover {math.degrees(nlg * lgincr):.6g} degrees; "
+                f"a cylindrical scan covers at most one turn (360 degrees, with the step rounded to whole "
+                f"microradians)")
+    if nlt * ltincr > MAX_HEIGHT_MM:
+        return (f"{labels['nlt']} latitudes of {labels['ltincr']} make a grid {nlt * ltincr / 1000.0:.6g} m high; "
+                f"a plausible scan is at most {MAX_HEIGHT_MM / 1000.0:g} m high")
+    return None
+
+
+def radius_problem(radius: np.ndarray) -> str | None:
+    """What makes the radii of a scan implausible, or None; the rule every scan reader applies.
+
+    A scan is refused when no sample holds a positive radius (every sample
+    void, or every radius zero or negative: the data are damaged), when a
+    radius is infinite (void samples are NaN), or when a radius exceeds
+    :data:`MAX_RADIUS_MM`.
+
+    Parameters
+    ----------
+    radius : ndarray of float
+        Radii in mm, NaN where void.
+
+    Returns
+    -------
+    str or None
+        The problem, as the end of a :class:`FileFormatError` message.
+
+    Examples
+    --------
+    >>> radius_problem(np.array([np.nan, 80.0])) is None
+    True
+    >>> radius_problem(np.array([np.nan, -80.0, 0.0]))
+    'no positive radius among its 2 valid samples (the largest is 0 mm): the data are damaged'
+    """
+    flat = np.asarray(radius, dtype=np.float64).reshape(-1)
+    if flat.size == 0:
+        return "the grid holds no samples"
+    hi, lo = float(np.fmax.reduce(flat)), float(np.fmin.reduce(flat))      # NaN-ignoring, no warnings
+    if math.isnan(hi):
+        return "every sample is void: the scan holds no radius"
+    if math.isinf(hi) or math.isinf(lo):
+        return "holds infinite radii (void samples are NaN): the data are damaged"
+    if hi <= 0:
+        n = int(np.count_nonzero(~np.isnan(flat)))
+        return f"no positive radius among its {n} valid samples (the largest is {hi:g} mm): the data are damaged"
+    if hi > MAX_RADIUS_MM:
+        return (f"radius {hi:.6g} mm is more than {MAX_RADIUS_MM:g} mm ({MAX_RADIUS_MM / 1000.0:g} m): "
+                f"not a plausible scan")
+    return None
 
 
 @dataclass(frozen=True, eq=False)

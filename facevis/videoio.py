@@ -19,15 +19,19 @@ import contextlib
 import logging
 import math
 import os
+import struct
 from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
 
 from ._atomic import AtomicFile
-from .errors import FileFormatError, InputError
+from .audio import MAX_RATE_HZ, MIN_RATE_HZ
+from .errors import FacevisError, FileFormatError, InputError
+from .scan import require_regular_file
 
-__all__ = ["VideoSource", "VideoWriter", "probe_video", "read_video_audio", "read_video_frames", "video_info"]
+__all__ = ["MAX_FPS", "MAX_FRAME_SIDE", "MIN_FPS", "VideoSource", "VideoWriter", "probe_video", "read_video_audio",
+           "read_video_frames", "video_info"]
 
 log = logging.getLogger(__name__)
 
@@ -35,6 +39,79 @@ log = logging.getLogger(__name__)
 SEEK_AHEAD_FRAMES = 90
 
 _AAC_RATES = (8000, 11025, 12000, 16000, 22050, 24000, 32000, 44100, 48000)
+
+#: The plausible frame rates of a video, in frames per second: a frame every 10 s (time lapse) to 10000
+#: (a high-speed camera).  Outside, the header is damaged (a zero time scale gives 1/512 fps, say).
+MIN_FPS = 0.1
+MAX_FPS = 10_000.0
+#: The largest plausible frame width or height, in pixels.
+MAX_FRAME_SIDE = 32768
+
+
+def _damage_errors() -> tuple:
+    """What FFmpeg (through PyAV) can raise on a damaged or foreign file, besides its own errors."""
+    import av
+
+    return (av.error.FFmpegError, UnicodeDecodeError, ValueError, IndexError, KeyError, OverflowError,
+            ZeroDivisionError, MemoryError)
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _open_input(path):
+    """``av.open`` of a regular file for reading, its errors as :class:`FileFormatError` naming the file."""
+    import av
+
+    require_regular_file(path, "a video file", missing="video file not found")
+    try:
+        # metadata in a damaged file need not be UTF-8: PyAV raises UnicodeDecodeError unless told to replace
+        container = av.open(os.fspath(path), metadata_errors="replace")
+    except _damage_errors() as exc:
+        raise FileFormatError(path, f"not a readable video ({_one_line(exc)})") from None
+    try:
+        if set(container.format.name.split(",")) & {"mov", "mp4"}:
+            _check_iso_boxes(path)
+    except BaseException:
+        container.close()
+        raise
+    return container
+
+
+def _check_iso_boxes(path) -> None:
+    """Refuse an MP4/MOV whose top-level boxes do not tile the file.
+
+    FFmpeg reads past a damaged ``ftyp`` box or a cut ``mdat`` (it finds the
+    ``moov`` box anyway, and decodes fewer frames); a file whose top-level
+    boxes lack a four-letter type or run past its end is damaged, so it is
+    refused here.  A tail of zero bytes shorter than a box header is allowed.
+    """
+    size = os.path.getsize(path)
+    pos = 0
+    with open(path, "rb") as fh:
+        while pos < size:
+            fh.seek(pos)
+            head = fh.read(16)
+            if len(head) < 8:
+                if not head.strip(b"\0"):
+                    return
+                raise FileFormatError(path, f"damaged MP4: {len(head)} stray bytes after the last box (at byte {pos})")
+            box_size, kind = struct.unpack(">I4s", head[:8])
+            if not all(32 <= b < 127 for b in kind):
+                raise FileFormatError(path, f"damaged MP4: the top-level box at byte {pos} has no four-letter type "
+                                            f"({kind!r}); expected ftyp, moov, mdat, free, ...")
+            if box_size == 1 and len(head) == 16:
+                box_size = struct.unpack(">Q", head[8:])[0]
+            elif box_size == 0:                     # the last box, to the end of the file
+                box_size = size - pos
+            if box_size < 8:
+                raise FileFormatError(path, f"damaged MP4: the {kind.decode('ascii')!r} box at byte {pos} declares "
+                                            f"{box_size} bytes, less than its own header")
+            if pos + box_size > size:
+                raise FileFormatError(path, f"truncated MP4: the {kind.decode('ascii')!r} box at byte {pos} declares "
+                                            f"{box_size} bytes, the file ends {size - pos} bytes after its start")
+            pos += box_size
 
 
 def _resample(samples: np.ndarray, rate_in: int, rate_out: int) -> np.ndarray:
@@ -240,8 +317,15 @@ def video_info(path: str | os.PathLike) -> dict:
     Raises
     ------
     FileFormatError
-        When the file is missing, not a video FFmpeg reads, or has no video
-        stream.
+        When the file is missing or not a regular file, not a video FFmpeg
+        reads (a damaged header, undecodable packets; metadata that is not
+        UTF-8 is read with replacement characters, not refused), an MP4/MOV
+        whose top-level boxes do not tile the file (a damaged ``ftyp``, a cut
+        ``mdat``: FFmpeg would read on), a stream FFmpeg has no decoder for,
+        no video stream, no frames, no frame rate or an implausible one
+        (outside :data:`MIN_FPS`..:data:`MAX_FPS`), a frame size outside
+        1..:data:`MAX_FRAME_SIDE` pixels, or an audio track whose rate is
+        outside 1 kHz..1 MHz.
 
     Examples
     --------
@@ -252,17 +336,19 @@ def video_info(path: str | os.PathLike) -> dict:
     >>> info["n_frames"], info["fps"], (info["width"], info["height"]), info["has_audio"]
     (156, 30.0, (640, 480), True)
     """
-    import av
-
-    if not os.path.isfile(path):
-        raise FileFormatError(path, "video file not found")
-    try:
-        with av.open(os.fspath(path)) as c:
+    with _open_input(path) as c:
+        try:
             if not c.streams.video:
                 raise FileFormatError(path, "has no video stream")
             vs = c.streams.video[0]
+            cc = _codec_context(vs, path)
             fps = _stream_fps(vs, path)
+            width, height = cc.width, cc.height
+            if not (1 <= width <= MAX_FRAME_SIDE and 1 <= height <= MAX_FRAME_SIDE):
+                raise FileFormatError(path, f"the video stream's frames are {width} x {height} pixels; expected 1 to "
+                                            f"{MAX_FRAME_SIDE} pixels a side (a damaged header?)")
             a = c.streams.audio[0] if c.streams.audio else None
+            audio_rate = _audio_rate(a, path) if a is not None else None
             n = 0
             audio_samples = 0
             streams = [vs] + ([a] if a is not None else [])
@@ -273,17 +359,18 @@ def video_info(path: str | os.PathLike) -> dict:
                     n += 1
                 elif a is not None:
                     audio_samples += sum(fr.samples for fr in packet.decode())
-            info = {
-                "fps": fps, "n_frames": n, "width": vs.codec_context.width, "height": vs.codec_context.height,
-                "duration_s": n / fps, "codec": vs.codec_context.name,
-                "has_audio": a is not None, "audio_rate_hz": int(a.rate) if a is not None else None,
-                "audio_duration_s": audio_samples / a.rate if a is not None else None,
-            }
-    except av.error.FFmpegError as exc:
-        raise FileFormatError(path, f"not a readable video ({exc})") from None
+            codec = cc.name
+        except FacevisError:
+            raise
+        except _damage_errors() as exc:
+            raise FileFormatError(path, f"not a readable video ({_one_line(exc)})") from None
     if n == 0:
         raise FileFormatError(path, "the video stream holds no frames")
-    return info
+    return {
+        "fps": fps, "n_frames": n, "width": width, "height": height, "duration_s": n / fps, "codec": codec,
+        "has_audio": a is not None, "audio_rate_hz": audio_rate,
+        "audio_duration_s": audio_samples / audio_rate if a is not None else None,
+    }
 
 
 #: The same function under its first name.
@@ -292,10 +379,33 @@ probe_video = video_info
 
 def _stream_fps(vs, path) -> float:
     rate = vs.average_rate or vs.guessed_rate
-    fps = float(rate) if rate else 0.0
+    try:
+        fps = float(rate) if rate else 0.0
+    except (ZeroDivisionError, OverflowError):
+        fps = math.nan
     if not (math.isfinite(fps) and fps > 0):
-        raise FileFormatError(path, "the video stream has no frame rate")
+        raise FileFormatError(path, f"the video stream has no frame rate ({rate}); expected a positive rate")
+    if not MIN_FPS <= fps <= MAX_FPS:
+        raise FileFormatError(path, f"the video stream's frame rate {fps:g} fps is not plausible; expected "
+                                    f"{MIN_FPS:g} to {MAX_FPS:g} fps (a damaged header?)")
     return fps
+
+
+def _codec_context(stream, path):
+    """The stream's codec context; PyAV gives None when FFmpeg has no decoder for its (damaged?) codec tag."""
+    cc = stream.codec_context
+    if cc is None:
+        raise FileFormatError(path, f"the {stream.type} stream's codec cannot be decoded (FFmpeg has no decoder "
+                                    f"for it: a damaged header?)")
+    return cc
+
+
+def _audio_rate(a, path) -> int:
+    rate = int(_codec_context(a, path).sample_rate or 0)
+    if not MIN_RATE_HZ <= rate <= MAX_RATE_HZ:
+        raise FileFormatError(path, f"the audio track's sample rate {rate} Hz is not plausible; expected "
+                                    f"{MIN_RATE_HZ} Hz to {MAX_RATE_HZ} Hz")
+    return rate
 
 
 def read_video_frames(path: str | os.PathLike, indices=None, *, prefetch: int = 0):
@@ -304,27 +414,31 @@ def read_video_frames(path: str | os.PathLike, indices=None, *, prefetch: int = 
     With ``prefetch > 0`` a worker thread decodes up to that many frames
     ahead (FFmpeg releases the GIL while it decodes), so decoding overlaps
     what the caller does with each frame; memory stays bounded by the depth.
+
+    Raises
+    ------
+    FileFormatError
+        At once when the path is not an existing regular file; while
+        iterating when the video cannot be opened or decoded.
     """
+    require_regular_file(path, "a video file", missing="video file not found")
     frames = _decode_frames(path, indices)
     if prefetch <= 0:
-        yield from frames
-        return
-    yield from _prefetched(frames, prefetch)
+        return frames
+    return _prefetched(frames, prefetch)
 
 
 def _decode_frames(path, indices):
-    import av
-
     wanted = None if indices is None else set(int(i) for i in indices)
-    try:
-        with av.open(os.fspath(path)) as c:
+    with _open_input(path) as c:
+        try:
             for k, frame in enumerate(c.decode(video=0)):
                 if wanted is None or k in wanted:
                     yield k, frame.to_ndarray(format="rgb24")
                 if wanted is not None and k >= max(wanted):
                     break
-    except av.error.FFmpegError as exc:
-        raise FileFormatError(path, f"not a readable video ({exc})") from None
+        except _damage_errors() as exc:
+            raise FileFormatError(path, f"not a readable video ({_one_line(exc)})") from None
 
 
 def _prefetched(iterator, depth: int):
@@ -390,27 +504,28 @@ def read_video_audio(path: str | os.PathLike) -> tuple[np.ndarray, int]:
     Raises
     ------
     FileFormatError
-        When the file is not readable or has no audio track.
+        When the file is missing or not a regular file, not readable, has no
+        audio track, or one whose rate is outside 1 kHz..1 MHz.
     """
     import av
 
-    if not os.path.isfile(path):
-        raise FileFormatError(path, "video file not found")
     chunks = []
-    try:
-        with av.open(os.fspath(path)) as c:
+    with _open_input(path) as c:
+        try:
             if not c.streams.audio:
                 raise FileFormatError(path, "has no audio track")
             a = c.streams.audio[0]
-            rate = int(a.rate)
+            rate = _audio_rate(a, path)
             resampler = av.AudioResampler(format="flt", layout="mono", rate=rate)
             for frame in c.decode(a):
                 for out in resampler.resample(frame):
                     chunks.append(out.to_ndarray().reshape(-1))
             for out in resampler.resample(None):
                 chunks.append(out.to_ndarray().reshape(-1))
-    except av.error.FFmpegError as exc:
-        raise FileFormatError(path, f"not a readable video ({exc})") from None
+        except FacevisError:
+            raise
+        except _damage_errors() as exc:
+            raise FileFormatError(path, f"not a readable video ({_one_line(exc)})") from None
     samples = np.concatenate(chunks).astype(np.float64) if chunks else np.zeros(0)
     return samples, rate
 
@@ -557,15 +672,14 @@ class VideoSource:
     # -- decoding -----------------------------------------------------------------------------
 
     def _open(self):
-        import av
-
+        self._container = _open_input(self.path)
         try:
-            self._container = av.open(os.fspath(self.path))
-        except av.error.FFmpegError as exc:
-            raise FileFormatError(self.path, f"not a readable video ({exc})") from None
-        self._stream = self._container.streams.video[0]
-        self._stream.thread_type = "AUTO"
-        self._decoder = self._container.decode(self._stream)
+            self._stream = self._container.streams.video[0]
+            self._stream.thread_type = "AUTO"
+            self._decoder = self._container.decode(self._stream)
+        except _damage_errors() as exc:
+            self.close()
+            raise FileFormatError(self.path, f"not a readable video ({_one_line(exc)})") from None
         self._next = 0
 
     def _index_of(self, frame) -> int:
@@ -584,13 +698,11 @@ class VideoSource:
         self._next = None  # known after the next decoded frame
 
     def _read(self, k: int) -> np.ndarray:
-        import av
-
-        if self._container is None:
-            self._open()
-        elif self._next is not None and (k < self._next or k > self._next + SEEK_AHEAD_FRAMES):
-            self._seek(k)
         try:
+            if self._container is None:
+                self._open()
+            elif self._next is not None and (k < self._next or k > self._next + SEEK_AHEAD_FRAMES):
+                self._seek(k)
             while True:
                 try:
                     frame = next(self._decoder)
@@ -608,8 +720,10 @@ class VideoSource:
                     continue
                 if index == k:
                     return frame.to_ndarray(format="rgb24")
-        except av.error.FFmpegError as exc:
-            raise FileFormatError(self.path, f"frame {k} could not be decoded ({exc})") from None
+        except FacevisError:
+            raise
+        except _damage_errors() as exc:
+            raise FileFormatError(self.path, f"frame {k} could not be decoded ({_one_line(exc)})") from None
 
     def close(self) -> None:
         """Close the decoder (it reopens when a frame is asked for)."""

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import logging
+import os
 import struct
+import threading
+import time
 import wave
 
 import numpy as np
@@ -61,9 +64,17 @@ def test_clipping_is_logged_and_the_input_is_not_modified(tmp_path, caplog):
     np.testing.assert_allclose(y, [0.0, 32767 / 32768, -1.0, 0.5], atol=1 / 65536)
 
 
-def test_an_empty_recording_round_trips(tmp_path):
-    y, rate = read_wav(write_wav(tmp_path / "e.wav", np.zeros(0), 10_000))
-    assert y.shape == (0,) and rate == 10_000
+def test_a_recording_without_samples_is_refused_and_not_written(tmp_path):
+    path = tmp_path / "e.wav"
+    with wave.open(str(path), "wb") as w:           # a well-formed WAV with an empty data chunk
+        w.setnchannels(1)
+        w.setsampwidth(2)
+        w.setframerate(10_000)
+    with pytest.raises(FileFormatError, match=r"e\.wav: the WAV file holds no samples"):
+        read_wav(path)
+    with pytest.raises(InputError, match="no audio samples"):
+        write_wav(tmp_path / "out" / "e.wav", np.zeros(0), 10_000)
+    assert not (tmp_path / "out").exists()
 
 
 def _float_wav(path):
@@ -111,6 +122,9 @@ def test_missing_file(tmp_path):
     (np.zeros((2, 2, 2)), 8000, {}, "shape"),
     (np.zeros(4), 8000.5, {}, "whole number"),
     (np.zeros(4), 0, {}, "positive"),
+    (np.zeros(4), 4_000_000_000, {}, "1000..1000000"),
+    (np.zeros(4), 999, {}, "1000..1000000"),
+    (np.zeros((4, 65)), 8000, {}, "1..64 channels"),
     (np.zeros(4), 8000, {"sample_width": 5}, "sample_width"),
 ])
 def test_bad_arguments_write_nothing(tmp_path, samples, rate, kwargs, match):
@@ -119,3 +133,97 @@ def test_bad_arguments_write_nothing(tmp_path, samples, rate, kwargs, match):
     with pytest.raises(InputError, match=match):
         write_wav(out / "x.wav", samples, rate, **kwargs)
     assert list(out.iterdir()) == []
+
+
+# ------------------------------------------------------------------------------------------ damaged headers
+
+def _patched(data: bytes, offset: int, fmt: str, value) -> bytes:
+    return data[:offset] + struct.pack(fmt, value) + data[offset + struct.calcsize(fmt):]
+
+
+@pytest.fixture(scope="module")
+def speaker_wav(speaker_dir):
+    """The digital speaker's 10 kHz 16-bit mono WAV: RIFF, fmt at 12 (channels at 22, rate at 24), data at 36."""
+    return (speaker_dir / "recording" / "audio.wav").read_bytes()
+
+
+@pytest.mark.parametrize("damage, expected", [
+    (lambda d: _patched(d, 24, "<I", 4_000_000_000), "sample rate 4000000000 Hz; a recording is sampled at 1000 Hz "
+                                                     "to 1000000 Hz"),
+    (lambda d: _patched(d, 24, "<I", 10), "sample rate 10 Hz"),
+    (lambda d: _patched(d, 22, "<H", 65535), "65535 channels; expected 1..64"),
+    (lambda d: _patched(d, 22, "<H", 0), "damaged WAV file (bad # of channels)"),
+    (lambda d: _patched(d, 16, "<I", 0x7FFFFFF0), "a chunk's size runs past the end of the RIFF data"),   # RuntimeError
+    (lambda d: _patched(d, 34, "<H", 7), "7 bits per sample; expected 8, 16, 24 or 32"),     # wave reads it as 8
+    (lambda d: _patched(d, 32, "<H", 0), "block align 0 bytes, but 1 channel(s) of 16-bit samples make frames of 2"),
+    (lambda d: _patched(d, 40, "<I", 0), "holds no samples"),
+    (lambda d: d[:30], "truncated WAV file: the header ends early"),
+    (lambda d: d[:44] + d[44:1044], "declares 50000 frames, the data hold 500"),
+])
+def test_damaged_wav_header_is_one_clear_error(damage, expected, speaker_wav, tmp_path):
+    path = tmp_path / "bad.wav"
+    path.write_bytes(damage(speaker_wav))
+    with pytest.raises(FileFormatError) as info:
+        read_wav(path)
+    assert str(info.value).startswith(f"{path}: ") and expected in str(info.value)
+
+
+def _fifo(path, *, after: float = 10.0):
+    """A named pipe at ``path``; should a reader block opening it, a writer comes after ``after`` s (test fails)."""
+    os.mkfifo(path)
+
+    def unblock():
+        time.sleep(after)
+        try:
+            os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))
+        except OSError:
+            pass
+
+    threading.Thread(target=unblock, daemon=True).start()
+    return path
+
+
+def test_what_is_not_a_regular_file_is_refused(tmp_path):
+    with pytest.raises(FileFormatError, match="pipe.wav: is a named pipe"):
+        read_wav(_fifo(tmp_path / "pipe.wav"))
+    (tmp_path / "dir.wav").mkdir()
+    with pytest.raises(FileFormatError, match="dir.wav: is a directory, expected a WAV file"):
+        read_wav(tmp_path / "dir.wav")
+
+
+def _damaged_bytes(st, data: bytes, hot: int):
+    """A hypothesis strategy: ``data`` truncated, with bits flipped (often in its first ``hot`` bytes), or noise."""
+    n = len(data)
+
+    def flip(edits):
+        b = bytearray(data)
+        for i, x in edits:
+            b[i % n] ^= x
+        return bytes(b)
+
+    return st.one_of(
+        st.integers(0, n - 1).map(lambda k: data[:k]),
+        st.lists(st.tuples(st.integers(0, hot - 1), st.integers(1, 255)), min_size=1, max_size=6).map(flip),
+        st.lists(st.tuples(st.integers(0, n - 1), st.integers(1, 255)), min_size=1, max_size=6).map(flip),
+        st.binary(max_size=4096),
+        st.tuples(st.integers(0, hot), st.binary(max_size=64)).map(lambda t: data[:t[0]] + t[1] + data[t[0]:]),
+    )
+
+
+def test_damaged_bytes_give_samples_or_one_clear_error(speaker_wav, tmp_path, capfd):
+    hypothesis = pytest.importorskip("hypothesis")
+    path = tmp_path / "damaged.wav"
+
+    @hypothesis.settings(max_examples=40, deadline=None, database=None)
+    @hypothesis.given(_damaged_bytes(hypothesis.strategies, speaker_wav, hot=44))
+    def check(damaged):
+        path.write_bytes(damaged)
+        try:
+            samples, rate = read_wav(path)
+        except FileFormatError as exc:
+            assert str(exc).startswith(f"{path}: ") and "\n" not in str(exc)
+        else:
+            assert 1000 <= rate <= 1_000_000 and len(samples) > 0 and np.all(np.abs(samples) <= 1.0)
+
+    check()
+    assert capfd.readouterr().err == ""

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -15,12 +18,13 @@ from facevis_apps.cli import main
 
 
 @pytest.fixture()
-def fran_copy(fran_dir, tmp_path):
-    """Fran's echo and texture copied into an input folder of their own."""
+def fran_copy(fran_dir, speaker_dir, tmp_path):
+    """Fran's echo and texture copied into an input folder of their own (and a PNG texture beside it)."""
     src = tmp_path / "in"
     src.mkdir()
     for name in ("fran_cut.echo", "fran_cut.ppm"):
         shutil.copy(fran_dir / name, src / name)
+    shutil.copy(speaker_dir / "scans" / "a.png", tmp_path / "a.png")
     return src
 
 
@@ -105,7 +109,7 @@ def _damage(name, fran_copy):
         bad.write_bytes(data.replace(b"LGINCR=12272\n", b"LGINCR=12z72\n", 1))
         return bad, [], "not an integer"
     if name == "data_shorter_than_header":
-        bad.write_bytes(data.replace(b"NLG=512\n", b"NLG=600\n", 1))
+        bad.write_bytes(data.replace(b"NLT=512\n", b"NLT=600\n", 1))
         return bad, [], "truncated echo data"
     if name == "binary_header":
         bad.write_bytes(b"\x00\x00\x00\x00" + (128).to_bytes(4, "big") + bytes(120) + data[255:])
@@ -142,6 +146,72 @@ def test_bad_input_exits_2_naming_the_file_and_writes_nothing(name, verb, fran_c
     assert expected in err
     named = path.name if name != "texture_wrong_size" else "small.ppm"
     assert named in err
+    assert list(out.iterdir()) == []
+
+
+def _fifo(path, *, after: float = 10.0):
+    """A named pipe at ``path``; should a reader block opening it, a writer comes after ``after`` s (test fails)."""
+    os.mkfifo(path)
+
+    def unblock():
+        time.sleep(after)
+        try:
+            os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))
+        except OSError:
+            pass
+
+    threading.Thread(target=unblock, daemon=True).start()
+    return path
+
+
+def _bad_input(name, fran_copy):
+    """(path, extra args, expected text, named file) of one bad input of the classes of issue 11."""
+    data = (fran_copy / "fran_cut.echo").read_bytes()
+    bad = fran_copy / f"{name}.echo"
+    if name == "fifo":
+        return _fifo(fran_copy / "x.echo"), [], "x.echo: is a named pipe (FIFO), not a regular file", "x.echo"
+    if name == "directory":
+        (fran_copy / "d.echo").mkdir()
+        return fran_copy / "d.echo", [], "d.echo: is a directory, expected an echo file", "d.echo"
+    if name == "lgincr_beyond_one_turn":
+        bad.write_bytes(data.replace(b"LGINCR=12272\n", b"LGINCR=2000000000\n", 1))
+        return bad, [], "covers at most one turn", bad.name
+    if name == "no_positive_radius":
+        values = np.frombuffer(data, ">i2", offset=255).copy()
+        values[values != -32768] = 0
+        bad.write_bytes(data[:255] + values.astype(">i2").tobytes())
+        return bad, [], "no positive radius", bad.name
+    if name == "texture_fifo":
+        return fran_copy / "fran_cut.echo", ["--texture", str(_fifo(fran_copy / "t.ppm"))], "is a named pipe", "t.ppm"
+    if name == "texture_maxval_0":
+        tex = fran_copy / "zero.ppm"
+        tex.write_bytes(b"P6\n512 512\n0\n" + (fran_copy / "fran_cut.ppm").read_bytes()[15:])
+        return fran_copy / "fran_cut.echo", ["--texture", str(tex)], "maxval 0; expected 1..65535", "zero.ppm"
+    if name == "texture_damaged_png":           # libpng prints to fd 2 by itself
+        tex = fran_copy / "damaged.png"
+        png = bytearray((fran_copy.parent / "a.png").read_bytes())
+        png[40:60] = bytes(20)
+        tex.write_bytes(bytes(png))
+        return fran_copy / "fran_cut.echo", ["--texture", str(tex)], "bad header (invalid type)", "damaged.png"
+    raise AssertionError(name)
+
+
+@pytest.mark.parametrize("name", ["fifo", "directory", "lgincr_beyond_one_turn", "no_positive_radius", "texture_fifo",
+                                  "texture_maxval_0", "texture_damaged_png"])
+@pytest.mark.parametrize("verb", ["info", "convert"])
+def test_bad_input_is_one_line_on_stderr_and_nothing_else(name, verb, fran_copy, tmp_path, capfd):
+    path, extra, expected, named = _bad_input(name, fran_copy)
+    out = tmp_path / "out"
+    out.mkdir()
+    args = ["scan", "info", str(path)] if verb == "info" else ["scan", "convert", str(path), str(out / "x.vtp")]
+    t0 = time.monotonic()
+    assert main(args + extra) == 2
+    assert time.monotonic() - t0 < 5.0
+    captured = capfd.readouterr()               # file descriptor 2 itself: C libraries' output too
+    assert captured.out == ""
+    lines = captured.err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("facevis scan: error: ")
+    assert expected in lines[0] and named in lines[0]
     assert list(out.iterdir()) == []
 
 

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
+import struct
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -33,6 +37,63 @@ def test_video_info_of_a_bad_file_exits_2_with_one_line(tmp_path, capsys, conten
     assert main(["video", "info", str(path)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "bad.mp4" in err and "Traceback" not in err
+
+
+def _fifo(path, *, after: float = 10.0):
+    """A named pipe at ``path``; should a reader block opening it, a writer comes after ``after`` s (test fails)."""
+    os.mkfifo(path)
+
+    def unblock():
+        time.sleep(after)
+        try:
+            os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))
+        except OSError:
+            pass
+
+    threading.Thread(target=unblock, daemon=True).start()
+    return path
+
+
+def _zero_timescale(data: bytes) -> bytes:
+    """The sample video with the time scale of its video track (mdhd) set to 0."""
+    i = data.index(b"mdhd", data.index(b"trak")) + 4 + 12
+    return data[:i] + struct.pack(">I", 0) + data[i + 4:]
+
+
+@pytest.mark.parametrize("name, expected", [
+    ("fifo", "is a named pipe (FIFO), not a regular file; expected a video file"),
+    ("directory", "is a directory, expected a video file"),
+    ("zero_timescale", "frame rate 0.00195312 fps is not plausible"),
+    ("no_frames", "the video stream holds no frames"),
+])
+def test_video_info_of_bad_input_is_one_line_at_once(name, expected, speaker_dir, tmp_path, capfd):
+    path = tmp_path / "bad.mp4"
+    data = (speaker_dir / "recording" / "video.mp4").read_bytes()
+    if name == "fifo":
+        _fifo(path)
+    elif name == "directory":
+        path.mkdir()
+    elif name == "zero_timescale":
+        path.write_bytes(_zero_timescale(data))
+    else:                                       # the video track's sample count (stsz) set to 0
+        i = data.index(b"stsz", data.index(b"trak")) + 4 + 8
+        path.write_bytes(data[:i] + struct.pack(">I", 0) + data[i + 4:])
+    t0 = time.monotonic()
+    assert main(["video", "info", str(path)]) == 2
+    assert time.monotonic() - t0 < 5.0
+    captured = capfd.readouterr()
+    lines = captured.err.splitlines()
+    assert captured.out == "" and len(lines) == 1
+    assert lines[0].startswith(f"facevis video: error: {path}: ") and expected in lines[0]
+
+
+def test_video_info_reads_metadata_that_is_not_utf8(speaker_dir, tmp_path, capfd):
+    path = tmp_path / "latin.mp4"
+    data = (speaker_dir / "recording" / "video.mp4").read_bytes()
+    path.write_bytes(data.replace(b"Lavf62.12.103", b"Lavf\xd4\xff.12.103"))    # was a UnicodeDecodeError traceback
+    assert main(["video", "info", str(path), "--json"]) == 0
+    captured = capfd.readouterr()
+    assert json.loads(captured.out)["n_frames"] == 156 and captured.err == ""
 
 
 # --------------------------------------------------------------------------------------------

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
+import threading
 import time
 
 import numpy as np
@@ -216,9 +218,44 @@ BAD_ECHO = {
 }
 
 
-@pytest.mark.parametrize("case", sorted(BAD_ECHO))
+def _radii(data: bytes, change) -> bytes:
+    """Fran's bytes with every non-void stored value replaced by ``change(values)``."""
+    values = np.frombuffer(data, ">i2", offset=255).copy()
+    valid = values != ECHO_VOID
+    values[valid] = change(values[valid])
+    return data[:255] + values.astype(">i2").tobytes()
+
+
+# Numbers that parse but cannot be a scan: each is a class of damage, not one case.
+IMPLAUSIBLE_ECHO = {
+    "lgincr_beyond_one_turn": (lambda b: _with_header_line(b, b"LGINCR=12272\n", b"LGINCR=12300\n"),
+                               "cover 360.8"),
+    "lgincr_of_10_to_the_21_degrees": (
+        lambda b: _with_header_line(b, b"LGINCR=12272\n", b"LGINCR=" + b"9" * 22 + b"\n"), "not an integer"),
+    "lgincr_of_a_million_turns": (lambda b: _with_header_line(b, b"LGINCR=12272\n", b"LGINCR=2000000000\n"),
+                                  "covers at most one turn"),
+    "ltincr_40_m_high": (lambda b: _with_header_line(b, b"LTINCR=800\n", b"LTINCR=80000\n"), "40.96 m high"),
+    "negative_ltincr": (lambda b: _with_header_line(b, b"LTINCR=800\n", b"LTINCR=-800\n"), "must be positive"),
+    "nlg_zero": (lambda b: _with_header_line(b, b"NLG=512\n", b"NLG=0\n"), "NLG='0' must be positive"),
+    "nlg_before_allocating": (lambda b: _with_header_line(b, b"NLG=512\n", b"NLG=999999999\n"),
+                              "NLG=999999999 must be 1..16384"),
+    "nlt_huge": (lambda b: _with_header_line(b, b"NLT=512\n", b"NLT=2147483647\n"), "must be 1..16384"),
+    "underscored_integer": (lambda b: _with_header_line(b, b"NLG=512\n", b"NLG=5_12\n"), "not an integer"),
+    "rshift_absurd": (lambda b: _with_header_line(b, b"RSHIFT=3\n", b"RSHIFT=40\n"), "must be 0..15"),
+    "radius_beyond_10_m": (lambda b: _with_header_line(b, b"RSHIFT=3\n", b"RSHIFT=15\n"), "not a plausible scan"),
+    "scale_absurd": (lambda b: _with_header_line(b, b"SCALE=100.00\n", b"SCALE=1e300\n"), "SCALE='1e300'"),
+    "scale_nan": (lambda b: _with_header_line(b, b"SCALE=100.00\n", b"SCALE=nan\n"), "SCALE='nan'"),
+    "scale_zero": (lambda b: _with_header_line(b, b"SCALE=100.00\n", b"SCALE=0\n"), "must be a number above 0"),
+    "rprop_garbage": (lambda b: _with_header_line(b, b"RPROP=100.00\n", b"RPROP=10x\n"), "RPROP='10x'"),
+    "all_radii_negative": (lambda b: _radii(b, lambda v: -v), "no positive radius among its 115164 valid"),
+    "all_radii_zero": (lambda b: _radii(b, lambda v: 0 * v), "the largest is 0 mm"),
+    "every_sample_void": (lambda b: _radii(b, lambda v: np.full_like(v, ECHO_VOID)), "every sample is void"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_ECHO) + sorted(IMPLAUSIBLE_ECHO))
 def test_damaged_echo_gives_a_clear_error_naming_the_file(case, fran_bytes, tmp_path):
-    damage, expected = BAD_ECHO[case]
+    damage, expected = BAD_ECHO.get(case) or IMPLAUSIBLE_ECHO[case]
     path = tmp_path / f"{case}.echo"
     path.write_bytes(damage(fran_bytes))
     with pytest.raises(FileFormatError) as info:
@@ -232,6 +269,91 @@ def test_damaged_echo_gives_a_clear_error_naming_the_file(case, fran_bytes, tmp_
 def test_missing_file_is_a_file_format_error(tmp_path):
     with pytest.raises(FileFormatError, match="no such file"):
         read_echo(tmp_path / "nothing.echo")
+
+
+def _fifo(path, *, after: float = 10.0):
+    """A named pipe at ``path``; should a reader block opening it, a writer comes after ``after`` s (test fails)."""
+    os.mkfifo(path)
+
+    def unblock():
+        time.sleep(after)
+        try:
+            os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))
+        except OSError:
+            pass            # no reader blocked on it: good
+
+    threading.Thread(target=unblock, daemon=True).start()
+    return path
+
+
+@pytest.mark.parametrize("kind, expected", [
+    ("fifo", "is a named pipe (FIFO), not a regular file; expected an echo file"),
+    ("directory", "is a directory, expected an echo file"),
+    ("device", "is a character device, not a regular file; expected an echo file"),
+])
+def test_what_is_not_a_regular_file_is_refused_without_opening_it(kind, expected, tmp_path):
+    path = tmp_path / "x.echo"
+    if kind == "fifo":
+        _fifo(path)
+    elif kind == "directory":
+        path.mkdir()
+    else:
+        path.symlink_to(os.devnull)         # /dev/null: a read would find an empty file; /dev/zero, no end
+    t0 = time.monotonic()
+    with pytest.raises(FileFormatError) as info:
+        read_echo(path)
+    assert str(info.value) == f"{path}: {expected}"
+    assert time.monotonic() - t0 < 5.0
+
+
+@pytest.mark.parametrize("change, expected", [
+    (lambda s: dataclasses.replace(s, lgincr=2 * np.pi / 40), "cover"),                   # 48 steps of 1/40 turn
+    (lambda s: dataclasses.replace(s, radius=np.full_like(s.radius, np.nan)), "every sample is void"),
+    (lambda s: dataclasses.replace(s, radius=-np.abs(s.radius)), "no positive radius"),
+    (lambda s: dataclasses.replace(s, header={"SCALE": "0"}), "SCALE='0' must be a number above 0"),
+])
+def test_a_scan_read_echo_would_refuse_is_not_written(change, expected, tmp_path):
+    with pytest.raises(InputError, match=expected):
+        write_echo(change(synthetic_scan()), tmp_path / "s.echo")
+    assert list(tmp_path.iterdir()) == []
+
+
+def _damaged_bytes(st, data: bytes, hot: int):
+    """A hypothesis strategy: ``data`` truncated, with bits flipped (often in its first ``hot`` bytes), or noise."""
+    n = len(data)
+
+    def flip(edits):
+        b = bytearray(data)
+        for i, x in edits:
+            b[i % n] ^= x
+        return bytes(b)
+
+    return st.one_of(
+        st.integers(0, n - 1).map(lambda k: data[:k]),
+        st.lists(st.tuples(st.integers(0, hot - 1), st.integers(1, 255)), min_size=1, max_size=6).map(flip),
+        st.lists(st.tuples(st.integers(0, n - 1), st.integers(1, 255)), min_size=1, max_size=6).map(flip),
+        st.binary(max_size=4096),
+        st.tuples(st.integers(0, hot), st.binary(max_size=64)).map(lambda t: data[:t[0]] + t[1] + data[t[0]:]),
+    )
+
+
+def test_damaged_bytes_give_a_scan_or_one_clear_error(fran_bytes, tmp_path, capfd):
+    hypothesis = pytest.importorskip("hypothesis")
+    path = tmp_path / "damaged.echo"
+
+    @hypothesis.settings(max_examples=40, deadline=None, database=None)
+    @hypothesis.given(_damaged_bytes(hypothesis.strategies, fran_bytes, hot=255))
+    def check(data):
+        path.write_bytes(data)
+        try:
+            scan = read_echo(path)
+        except FileFormatError as exc:
+            assert str(exc).startswith(f"{path}: ") and "\n" not in str(exc)
+        else:
+            assert scan.radius.shape == (scan.nlg, scan.nlt) and np.nanmax(scan.radius) > 0
+
+    check()
+    assert capfd.readouterr().err == ""
 
 
 def test_trailing_bytes_can_be_accepted_with_a_logged_warning(fran_bytes, tmp_path, caplog):

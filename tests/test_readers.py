@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +14,14 @@ from vtkmodules.vtkFiltersCore import vtkThreshold
 from vtkmodules.vtkFiltersGeometry import vtkImageDataGeometryFilter
 
 from facevis import CylindricalScan, FacevisError, FileFormatError, InputError
-from facevis.readers import CylindricalScanReader, grid_to_scan, pyvista_read_scan, read_scan_grid, scan_to_grid
+from facevis.readers import (
+    CylindricalScanReader,
+    _run,
+    grid_to_scan,
+    pyvista_read_scan,
+    read_scan_grid,
+    scan_to_grid,
+)
 from facevis.scanio import read_scan, scan_to_mesh, write_scan
 
 FRAN = Path(__file__).resolve().parents[1] / "sample_data" / "fran"
@@ -255,6 +265,51 @@ def test_damaged_echo_gives_empty_outputs_in_a_pipeline(tmp_path):
     assert reader.GetOutputDataObject(1).GetNumberOfPoints() == 115_164
 
 
+def _fifo(path, *, after: float = 10.0):
+    """A named pipe at ``path``; should a reader block opening it, a writer comes after ``after`` s (test fails)."""
+    os.mkfifo(path)
+
+    def unblock():
+        time.sleep(after)
+        try:
+            os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))
+        except OSError:
+            pass
+
+    threading.Thread(target=unblock, daemon=True).start()
+    return path
+
+
+@pytest.mark.parametrize("name", ["pipe.echo", "pipe.exr", "pipe.tif"])
+def test_a_named_pipe_is_refused_before_the_pipeline_opens_it(name, tmp_path):
+    path = _fifo(tmp_path / name)
+    with pytest.raises(FileFormatError, match=f"{name}: is a named pipe"):
+        read_scan_grid(path)
+    reader = CylindricalScanReader()
+    reader.SetFileName(path)
+    reader.UpdateInformation()                 # RequestInformation reads the header: it must not block either
+    assert isinstance(reader.error, FileFormatError) and "named pipe" in str(reader.error)
+    (tmp_path / "dir.echo").mkdir()
+    with pytest.raises(FileFormatError, match="dir.echo: is a directory, expected an echo file"):
+        pyvista_read_scan(tmp_path / "dir.echo")
+
+
+@pytest.mark.parametrize("old, new, expected", [
+    (b"LGINCR=12272\n", b"LGINCR=2000000000\n", "covers at most one turn"),
+    (b"NLT=512\n", b"NLT=999999\n", "NLT=999999 must be 1..16384"),
+])
+def test_implausible_header_is_refused_when_the_pipeline_asks_for_the_extent(old, new, expected, tmp_path, capfd):
+    path = tmp_path / "bad.echo"
+    path.write_bytes(ECHO.read_bytes().replace(old, new, 1))
+    reader = CylindricalScanReader()
+    reader.SetFileName(path)
+    reader.UpdateInformation()
+    assert isinstance(reader.error, FileFormatError) and expected in str(reader.error)
+    with pytest.raises(FacevisError, match=expected):
+        pv.read(path)
+    assert capfd.readouterr().err == ""
+
+
 def test_missing_files_and_unknown_extensions(tmp_path):
     with pytest.raises(FileFormatError, match="no such file"):
         read_scan_grid(tmp_path / "missing.echo")
@@ -350,3 +405,47 @@ def test_grid_to_scan_copies_are_c_ordered():
                            texture=np.zeros((4, 3, 3), np.uint8))
     back = grid_to_scan(scan_to_grid(scan))
     assert back.radius.flags["C_CONTIGUOUS"] and back.texture.flags["C_CONTIGUOUS"]
+
+
+def _damaged_bytes(st, data: bytes, hot: int):
+    """A hypothesis strategy: ``data`` truncated, with bits flipped (often in its first ``hot`` bytes), or noise."""
+    n = len(data)
+
+    def flip(edits):
+        b = bytearray(data)
+        for i, x in edits:
+            b[i % n] ^= x
+        return bytes(b)
+
+    return st.one_of(
+        st.integers(0, n - 1).map(lambda k: data[:k]),
+        st.lists(st.tuples(st.integers(0, hot - 1), st.integers(1, 255)), min_size=1, max_size=6).map(flip),
+        st.lists(st.tuples(st.integers(0, n - 1), st.integers(1, 255)), min_size=1, max_size=6).map(flip),
+        st.binary(max_size=4096),
+        st.tuples(st.integers(0, hot), st.binary(max_size=64)).map(lambda t: data[:t[0]] + t[1] + data[t[0]:]),
+    )
+
+
+def test_damaged_bytes_give_a_grid_or_one_clear_error(tmp_path, capfd):
+    hypothesis = pytest.importorskip("hypothesis")
+    data = ECHO.read_bytes()
+    path = tmp_path / "damaged.echo"
+    reader = CylindricalScanReader()            # one reader for all: it must recover after each bad file
+    reader.SetFileName(path)
+
+    @hypothesis.settings(max_examples=40, deadline=None, database=None)
+    @hypothesis.given(_damaged_bytes(hypothesis.strategies, data, hot=255))
+    def check(damaged):
+        path.write_bytes(damaged)
+        reader.Modified()
+        try:
+            grid = _run(reader, 0)
+        except FileFormatError as exc:
+            assert str(exc).startswith(f"{path}: ") and "\n" not in str(exc)
+            assert reader.GetOutputDataObject(0).GetNumberOfPoints() == 0
+        else:
+            nlg, nlt, _ = grid.dimensions
+            assert grid.n_points == nlg * nlt and np.nanmax(grid.point_data["radius"]) > 0
+
+    check()
+    assert capfd.readouterr().err == ""

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import itertools
+import os
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -207,6 +210,32 @@ def test_read_scan_dispatches_on_extension(fran_dir, tmp_path):
     assert tif.n_valid == 115_164 and tif.texture.shape == (512, 512, 3)
     with pytest.raises(FileFormatError, match="unknown scan file extension"):
         read_scan(tmp_path / "fran.xyz")
+
+
+def _fifo(path, *, after: float = 10.0):
+    """A named pipe at ``path``; should a reader block opening it, a writer comes after ``after`` s (test fails)."""
+    os.mkfifo(path)
+
+    def unblock():
+        time.sleep(after)
+        try:
+            os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))
+        except OSError:
+            pass
+
+    threading.Thread(target=unblock, daemon=True).start()
+    return path
+
+
+@pytest.mark.parametrize("ext", [".echo", ".exr", ".tif", ".tiff"])
+def test_read_scan_refuses_what_is_not_a_regular_file_of_every_kind(ext, fran_dir, tmp_path):
+    with pytest.raises(FileFormatError, match=f"pipe{ext}: is a named pipe"):
+        read_scan(_fifo(tmp_path / f"pipe{ext}"))
+    (tmp_path / f"dir{ext}").mkdir()
+    with pytest.raises(FileFormatError, match=f"dir{ext}: is a directory"):
+        read_scan(tmp_path / f"dir{ext}")
+    with pytest.raises(FileFormatError, match=f"texture{ext}.ppm: is a named pipe"):
+        read_scan(fran_dir / "fran_cut.echo", texture=_fifo(tmp_path / f"texture{ext}.ppm"))
 
 
 def test_summary_of_fran(fran):

@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import os
+import struct
+import threading
+import time
+import zlib
+
 import numpy as np
 import OpenImageIO as oiio
 import pytest
@@ -9,6 +15,8 @@ import pytest
 from facevis import FileFormatError, InputError
 from facevis.echo import read_echo
 from facevis.texture import (
+    CapturedStderrFd,
+    oiio_error_text,
     read_texture,
     texture_from_image,
     texture_to_image,
@@ -124,3 +132,174 @@ def test_write_does_not_mutate_the_texture(random_texture, tmp_path):
     before = random_texture.copy()
     write_texture(random_texture, tmp_path / "t.ppm")
     np.testing.assert_array_equal(random_texture, before)
+
+
+# ------------------------------------------------------------------------------------------ damaged files
+
+def _ppm(width, height, maxval, body=b""):
+    return f"P6\n{width} {height}\n{maxval}\n".encode() + body
+
+
+@pytest.mark.parametrize("head, expected", [
+    (_ppm(512, 512, 0), "maxval 0; expected 1..65535"),
+    (_ppm(512, 512, 70000), "maxval 70000; expected 1..65535"),
+    (_ppm(0, 512, 255), "0 x 512 pixels; a texture is 1 to 16384 pixels wide and high"),
+    (_ppm(512, 100000, 255), "512 x 100000 pixels"),
+    (_ppm(2000000000, 2000000000, 255), "2000000000 x 2000000000 pixels"),
+    (b"P6\n-5 512\n255\n", "no plausible width"),
+    (b"P5\n512 512 # a comment\n", "no plausible maxval after 512 512"),
+    (_ppm(512, 512, 255, b"\x00" * 1000), "truncated P6 (PNM) image: 1015 bytes, a 512 x 512 image with maxval 255 "
+                                          "needs 786447"),
+    (_ppm(512, 512, 65535, b"\x00" * 786432), "with maxval 65535 needs 1572881"),
+])
+def test_implausible_pnm_header_is_refused_before_reading(head, expected, tmp_path):
+    path = tmp_path / "bad.ppm"
+    path.write_bytes(head)
+    with pytest.raises(FileFormatError) as info:
+        read_texture(path)
+    assert str(info.value).startswith(f"{path}: ") and expected in str(info.value)
+
+
+def _png_with_size(data: bytes, width: int, height: int) -> bytes:
+    """A PNG whose IHDR declares another size (with a valid CRC, so that only the size is wrong)."""
+    b = bytearray(data)
+    b[16:24] = struct.pack(">II", width, height)
+    b[29:33] = struct.pack(">I", zlib.crc32(bytes(b[12:29])))
+    return bytes(b)
+
+
+@pytest.mark.parametrize("width, height, expected", [
+    (16000, 16000, "at most 67108864 pixels"),                  # OpenImageIO would allocate 768 MB first
+    (20000, 20000, "1144 MB image from a 19036 byte file"),     # OpenImageIO's own check, kept in the message
+    (0, 10, "Invalid IHDR data"),
+])
+def test_png_of_an_absurd_size_is_refused(width, height, expected, speaker_dir, tmp_path):
+    path = tmp_path / "big.png"
+    path.write_bytes(_png_with_size((speaker_dir / "scans" / "a.png").read_bytes(), width, height))
+    with pytest.raises(FileFormatError, match=expected):
+        read_texture(path)
+
+
+def _damaged_png(name, data: bytes) -> bytes:
+    b = bytearray(data)
+    if name == "bad_chunk_header":
+        b[40:60] = bytes(20)                            # libpng prints "libpng error: ..." to fd 2
+    elif name == "flipped_pixels":
+        for i in range(200, len(b), 997):
+            b[i] ^= 0x55
+    else:                                               # truncated: OpenImageIO gives three lines of messages
+        b = b[: len(b) // 2]
+    return bytes(b)
+
+
+@pytest.mark.parametrize("name, expected", [
+    ("bad_chunk_header", "cannot read the image: PNG read error: sRG[00]: bad header (invalid type)"),
+    ("flipped_pixels", "cannot read the pixels: PNG read error: IDAT: invalid literal/lengths set"),
+    ("truncated", "cannot read the pixels: Read error: hit end of file in png reader; PNG read error"),
+])
+def test_library_messages_go_into_one_line_and_nothing_reaches_stderr(name, expected, speaker_dir, tmp_path, capfd):
+    path = tmp_path / f"{name}.png"
+    path.write_bytes(_damaged_png(name, (speaker_dir / "scans" / "a.png").read_bytes()))
+    with pytest.raises(FileFormatError) as info:
+        read_texture(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}: ") and expected in message and "\n" not in message
+    assert capfd.readouterr().err == ""
+    assert oiio.geterror() == ""                        # nothing left for OpenImageIO to print at exit
+
+
+def test_captured_stderr_fd_restores_the_descriptor_and_logs_at_debug(capfd, caplog):
+    import logging
+
+    with caplog.at_level(logging.DEBUG, logger="facevis.texture"):
+        with CapturedStderrFd() as outer:
+            os.write(2, b"libfoo error: one\n")
+            with CapturedStderrFd() as inner:
+                os.write(2, b"libbar error: two\n")
+            assert inner.text() == "libbar error: two\n"
+            assert outer.text() == "libfoo error: one\n"
+    os.write(2, b"after\n")
+    assert capfd.readouterr().err == "after\n"
+    assert "libfoo error: one" in caplog.text and "libbar error: two" in caplog.text
+
+
+def test_oiio_error_text_is_one_printable_line():
+    class Source:
+        def __init__(self, text):
+            self.text = text
+
+        def geterror(self):
+            return self.text
+
+    class Undecodable:
+        def geterror(self):
+            raise UnicodeDecodeError("utf-8", b"bad \xae name\x13", 4, 5, "invalid start byte")
+
+    text = oiio_error_text(Source("first\nsecond\nfirst"), Undecodable())
+    assert text == "first; second; bad \ufffd name\\x13"
+    assert oiio_error_text(Source(""), default="none") == "none"
+
+
+def _fifo(path, *, after: float = 10.0):
+    """A named pipe at ``path``; should a reader block opening it, a writer comes after ``after`` s (test fails)."""
+    os.mkfifo(path)
+
+    def unblock():
+        time.sleep(after)
+        try:
+            os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))
+        except OSError:
+            pass
+
+    threading.Thread(target=unblock, daemon=True).start()
+    return path
+
+
+def test_what_is_not_a_regular_file_is_refused(fran_dir, tmp_path):
+    with pytest.raises(FileFormatError, match="is a named pipe"):
+        read_texture(_fifo(tmp_path / "pipe.ppm"))
+    (tmp_path / "dir.png").mkdir()
+    with pytest.raises(FileFormatError, match="is a directory, expected an image"):
+        read_texture(tmp_path / "dir.png")
+    with pytest.raises(FileFormatError, match="pipe.ppm: is a named pipe"):
+        read_echo(fran_dir / "fran_cut.echo", texture=tmp_path / "pipe.ppm")
+
+
+def _damaged_bytes(st, data: bytes, hot: int):
+    """A hypothesis strategy: ``data`` truncated, with bits flipped (often in its first ``hot`` bytes), or noise."""
+    n = len(data)
+
+    def flip(edits):
+        b = bytearray(data)
+        for i, x in edits:
+            b[i % n] ^= x
+        return bytes(b)
+
+    return st.one_of(
+        st.integers(0, n - 1).map(lambda k: data[:k]),
+        st.lists(st.tuples(st.integers(0, hot - 1), st.integers(1, 255)), min_size=1, max_size=6).map(flip),
+        st.lists(st.tuples(st.integers(0, n - 1), st.integers(1, 255)), min_size=1, max_size=6).map(flip),
+        st.binary(max_size=4096),
+        st.tuples(st.integers(0, hot), st.binary(max_size=64)).map(lambda t: data[:t[0]] + t[1] + data[t[0]:]),
+    )
+
+
+@pytest.mark.parametrize("sample", ["digital_speaker/scans/a.png", "fran/fran_cut.ppm"])
+def test_damaged_bytes_give_a_texture_or_one_clear_error(sample, repo, tmp_path, capfd):
+    hypothesis = pytest.importorskip("hypothesis")
+    data = (repo / "sample_data" / sample).read_bytes()
+    path = tmp_path / f"damaged{os.path.splitext(sample)[1]}"
+
+    @hypothesis.settings(max_examples=40, deadline=None, database=None)
+    @hypothesis.given(_damaged_bytes(hypothesis.strategies, data, hot=64))
+    def check(damaged):
+        path.write_bytes(damaged)
+        try:
+            tex = read_texture(path)
+        except FileFormatError as exc:
+            assert str(exc).startswith(f"{path}: ") and "\n" not in str(exc)
+        else:
+            assert tex.ndim == 3 and tex.shape[2] == 3 and tex.dtype == np.uint8
+
+    check()
+    assert capfd.readouterr().err == ""

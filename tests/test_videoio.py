@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import os
+import struct
+import threading
+import time
+
 import numpy as np
 import pytest
 
-from facevis import FacevisError
+from facevis import FacevisError, FileFormatError
 from facevis.videoio import VideoSource, VideoWriter, probe_video, read_video_audio, read_video_frames, video_info
 
 
@@ -205,3 +210,147 @@ def test_prefetch_hands_decoding_errors_to_the_consumer(tmp_path):
     bad.write_bytes(b"\x00" * 1000)
     with pytest.raises(FacevisError, match="bad.mp4"):
         list(read_video_frames(bad, prefetch=2))
+
+
+# --------------------------------------------------------------------------------------------
+# Damaged and implausible files
+# --------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def sample_bytes(speaker_dir):
+    return (speaker_dir / "recording" / "video.mp4").read_bytes()
+
+
+def _video_box(data: bytes, tag: bytes) -> int:
+    """Offset of the first ``tag`` box of the video track (the sample's first track), just after the tag."""
+    first = data.index(b"trak")
+    second = data.index(b"trak", first + 4)
+    assert b"vide" in data[first:second]
+    i = data.index(tag, first) + 4
+    assert i < second
+    return i
+
+
+def _patched(data: bytes, offset: int, value: int) -> bytes:
+    return data[:offset] + struct.pack(">I", value) + data[offset + 4:]
+
+
+@pytest.mark.parametrize("damage, expected", [
+    (lambda d: _patched(d, _video_box(d, b"stsz") + 8, 0), "the video stream holds no frames"),
+    (lambda d: _patched(d, _video_box(d, b"mdhd") + 12, 0), "frame rate 0.00195312 fps is not plausible"),
+    (lambda d: _patched(d, _video_box(d, b"stts") + 12, 1), "frame rate 15360 fps is not plausible"),
+    (lambda d: _patched(d, _video_box(d, b"stts") + 12, 2**31), "fps is not plausible; expected 0.1 to 10000 fps"),
+    (lambda d: d[: len(d) // 2], "not a readable video"),
+    (lambda d: d[:100], "not a readable video"),
+    (lambda d: d[:4] + bytes(b ^ 0xFF for b in d[4:8]) + d[8:], "the top-level box at byte 0 has no four-letter type"),
+    (lambda d: d + b"junk", "4 stray bytes after the last box"),
+    (lambda d: d.replace(b"stsd", b"stsX", 1), "the video stream's codec cannot be decoded"),   # was AttributeError
+])
+def test_implausible_or_damaged_video_is_one_clear_error(damage, expected, sample_bytes, tmp_path):
+    path = tmp_path / "bad.mp4"
+    path.write_bytes(damage(sample_bytes))
+    with pytest.raises(FileFormatError) as info:
+        video_info(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}: ") and expected in message and "\n" not in message
+
+
+def test_a_cut_mdat_is_refused_even_when_ffmpeg_would_read_on(sample_video, tmp_path):
+    import av
+
+    fast = tmp_path / "fast.mp4"                       # the header first ("faststart"): FFmpeg reads a cut file
+    with av.open(str(sample_video)) as src, av.open(str(fast), "w", format="mp4",
+                                                    options={"movflags": "faststart"}) as dst:
+        streams = {s.index: dst.add_stream_from_template(s) for s in src.streams}
+        for packet in src.demux():
+            if packet.dts is not None:
+                packet.stream = streams[packet.stream.index]
+                dst.mux(packet)
+    data = fast.read_bytes()
+    assert data.index(b"moov") < data.index(b"mdat") and video_info(fast)["n_frames"] == 156
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(FileFormatError, match=r"cut\.mp4: truncated MP4: the 'mdat' box at byte \d+ declares"):
+        video_info(cut)
+    with pytest.raises(FileFormatError, match="truncated MP4"):
+        list(read_video_frames(cut, [0]))
+
+
+def test_metadata_that_is_not_utf8_does_not_stop_reading(sample_bytes, tmp_path):
+    assert sample_bytes.count(b"Lavf62.12.103") == 1 and len(b"Lavf\xd4\xff.12.103") == len(b"Lavf62.12.103")
+    path = tmp_path / "latin.mp4"
+    path.write_bytes(sample_bytes.replace(b"Lavf62.12.103", b"Lavf\xd4\xff.12.103"))    # PyAV: UnicodeDecodeError
+    assert video_info(path)["n_frames"] == 156
+    assert [k for k, _ in read_video_frames(path, [0, 3])] == [0, 3]
+    assert read_video_audio(path)[1] == 48000
+    with VideoSource(path) as src:
+        assert src.frame(2).shape == (480, 640, 3)
+
+
+def _fifo(path, *, after: float = 10.0):
+    """A named pipe at ``path``; should a reader block opening it, a writer comes after ``after`` s (test fails)."""
+    os.mkfifo(path)
+
+    def unblock():
+        time.sleep(after)
+        try:
+            os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))
+        except OSError:
+            pass
+
+    threading.Thread(target=unblock, daemon=True).start()
+    return path
+
+
+@pytest.mark.parametrize("read", [video_info, VideoSource, read_video_audio, lambda p: read_video_frames(p, [0]),
+                                  lambda p: read_video_frames(p, prefetch=2)],
+                         ids=["video_info", "VideoSource", "read_video_audio", "read_video_frames", "prefetched"])
+def test_what_is_not_a_regular_file_is_refused_at_once(read, tmp_path):
+    with pytest.raises(FileFormatError, match="pipe.mp4: is a named pipe"):
+        read(_fifo(tmp_path / "pipe.mp4"))              # read_video_frames too: before the first frame is asked for
+    (tmp_path / "dir.mp4").mkdir()
+    with pytest.raises(FileFormatError, match="dir.mp4: is a directory, expected a video file"):
+        read(tmp_path / "dir.mp4")
+
+
+def _damaged_bytes(st, data: bytes, hot: range):
+    """A hypothesis strategy: ``data`` truncated, with bits flipped (often in the bytes ``hot``), or noise."""
+    n = len(data)
+
+    def flip(edits):
+        b = bytearray(data)
+        for i, x in edits:
+            b[i % n] ^= x
+        return bytes(b)
+
+    return st.one_of(
+        st.integers(0, n - 1).map(lambda k: data[:k]),
+        st.lists(st.tuples(st.sampled_from(hot), st.integers(1, 255)), min_size=1, max_size=6).map(flip),
+        st.lists(st.tuples(st.integers(0, n - 1), st.integers(1, 255)), min_size=1, max_size=6).map(flip),
+        st.binary(max_size=4096),
+        st.tuples(st.sampled_from(hot), st.binary(max_size=64)).map(lambda t: data[:t[0]] + t[1] + data[t[0]:]),
+    )
+
+
+def test_damaged_bytes_give_a_video_or_one_clear_error(sample_bytes, tmp_path, capfd):
+    hypothesis = pytest.importorskip("hypothesis")
+    path = tmp_path / "damaged.mp4"
+    moov = range(sample_bytes.index(b"moov") - 4, len(sample_bytes))     # the header: at the end of this file
+
+    @hypothesis.settings(max_examples=40, deadline=None, database=None)
+    @hypothesis.given(_damaged_bytes(hypothesis.strategies, sample_bytes, hot=moov))
+    def check(damaged):
+        path.write_bytes(damaged)
+        try:
+            info = video_info(path)
+            with VideoSource(path) as src:
+                assert src.frame(0).shape == (info["height"], info["width"], 3)
+            if info["has_audio"]:
+                read_video_audio(path)
+        except FileFormatError as exc:
+            assert str(exc).startswith(f"{path}: ") and "\n" not in str(exc)
+        else:
+            assert info["n_frames"] > 0 and 0.1 <= info["fps"] <= 10_000
+
+    check()
+    assert capfd.readouterr().err == ""
