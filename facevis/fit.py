@@ -521,7 +521,13 @@ def fit_session(session, out: str | os.PathLike, *, method: str = "beier-neely",
     reports, items, distances = {}, [], {}
     for name in progress(session.shapes, desc="fit", enable=show_progress):
         scan = session.read_scan(name)
-        fitted = fit_generic_mesh(scan, session.scans[name].marks, generic=generic, method=method)
+        try:
+            fitted = fit_generic_mesh(scan, session.scans[name].marks, generic=generic, method=method)
+        except InputError as exc:
+            if not str(exc).startswith(f"scan {name!r}:"):     # the others name their file already
+                raise
+            raise InputError(f"{session.scans[name].file}: {str(exc).split(': ', 1)[1]} where the marks "
+                             f"{session.scans[name].marks} place the feature nodes") from None
         with atomic_path(folder / f"{name}.vtp") as tmp:
             fitted.save(tmp)
         true_markers = None

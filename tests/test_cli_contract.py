@@ -141,3 +141,12 @@ def test_library_noise_stays_off_stderr(session_copy, tmp_path):
         args = ("session", "info", session_copy.path) if verb == "session" else ("fit", session_copy.path, "--out", out)
         _one_line(_facevis(*args), "generic_mesh.vtp")
     assert not out.exists()
+
+
+def test_marks_outside_a_scan_name_the_scan_file_and_the_marks(session_copy, tmp_path):
+    echo = session_copy.own("scans/a.echo")
+    raw = echo.read_bytes()
+    echo.write_bytes(raw.replace(b"LGINCR=12272", b"LGINCR=02000", 1))     # a narrower scan: the marks fall off it
+    line = _one_line(_facevis("fit", session_copy.path, "--out", tmp_path / "out", "--no-crosscheck"),
+                     "a.echo:", "marks/a.json", "longitudes")
+    assert line.startswith("facevis fit: error: ") and not (tmp_path / "out").exists()
