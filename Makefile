@@ -9,7 +9,7 @@ SYSTEM_STAMP := $(VENV)/.system-checked
 BROWSER_STAMP := $(VENV)/.browser-checked
 export VTK_DEFAULT_OPENGL_WINDOW ?= vtkEGLRenderWindow
 
-.PHONY: setup demo test lint pytest docs bench clean
+.PHONY: setup demo test lint pytest docs bench fuzz clean
 
 setup: $(SYSTEM_STAMP) $(STAMP)
 
@@ -43,6 +43,10 @@ docs: setup
 
 bench: setup
 	$(BIN)/python benchmarks/run.py
+
+# the error-contract campaign (docs/errors.rst): damaged inputs against every verb, ~25 min on 2 cores
+fuzz: setup
+	$(BIN)/python tools/fuzz.py
 
 clean:
 	rm -rf out build *.egg-info .pytest_cache
