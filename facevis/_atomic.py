@@ -17,7 +17,6 @@ from pathlib import Path
 from .errors import InputError
 
 __all__ = ["AtomicFile", "StagedFolder", "atomic_path", "check_not_input", "check_output_file", "check_output_folder",
-           "confined",
            "staged_folder", "temporary_folder"]
 
 _UMASK = os.umask(0)
@@ -53,13 +52,19 @@ def check_output_folder(out: str | os.PathLike, inputs: Iterable[str | os.PathLi
 
     Refused, with one line naming the folder: an existing file that is not a
     folder (or a path through one), a folder that holds one of ``inputs``
-    (outputs would mix with, and could replace, the inputs of the run), and
-    a folder (or its nearest existing parent) that is not writable.
+    (outputs would mix with, and could replace, the inputs of the run) or
+    lies inside an input folder, a link to nothing or a loop, and a folder
+    (or its nearest existing parent) that is not writable.
     """
     out = Path(out)
     if "\0" in os.fspath(out):
         raise InputError(f"{out!r}: an output folder path cannot contain NUL")
-    resolved = out.resolve()
+    try:
+        resolved = out.resolve()
+    except (OSError, RuntimeError) as exc:
+        raise InputError(f"{out}: cannot be used as an output folder ({exc})") from None
+    if out.is_symlink() and not out.exists():
+        raise InputError(f"{out}: a link to nothing ({os.readlink(out)}); expected a folder or a new path")
     existing = resolved
     while not existing.exists():
         existing = existing.parent
@@ -69,6 +74,9 @@ def check_output_folder(out: str | os.PathLike, inputs: Iterable[str | os.PathLi
         src = Path(src).resolve()
         if _holds(resolved, src):
             raise InputError(f"{out}: the output folder holds an input of the run ({src}); choose another folder")
+        if src.is_dir() and _holds(src, resolved):
+            raise InputError(f"{out}: the output folder lies inside an input folder of the run ({src}); choose "
+                             f"another folder")
     if not os.access(existing, os.W_OK | os.X_OK):
         raise InputError(f"{out}: the output folder is not writable ({existing})")
     return resolved
@@ -93,13 +101,36 @@ def check_output_file(path: str | os.PathLike, option: str = "output") -> Path:
     return path
 
 
-def confined(folder: str | os.PathLike, *parts: str) -> Path:
-    """``folder / part / ...``, refused unless it stays inside ``folder`` (a name such as ``../x`` or ``/x``)."""
-    folder = Path(folder)
-    path = folder.joinpath(*parts)
-    if any(os.path.isabs(p) or "\0" in p for p in parts) or not _holds(folder.resolve(), path.resolve()):
-        raise InputError(f"{'/'.join(parts)!r}: a name that would write outside the output folder {folder}")
-    return path
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM (delivered when the block ends): a commit or a clean-up is not cut in the middle."""
+    import signal
+
+    held = {signal.SIGINT, signal.SIGTERM}
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+#: Staging folders are named ``.facevis-<pid>-<random>.part``: the process that owns one can be told.
+_STAGE_PREFIX = ".facevis-"
+
+
+def _remove_stale_stages(out: Path) -> None:
+    """Remove staging folders left in ``out`` by a process that no longer runs (killed, crashed)."""
+    for entry in out.glob(f"{_STAGE_PREFIX}*"):
+        parts = entry.name[len(_STAGE_PREFIX):].split("-", 1)
+        if not entry.is_dir() or not parts[0].isdigit() or not entry.name.endswith((".part", ".old")):
+            continue
+        pid = int(parts[0])
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            shutil.rmtree(entry, ignore_errors=True)
+        except OSError:              # it runs, as another user
+            pass
 
 
 class StagedFolder:
@@ -107,9 +138,13 @@ class StagedFolder:
 
     :meth:`commit` moves every entry of :attr:`path` into ``out``, each
     replacing the entry of that name (a folder as a whole: no old file is
-    left inside a new ``fit/``); :meth:`discard` removes the staging folder
-    and every folder this call created, so a failed call leaves ``out`` as it
-    was (and no empty folder where there was none).
+    left inside a new ``fit/``); it moves every old entry aside first and
+    puts them all back if any move fails, with SIGINT and SIGTERM held, so
+    ``out`` ends with all the new entries or all the old ones.
+    :meth:`discard` removes the staging folder and every folder this call
+    created, so a failed call leaves ``out`` as it was (and no empty folder
+    where there was none).  Staging folders of processes that no longer run
+    (a crash, SIGKILL) are removed when the next one is made.
     """
 
     def __init__(self, out: str | os.PathLike, *, inputs: Iterable[str | os.PathLike] = ()):
@@ -120,34 +155,65 @@ class StagedFolder:
         while not created.exists():
             self._created, created = created, created.parent
         self.out.mkdir(parents=True, exist_ok=True)
-        self.path = temporary_folder(self.out)
+        _remove_stale_stages(self.out)
+        self.path = temporary_folder(self.out, prefix=f"{_STAGE_PREFIX}{os.getpid()}-")
 
     def commit(self) -> Path:
-        """Move the staged entries into ``out``; returns ``out``."""
-        trash = temporary_folder(self.out, suffix=".old")
-        try:
-            for entry in sorted(self.path.iterdir()):
-                target = self.out / entry.name
-                if target.is_symlink() or target.exists():
-                    os.replace(target, trash / entry.name)
-                os.replace(entry, target)
-        finally:
+        """Move the staged entries into ``out`` (all of them, or none); returns ``out``."""
+        with _signals_held():
+            trash = temporary_folder(self.out, prefix=f"{_STAGE_PREFIX}{os.getpid()}-", suffix=".old")
+            entries = sorted(p.name for p in self.path.iterdir())
+            aside, landed = [], []
+            try:
+                for name in entries:
+                    target = self.out / name
+                    if target.is_symlink() or target.exists():
+                        os.replace(target, trash / name)
+                        aside.append(name)
+                for name in entries:
+                    os.replace(self.path / name, self.out / name)
+                    landed.append(name)
+            except BaseException:
+                for name in reversed(landed):
+                    os.replace(self.out / name, self.path / name)
+                for name in reversed(aside):
+                    os.replace(trash / name, self.out / name)
+                shutil.rmtree(trash, ignore_errors=True)
+                raise
             shutil.rmtree(trash, ignore_errors=True)
             shutil.rmtree(self.path, ignore_errors=True)
-        self._created = None
+            self._created = None
         return self.out
 
     def discard(self) -> None:
         """Remove what this call wrote (and the folders it created); ``out`` is left as it was."""
-        shutil.rmtree(self.path, ignore_errors=True)
-        if self._created is not None:
-            shutil.rmtree(self._created, ignore_errors=True)
-            self._created = None
+        with _signals_held():
+            shutil.rmtree(self.path, ignore_errors=True)
+            if self._created is not None:
+                shutil.rmtree(self._created, ignore_errors=True)
+                self._created = None
+
+    def unstage(self, exc: BaseException) -> BaseException:
+        """``exc`` with every path inside the staging folder replaced by the path it would have had in ``out``."""
+        stage, out = os.fspath(self.path), os.fspath(self.out)
+        if isinstance(exc, OSError):
+            for attr in ("filename", "filename2"):
+                name = getattr(exc, attr, None)
+                if isinstance(name, str) and name.startswith(stage):
+                    setattr(exc, attr, out + name[len(stage):])
+        if exc.args and isinstance(exc.args[0], str) and stage in exc.args[0]:
+            exc.args = (exc.args[0].replace(stage, out), *exc.args[1:])
+            if hasattr(exc, "path") and isinstance(exc.path, str):
+                exc.path = exc.path.replace(stage, out)
+        return exc
 
 
 @contextlib.contextmanager
 def staged_folder(out: str | os.PathLike, *, inputs: Iterable[str | os.PathLike] = ()) -> Iterator[Path]:
     """Yield a staging folder for the outputs of a call into ``out``; commit on success, discard on any exception.
+
+    An error raised inside names the paths the outputs would have had in
+    ``out``, not the hidden staging folder.
 
     Examples
     --------
@@ -161,10 +227,11 @@ def staged_folder(out: str | os.PathLike, *, inputs: Iterable[str | os.PathLike]
     stage = StagedFolder(out, inputs=inputs)
     try:
         yield stage.path
-    except BaseException:
+        stage.commit()
+    except BaseException as exc:
         stage.discard()
+        stage.unstage(exc)
         raise
-    stage.commit()
 
 
 class AtomicFile:
@@ -210,6 +277,11 @@ def atomic_path(path: str | os.PathLike, *, suffix: str | None = None) -> Iterat
     try:
         yield f.tmp
         f.commit()
+    except OSError as exc:
+        f.discard()
+        if exc.filename is None or os.fspath(exc.filename) == os.fspath(f.tmp):   # a write that failed: the target
+            exc.filename = os.fspath(path)
+        raise
     except BaseException:
         f.discard()
         raise

@@ -223,9 +223,9 @@ def render_frames(session, solve_dir, times, *, size=(640, 480)) -> list[np.ndar
     camera = read_camera(session.camera) if session.camera is not None else None
     if camera is not None:
         size = (camera.width, camera.height)
-    for t in times:
-        if not data.times[0] - 1e-9 <= t <= data.times[-1] + 1e-9:
-            raise InputError(f"time {t} s lies outside the recording ({data.times[0]:.2f}..{data.times[-1]:.2f} s)")
+    from .validate import check_times
+
+    times = check_times(times, float(data.times[0]), float(data.times[-1]), what="times")
     plotter = _plotter(size)
     images = []
     try:

@@ -499,8 +499,10 @@ def speaker_error_frames(session, solve_dir, *, frames=None, radius: float = 20.
 
     if session.truth is None:
         raise InputError(f"{session.manifest}: the session has no truth/ folder (only the digital speaker has)")
-    result = solve_dir if isinstance(solve_dir, SolveResult) else read_solve(solve_dir)
-    solve_dir = result.folder
+    result = solve_dir if isinstance(solve_dir, SolveResult) else read_solve(solve_dir, session=session)
+    if not session.truth_applies(result.recording):
+        raise InputError(f"{result.folder}: this solve is of {result.recording}, which the session's truth does not "
+                         f"describe ({session.manifest} [truth] recordings)")
     times, weights, registered = result.times, result.weights, result.basis_meshes
     face = list(result.names)
     measured = np.asarray(result.markers.positions)

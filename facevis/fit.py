@@ -168,9 +168,9 @@ class _Algorithm(VTKPythonAlgorithmBase):
         self.error = None
         try:
             self._request_data(request, inInfo, outInfo)
-        except Exception as exc:  # noqa: BLE001 - kept and re-raised by update()
+        except BaseException as exc:  # noqa: BLE001 - kept and re-raised by update()
             # leave the output empty and report success to VTK, which would otherwise print the
-            # failure as a pipeline error; update() raises the original exception instead
+            # failure (or an interrupt, SIGINT / SIGTERM) as a pipeline error; update() raises it instead
             self.error = exc
         return 1
 
@@ -473,6 +473,27 @@ def fit_generic_mesh(scan, marks, *, generic: GenericMesh, method: str = "beier-
     return pv.wrap(sampler.GetOutputDataObject(0)).copy(deep=True)
 
 
+def read_scan_truth(path: str | os.PathLike, shapes) -> dict[str, dict[str, np.ndarray]]:
+    """The true marker positions on each scan (a session truth's ``scans.json``): shape -> marker -> xyz (mm).
+
+    Raises
+    ------
+    FileFormatError
+        When the file is not JSON or a listed shape lacks its markers' ``xyz``.
+    """
+    from .errors import FileFormatError
+
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text(encoding="utf-8"))
+        return {name: {k: np.asarray(v["xyz"], dtype=np.float64).reshape(3) for k, v in d[name]["markers"].items()}
+                for name in shapes if name in d}
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError, KeyError, TypeError, ValueError,
+            AttributeError) as exc:
+        raise FileFormatError(path, f"not the truth of the scans: expected per shape its markers' xyz "
+                                    f"({type(exc).__name__}: {exc})") from None
+
+
 def fit_session(session, out: str | os.PathLike, *, method: str = "beier-neely", crosscheck: bool = True,
                 tolerance: float | None = None, show_progress=None) -> dict:
     """Fit the generic mesh to every basis scan of a session and measure the fits.
@@ -515,7 +536,7 @@ def fit_session(session, out: str | os.PathLike, *, method: str = "beier-neely",
     generic = read_generic(session.generic_mesh, session.generic_contours)
     truth = None
     if session.truth is not None and (session.truth / "scans.json").is_file():
-        truth = json.loads((session.truth / "scans.json").read_text())
+        truth = read_scan_truth(session.truth / "scans.json", session.shapes)
     folder = Path(out) / "fit"
     folder.mkdir(parents=True, exist_ok=True)
     reports, items, distances = {}, [], {}
@@ -524,15 +545,16 @@ def fit_session(session, out: str | os.PathLike, *, method: str = "beier-neely",
         try:
             fitted = fit_generic_mesh(scan, session.scans[name].marks, generic=generic, method=method)
         except InputError as exc:
-            if not str(exc).startswith(f"scan {name!r}:"):     # the others name their file already
-                raise
-            raise InputError(f"{session.scans[name].file}: {str(exc).split(': ', 1)[1]} where the marks "
-                             f"{session.scans[name].marks} place the feature nodes") from None
+            entry, msg = session.scans[name], str(exc)
+            if msg.startswith(f"scan {name!r}:"):
+                raise InputError(f"{entry.file}: {msg.split(': ', 1)[1]} where the marks {entry.marks} place the "
+                                 f"feature nodes") from None
+            if not Path(msg.split(": ", 1)[0]).exists():      # a message that names no file: the marks are at fault
+                raise InputError(f"{entry.marks}: {msg} (scan {name}, {entry.file.name})") from None
+            raise
         with atomic_path(folder / f"{name}.vtp") as tmp:
             fitted.save(tmp)
-        true_markers = None
-        if truth is not None and name in truth:
-            true_markers = {k: v["xyz"] for k, v in truth[name]["markers"].items()}
+        true_markers = None if truth is None else truth.get(name)
         reports[name] = fit_report(scan, fitted, true_markers=true_markers, crosscheck=crosscheck)
         region = face_region(scan, fitted)
         lg, lt = np.nonzero(region)

@@ -87,6 +87,17 @@ def _load_json(path, what):
         raise FileFormatError(path, f"cannot be read ({exc.strerror})") from None
 
 
+#: The versions of the marks and contours formats this facevis reads.
+FORMAT_VERSIONS = (1,)
+
+
+def _check_version(path, d: dict) -> None:
+    version = d.get("version", 1)
+    if isinstance(version, bool) or version not in FORMAT_VERSIONS:
+        raise FileFormatError(path, f"format version {version!r}; this facevis reads version "
+                                    f"{', '.join(map(str, FORMAT_VERSIONS))}")
+
+
 def _points(path, where, value, shape_tail):
     try:
         a = np.asarray(value, dtype=np.float64)
@@ -108,6 +119,7 @@ def read_marks(path: str | os.PathLike) -> Marks:
     d = _load_json(path, "marks")
     if not isinstance(d, dict) or d.get("format") != MARKS_FORMAT:
         raise FileFormatError(path, f"not a feature-marks file (expected \"format\": \"{MARKS_FORMAT}\")")
+    _check_version(path, d)
     if d.get("coordinates", ["theta_rad", "height_mm"]) != ["theta_rad", "height_mm"]:
         raise FileFormatError(path, "coordinates must be [\"theta_rad\", \"height_mm\"]")
     if not isinstance(d.get("contours", {}), dict) or not isinstance(d.get("markers", {}), dict):
@@ -137,6 +149,9 @@ def read_generic_contours(path: str | os.PathLike, *, n_nodes: int | None = None
     d = _load_json(path, "generic contours")
     if not isinstance(d, dict) or d.get("format") != CONTOURS_FORMAT:
         raise FileFormatError(path, f"not a generic-contours file (expected \"format\": \"{CONTOURS_FORMAT}\")")
+    _check_version(path, d)
+    if n_nodes is not None and "n_nodes" in d and d["n_nodes"] != n_nodes:
+        raise FileFormatError(path, f"made for a generic mesh of {d['n_nodes']!r} nodes, but the mesh has {n_nodes}")
     contours = {}
 
     def node_id(i):

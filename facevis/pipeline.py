@@ -18,26 +18,9 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["marker_errors", "make_figures", "run_pipeline"]
+__all__ = ["compress_run", "make_figures", "run_pipeline"]
 
 log = logging.getLogger(__name__)
-
-
-def marker_errors(solve_dir, *, held_out: bool = True):
-    """Per-frame, per-marker errors of a solve: the fit residuals and the leave-one-marker-out errors.
-
-    Both come from what the solve wrote (:func:`facevis.solve.read_solve`);
-    nothing is solved again.  Returns ``(times, names, errors (n_frames, m),
-    held (n_frames, m) or None, synthesized (n_frames, m, 3), measured
-    (n_frames, m, 3))``, mm, head frame.
-    """
-    from .solve import read_solve
-
-    result = read_solve(solve_dir)
-    synth = result.synthesized_markers()
-    measured = np.asarray(result.markers.positions)
-    errors = np.linalg.norm(synth - measured, axis=2)
-    return (result.times, list(result.names), errors, result.held_out if held_out else None, synth, measured)
 
 
 def _error_figures(session, result, fig_dir, phonemes) -> dict[str, Path]:
@@ -73,7 +56,7 @@ def _error_figures(session, result, fig_dir, phonemes) -> dict[str, Path]:
                          path=fig_dir / "error_heatmap.png")
     figs[f"Marker-based error field at t = {data.times[k]:.2f} s (white: measured markers, black: synthesized)"] = (
         fig_dir / "error_heatmap.png")
-    if session.truth_applies(result.report.get("markers_file")) and (session.truth / "model.json").is_file():
+    if session.truth_applies(result.recording) and (session.truth / "model.json").is_file():
         from .errorfield import speaker_error_frames
 
         e = speaker_error_frames(session, result, frames=[k])[0]
@@ -107,11 +90,12 @@ def make_figures(session, out: str | os.PathLike, *, times=None, dest: str | os.
         read_phonemes,
     )
     from .solve import read_solve
+    from .validate import check_times
     from .videoio import VideoSource
 
     out = Path(out)
     solve_dir = out / "solve"
-    result = read_solve(solve_dir)
+    result = read_solve(solve_dir, session=session)
     t_rec = result.times
     if times is None:
         inside = all(t_rec[0] - 1e-9 <= tt <= t_rec[-1] + 1e-9 for tt in PAPER_TIMES_S)
@@ -119,13 +103,11 @@ def make_figures(session, out: str | os.PathLike, *, times=None, dest: str | os.
                                                           np.linspace(0, t_rec.size - 1, 4).round().astype(int)]
     else:
         times_grid = [float(tt) for tt in times]
-    bad = [tt for tt in times_grid if not np.isfinite(tt) or not t_rec[0] - 1e-9 <= tt <= t_rec[-1] + 1e-9]
-    if bad:
-        raise InputError(f"times {bad} s lie outside the recording ({t_rec[0]:.2f}..{t_rec[-1]:.2f} s)")
+    times_grid = check_times(times_grid, float(t_rec[0]), float(t_rec[-1]))
     fig_dir = Path(out if dest is None else dest) / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     phonemes = None
-    truth_applies = session.truth_applies(result.report.get("markers_file"))
+    truth_applies = session.truth_applies(result.recording)
     if truth_applies and (session.truth / "phonemes.csv").is_file():
         phonemes = read_phonemes(session.truth / "phonemes.csv")
     figs: dict[str, Path] = {}
@@ -143,7 +125,7 @@ def make_figures(session, out: str | os.PathLike, *, times=None, dest: str | os.
                                                                 list(result.shapes), phonemes=phonemes)
     t, names = result.times, list(result.names)
     synth, measured = result.synthesized_markers(), np.asarray(result.markers.positions)
-    err, held = np.linalg.norm(synth - measured, axis=2), result.held_out
+    err, held = result.marker_errors(), result.held_out
     figs["Marker error over time, fit and held out"] = both(plot_marker_errors, "marker_errors", t, err, names,
                                                              held_out=held, phonemes=phonemes)
     if "ULC" in names and "LLC" in names:
@@ -188,7 +170,7 @@ def compress_run(session, out, tol: float, *, components=None, solve_options: di
     write_markers(via.reconstruct(), folder / "reconstructed.trc")
     figs = write_compression_figures(markers, via, folder, show_progress=show_progress)
     solve_session(session, folder, markers=folder / "reconstructed.trc", fit_dir=out / "fit", time_series=False,
-                  show_progress=show_progress, **options)
+                  truth_of=source, show_progress=show_progress, **options)
     plain, packed = load_animation(session, out / "solve"), load_animation(session, folder / "solve")
     d2 = []
     for k in range(plain.times.size):
@@ -247,9 +229,17 @@ def run_pipeline(session, out: str | os.PathLike, *, fit_method: str = "beier-ne
     if check:
         from .validate import check_session, check_solve_options
 
-        check_solve_options(**(solve_options or {}))
+        check_solve_options(n_shapes=len(session.shapes), **(solve_options or {}))
         check_session(session, stages=("fit", "solve", "video") if video else ("fit", "solve"),
                       markers=(solve_options or {}).get("markers"), times=times, show_progress=show_progress)
+    if compress is not None and compress_components not in (None, "auto"):
+        from .markers import read_markers
+
+        source = (solve_options or {}).get("markers") or session.markers
+        available = 3 * read_markers(source).n_markers
+        if not 1 <= int(compress_components) <= available:
+            raise InputError(f"--compress-components {compress_components}: expected 'auto' or 1..{available} "
+                             f"(3 per marker of {source})")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     timing = {}

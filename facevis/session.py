@@ -100,7 +100,7 @@ class Session:
             paths += [p for p in (e.file, e.texture, e.marks) if p is not None]
         paths += [p for p in (self.generic_mesh, self.generic_contours, self.markers, self.audio, self.video,
                               self.camera, self.truth) if p is not None]
-        return paths
+        return paths + [p for p in self.truth_recordings if p not in paths]
 
     def read_scan(self, name: str):
         """Read basis scan ``name`` with its texture (a :class:`~facevis.scan.CylindricalScan`)."""
@@ -274,7 +274,8 @@ def load_session(path: str | os.PathLike) -> Session:
     if "name" in sess or is_safe_name(name):
         _name(manifest, "[session] name", name)
     else:                                   # a folder name that cannot name a file: a safe stand-in
-        name = re.sub(r"[^A-Za-z0-9_.+-]", "_", name).lstrip(".")[:64].replace("..", "_") or "session"
+        name = re.sub(r"[^A-Za-z0-9_.+-]", "_", name).replace("..", "_")
+        name = (name if re.match(r"[A-Za-z0-9_]", name) else "_" + name)[:64]
     for key in ("speaker", "sentence"):
         if not isinstance(sess.get(key, ""), str):
             raise FileFormatError(manifest, f"[session] {key} must be a string, got {sess[key]!r}")

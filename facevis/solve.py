@@ -146,6 +146,11 @@ class SolveResult:
     basis_meshes: list = field(repr=False)
 
     @property
+    def recording(self) -> str | None:
+        """The recording this solve describes (absolute): the one it was derived from, else its marker file."""
+        return self.report.get("truth_of") or self.report.get("markers_file")
+
+    @property
     def names(self) -> tuple[str, ...]:
         """Face marker names, in the column order of the markers and the held-out errors."""
         return tuple(self.markers.names)
@@ -183,18 +188,24 @@ class SolveResult:
         return np.linalg.norm(self.synthesized_markers() - np.asarray(self.markers.positions), axis=2)
 
 
-def read_solve(folder: str | os.PathLike) -> SolveResult:
+def read_solve(folder: str | os.PathLike, *, session=None) -> SolveResult:
     """Read and check a solve folder (``RUN/solve``): the one reader of what :func:`solve_session` writes.
+
+    With ``session``, the solve must be one of that session (its shapes and
+    face markers).  ``report["markers_file"]`` (and ``truth_of``) are made
+    absolute (they are stored relative to the solve folder when they lie in
+    the same run).
 
     Raises
     ------
     FileFormatError
         Naming the file that is missing, damaged, or inconsistent with the
-        others (frame counts, shapes, marker names).
+        others (frame counts, shapes, marker names) or with ``session``.
     """
     import pyvista as pv
 
     from .markers import read_markers
+    from .session import is_safe_name
     from .weights import read_weights_csv
 
     folder = Path(folder)
@@ -209,7 +220,19 @@ def read_solve(folder: str | os.PathLike) -> SolveResult:
         raise FileFormatError(folder / "report.json", f"not valid JSON ({exc})") from None
     if not isinstance(report, dict) or not isinstance(report.get("settings"), dict) or "method" not in report:
         raise FileFormatError(folder / "report.json", "not the report of a solve (no method and settings)")
+    for key in ("markers_file", "truth_of"):
+        value = report.get(key)
+        if value is not None and (not isinstance(value, str) or not value or "\0" in value):
+            raise FileFormatError(folder / "report.json", f"{key} must be a path, got {value!r}")
+        if value is not None:
+            report[key] = str((folder / value).absolute()) if not os.path.isabs(value) else value
     times, weights, shapes = read_weights_csv(folder / "weights.csv")
+    bad = [n for n in shapes if not is_safe_name(n)]
+    if bad:
+        raise FileFormatError(folder / "weights.csv", f"shape name {bad[0]!r} cannot name a basis file")
+    if session is not None and tuple(shapes) != tuple(session.shapes):
+        raise FileFormatError(folder / "weights.csv", f"shapes {list(shapes)} are not the session's "
+                                                      f"{list(session.shapes)} ({session.manifest})")
     t_pose, R, t = read_head_poses(folder / "head_pose.csv")
     markers = read_markers(folder / "markers_head.trc")
     t_held, held, held_names = read_weights_csv(folder / "held_out.csv")
@@ -221,6 +244,9 @@ def read_solve(folder: str | os.PathLike) -> SolveResult:
     if tuple(held_names) != tuple(markers.names):
         raise FileFormatError(folder / "held_out.csv", f"markers {list(held_names)} differ from markers_head.trc's "
                                                        f"{list(markers.names)}")
+    if session is not None and tuple(markers.names) != tuple(session.face_markers):
+        raise FileFormatError(folder / "markers_head.trc", f"markers {list(markers.names)} are not the session's "
+                                                           f"face markers ({session.manifest})")
     meshes = []
     for shape in shapes:
         path = folder / "basis" / f"{shape}.vtp"
@@ -284,12 +310,21 @@ def _load_fits(session, fit_dir: Path):
     return meshes
 
 
+def _stored_path(path, solve_dir: Path) -> str:
+    """How report.json names a file: relative to the solve folder when it lies in the same run, else absolute."""
+    path = Path(path).absolute()
+    run = Path(solve_dir).absolute().parent
+    if run in path.parents:
+        return os.path.relpath(path, Path(solve_dir).absolute())
+    return str(path)
+
+
 def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike | None = None,
                   method: str = "lstsq", bounds=None, ridge: float = 0.0, smooth: float = 0.0,
                   smooth_order: int = 2, registration: str = "lstsq", fill_gaps: int = 5, smooth_pose: int = 0,
                   correction: bool = False, correction_radius: float | None = None,
                   time_series: bool = True, fit_dir: str | os.PathLike | None = None,
-                  show_progress=None) -> dict:
+                  truth_of: str | os.PathLike | None = None, show_progress=None) -> dict:
     """Solve a session's blend weights from its markers and synthesize the moving face.
 
     Runs the fit stage first when ``out/fit/`` holds no fitted meshes.
@@ -319,6 +354,9 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
     fit_dir : path-like, optional
         Take the fitted meshes from this folder (it must hold them) instead
         of ``out/fit`` (e.g. to solve another marker file on the same fit).
+    truth_of : path-like, optional
+        The recording ``markers`` was derived from (a compressed copy of it,
+        say): the session's truth is applied when it belongs to that one.
 
     Returns
     -------
@@ -418,7 +456,7 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
 
     report = {
         "session": session.name,
-        "markers_file": str(marker_path),
+        "markers_file": _stored_path(marker_path, solve_dir),
         "method": method,
         "settings": sol.settings,
         "n_frames": int(times.size),
@@ -435,10 +473,12 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
         "truth": None,
         "truth_note": None,
     }
-    if session.truth is not None and not session.truth_applies(marker_path):
+    recording = marker_path if truth_of is None else Path(truth_of)
+    report["truth_of"] = None if truth_of is None else _stored_path(recording, solve_dir)
+    if session.truth is not None and not session.truth_applies(recording):
         report["truth_note"] = (f"not evaluated against the session's truth: it belongs to "
                                 f"{', '.join(p.name for p in session.truth_recordings) or 'no recording'}, "
-                                f"this solve used {marker_path}")
+                                f"this solve used {Path(recording).name}")
         log.info("%s", report["truth_note"])
     elif session.truth is not None and (session.truth / "model.json").is_file():
         from .speaker.evaluate import evaluate_solution

@@ -130,7 +130,7 @@ class BlendShapes(VTKPythonAlgorithmBase):
         self.error = None
         try:
             self._request_data(inInfo, outInfo)
-        except Exception as exc:  # noqa: BLE001 - re-raised by update()
+        except BaseException as exc:  # noqa: BLE001 - re-raised by update(); an interrupt too, or VTK prints it
             self.error = exc
         return 1
 

@@ -54,34 +54,35 @@ def check_times(times, t0: float, t1: float, *, what: str = "--times") -> list[f
     return out
 
 
-def check_solve_options(*, method: str = "lstsq", bounds=None, ridge: float = 0.0, smooth: float = 0.0,
-                        fill_gaps: int = 5, **_ignored) -> None:
-    """The weight-solve options, checked before any work (the solver checks them again, later).
+def check_solve_options(*, n_shapes: int | None = None, method: str = "lstsq", bounds=None, ridge: float = 0.0,
+                        smooth: float = 0.0, fill_gaps: int = 5, **_ignored) -> None:
+    """The weight-solve options, checked before any work, with the checks of the solver itself.
+
+    ``n_shapes`` (the session's number of basis shapes) lets per-shape bounds
+    be checked; without it the bounds must be numbers.
 
     Raises
     ------
     InputError
         ``bounds`` without ``method="bounded"`` or the reverse, bounds that are
         NaN or not ``lo < hi``, a negative or non-finite ``ridge`` or
-        ``smooth``, a negative ``fill_gaps``.
+        ``smooth``, smoothing with bounds, a negative ``fill_gaps``.
     """
-    from .weights import METHODS
+    from .weights import METHODS, check_weight_options
 
     if method not in METHODS:
         raise InputError(f"--method {method!r}: expected one of {', '.join(METHODS)}")
-    if bounds is not None:
-        if method != "bounded":
-            raise InputError(f"--bounds is for --method bounded, not {method}")
+    if bounds is not None and method == "bounded" and all(np.ndim(b) == 0 for b in bounds):
         lo, hi = (float(b) for b in bounds)
         if math.isnan(lo) or math.isnan(hi) or not lo < hi:
             raise InputError(f"--bounds {lo:g} {hi:g}: expected LO < HI (-inf and inf allowed)")
-    elif method == "bounded":
-        raise InputError("--method bounded needs --bounds LO HI")
     for name, v in (("--ridge", ridge), ("--smooth", smooth)):
-        if not math.isfinite(float(v)) or float(v) < 0:
-            raise InputError(f"{name} {v:g}: expected a finite penalty >= 0")
-    if int(fill_gaps) < 0:
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+            raise InputError(f"{name} {v}: expected a finite penalty >= 0")
+    if isinstance(fill_gaps, bool) or not isinstance(fill_gaps, int) or fill_gaps < 0:
         raise InputError(f"--fill-gaps {fill_gaps}: expected a number of frames >= 0")
+    who = "--method/--bounds" if bounds is not None or method in ("bounded", "nnls") else "solve options"
+    check_weight_options(n_shapes or 1, method=method, bounds=bounds, ridge=ridge, smooth=smooth, who=who)
 
 
 def _recording(session, markers) -> tuple[dict, object]:
@@ -193,6 +194,15 @@ def check_session(session, *, stages=("info",), markers: str | os.PathLike | Non
         if span is None:
             raise InputError("--times: the session has no marker recording to place them in")
         check_times(times, *span)
+
+    if session.truth is not None:             # the reference files the stages read, when the session has them
+        from .figures import read_phonemes
+        from .fit import read_scan_truth
+
+        if (session.truth / "scans.json").is_file():
+            read_scan_truth(session.truth / "scans.json", session.shapes)
+        if (session.truth / "phonemes.csv").is_file():
+            read_phonemes(session.truth / "phonemes.csv")
 
     if session.audio is not None:
         from .audio import read_wav

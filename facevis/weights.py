@@ -50,6 +50,7 @@ from .errors import FileFormatError, InputError
 
 __all__ = [
     "METHODS",
+    "check_weight_options",
     "WeightSolution",
     "blend",
     "condition_number",
@@ -228,6 +229,13 @@ def _options(n_shapes: int, method, bounds, ridge, smooth, smooth_order, rate_hz
     return {"method": method, "lo": lo, "hi": hi, "ridge": ridge, "smooth": smooth, "smooth_order": smooth_order,
             "rate_hz": rate_hz, "reference": ref, "reference_given": reference is not None,
             "on_missing": on_missing, "smooth_weight": weight, "who": who}
+
+
+def check_weight_options(n_shapes: int, *, method: str = "lstsq", bounds=None, ridge: float = 0.0,
+                         smooth: float = 0.0, smooth_order: int = 2, rate_hz: float | None = None, reference=None,
+                         who: str = "solve options") -> None:
+    """Check the options of :func:`solve_weights` before any work (the same checks it makes; raises InputError)."""
+    _options(int(n_shapes), method, bounds, ridge, smooth, smooth_order, rate_hz, reference, "nan", who)
 
 
 # --------------------------------------------------------------------------------------------

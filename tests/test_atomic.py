@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from facevis._atomic import AtomicFile, check_output_folder, confined, staged_folder, temporary_folder
+from facevis._atomic import AtomicFile, StagedFolder, atomic_path, check_output_folder, staged_folder, temporary_folder
 from facevis.errors import InputError
 
 
@@ -51,6 +51,10 @@ def test_an_output_folder_holding_an_input_is_refused(tmp_path):
         with pytest.raises(InputError, match="holds an input of the run"):
             check_output_folder(out, [video])
     check_output_folder(tmp_path / "session" / "out", [video])   # a new folder beside the inputs is fine
+    truth = tmp_path / "session" / "truth"
+    truth.mkdir()
+    with pytest.raises(InputError, match="lies inside an input folder"):
+        check_output_folder(truth / "sub", [video, truth])
     assert video.read_bytes() == b"video"
 
 
@@ -65,13 +69,6 @@ def test_a_read_only_folder_is_named(tmp_path, monkeypatch):
     monkeypatch.setattr(os, "access", lambda path, mode: False)
     with pytest.raises(InputError, match=f"{tmp_path / 'run'}: the output folder is not writable"):
         check_output_folder(tmp_path / "run")
-
-
-@pytest.mark.parametrize("name", ["../escape", "/etc/passwd", "a/../../b", "x\0y"])
-def test_names_that_leave_the_folder_are_refused(tmp_path, name):
-    with pytest.raises(InputError, match="outside the output folder"):
-        confined(tmp_path, name)
-    assert confined(tmp_path, "fit", "neutral.vtp") == tmp_path / "fit" / "neutral.vtp"
 
 
 def test_temporary_folders_and_files_have_the_usual_permissions(tmp_path):
@@ -93,3 +90,72 @@ def test_an_unwritable_target_names_the_target_not_the_temporary_file(tmp_path, 
     with pytest.raises(PermissionError) as err:
         AtomicFile(tmp_path / "x.txt")
     assert err.value.filename == str(tmp_path / "x.txt")
+
+
+def test_a_commit_that_fails_midway_puts_every_old_entry_back(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    for name in ("fit", "solve"):
+        (out / name).mkdir(parents=True)
+        (out / name / "old.txt").write_text(f"old {name}")
+    stage = StagedFolder(out)
+    for name in ("fit", "solve"):
+        (stage.path / name).mkdir()
+        (stage.path / name / "new.txt").write_text(f"new {name}")
+    real, calls = os.replace, []
+
+    def flaky(src, dst):
+        calls.append((src, dst))
+        if len(calls) == 4:                       # the second new entry moving in
+            raise OSError(28, "No space left on device", str(dst))
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "replace", flaky)
+    with pytest.raises(OSError):
+        stage.commit()
+    monkeypatch.setattr(os, "replace", real)
+    assert {p.name: (p / "old.txt").read_text() for p in out.iterdir() if not p.name.startswith(".")} == {
+        "fit": "old fit", "solve": "old solve"}
+    stage.discard()
+    assert sorted(p.name for p in out.iterdir()) == ["fit", "solve"]
+
+
+def test_errors_name_the_output_path_not_the_staging_folder(tmp_path):
+    out = tmp_path / "run"
+    with pytest.raises(OSError) as err, staged_folder(out) as stage:
+        raise OSError(28, "No space left on device", str(stage / "figures"))
+    assert err.value.filename == str(out / "figures")
+    with pytest.raises(InputError, match=f"^{out / 'solve' / 'x.csv'}: bad$"), staged_folder(out) as stage:
+        raise InputError(f"{stage / 'solve' / 'x.csv'}: bad")
+
+
+def test_a_failed_write_without_a_file_name_names_the_target(tmp_path):
+    with pytest.raises(OSError) as err, atomic_path(tmp_path / "big.png"):
+        raise OSError(27, "File too large")
+    assert err.value.filename == str(tmp_path / "big.png") and not list(tmp_path.iterdir())
+
+
+def test_stale_stages_of_dead_processes_are_removed(tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    out.mkdir()
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    stale = out / f".facevis-{int(dead.stdout)}-abc.part"
+    (stale / "fit").mkdir(parents=True)
+    mine = out / f".facevis-{os.getpid()}-xyz.part"     # a stage of a process that still runs stays
+    mine.mkdir()
+    with staged_folder(out) as stage:
+        (stage / "x").write_text("x")
+    assert not stale.exists() and mine.exists() and (out / "x").is_file()
+
+
+def test_a_symlink_loop_or_a_dangling_link_as_output_folder(tmp_path):
+    loop = tmp_path / "loop"
+    loop.symlink_to(loop)
+    with pytest.raises(InputError, match="loop"):
+        check_output_folder(loop / "out")
+    dangling = tmp_path / "dangling"
+    dangling.symlink_to(tmp_path / "nowhere")
+    with pytest.raises(InputError, match="a link to nothing"):
+        check_output_folder(dangling)

@@ -59,7 +59,7 @@ def test_a_shape_name_cannot_write_outside_out(session_copy, tmp_path, name):
 
 @pytest.mark.parametrize("options, message", [
     (["--method", "bounded", "--bounds", "1", "0"], "expected LO < HI"),
-    (["--method", "bounded"], "needs --bounds"),
+    (["--method", "bounded"], "needs bounds"),
     (["--ridge", "nan"], "--ridge"),
     (["--smooth", "-5"], "--smooth"),
     (["--fill-gaps", "-2"], "--fill-gaps"),
@@ -90,19 +90,21 @@ def test_a_file_where_the_output_folder_goes(speaker_dir, tmp_path):
 
 
 def test_a_late_failure_leaves_the_output_folder_as_it_was(speaker_dir, tmp_path, monkeypatch, capsys):
-    """A stage that fails after others wrote their files: nothing of the call lands in --out."""
+    """A stage that fails after others wrote their files: nothing of the call lands in --out, and the error names
+    the file where the user will look for it, not the hidden staging folder."""
     import facevis.fitfigures
 
     out = tmp_path / "out"
     out.mkdir()
     (out / "notes.txt").write_text("mine")
 
-    def broken(*a, **k):
-        raise OSError(28, "No space left on device", str(out / "fit" / "histogram.png"))
+    def full_disk(distances, path, **kw):
+        raise OSError(28, "No space left on device", str(path))      # the path the stage really writes
 
-    monkeypatch.setattr(facevis.fitfigures, "plot_fit_histograms", broken)
+    monkeypatch.setattr(facevis.fitfigures, "plot_fit_histograms", full_disk)
     assert main(["fit", str(speaker_dir), "--out", str(out), "--no-crosscheck"]) == 2
-    assert "No space left on device" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"{out / 'fit' / 'histogram.png'}: No space left on device" in err and ".facevis-" not in err
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
 
 
@@ -150,3 +152,26 @@ def test_marks_outside_a_scan_name_the_scan_file_and_the_marks(session_copy, tmp
     line = _one_line(_facevis("fit", session_copy.path, "--out", tmp_path / "out", "--no-crosscheck"),
                      "a.echo:", "marks/a.json", "longitudes")
     assert line.startswith("facevis fit: error: ") and not (tmp_path / "out").exists()
+
+
+def test_marks_that_fold_the_mesh_name_the_marks_file(session_copy, tmp_path):
+    import json
+
+    marks = session_copy.own("marks/a.json")
+    d = json.loads(marks.read_text())
+    d["contours"]["jaw"][2] = [d["contours"]["jaw"][2][0], -1e6]      # one jaw point far below the face
+    marks.write_text(json.dumps(d))
+    line = _one_line(_facevis("fit", session_copy.path, "--out", tmp_path / "out", "--no-crosscheck"),
+                     "marks/a.json")
+    assert not (tmp_path / "out").exists(), line
+
+
+@pytest.mark.parametrize("rel", ["marks/a.json", "generic/contours.json"])
+def test_a_newer_format_version_is_refused(session_copy, tmp_path, rel):
+    import json
+
+    path = session_copy.own(rel)
+    d = json.loads(path.read_text())
+    d["version"] = 99
+    path.write_text(json.dumps(d))
+    _one_line(_facevis("session", "info", session_copy.path), rel, "format version 99")

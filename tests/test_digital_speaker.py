@@ -211,10 +211,15 @@ _NUMBER = re.compile(rb"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
 
 
 def _last_place(token: bytes) -> float:
-    """One unit in the last written decimal place of a number token (``b"0.4816"`` -> 1e-4)."""
+    """One unit in the last written decimal place of a printed fraction (``b"0.4816"`` -> 1e-4).
+
+    Only numbers printed with a precision (three or more decimals) can sit at
+    a rounding boundary that the last bits of float64 decide; anything written
+    more coarsely (``1e3``, ``2.5``) must match to 1e-9 relative.
+    """
     mant, _, exp = token.lower().partition(b"e")
     decimals = len(mant.partition(b".")[2])
-    return 10.0 ** (int(exp or 0) - decimals)
+    return 10.0 ** (int(exp or 0) - decimals) if decimals >= 3 else 0.0
 
 
 def _assert_same_text(a: bytes, b: bytes, rel) -> None:
@@ -229,6 +234,9 @@ def _assert_same_text(a: bytes, b: bytes, rel) -> None:
     assert _NUMBER.split(a) == _NUMBER.split(b), f"{rel}: the text around the numbers differs"
     na, nb = _NUMBER.findall(a), _NUMBER.findall(b)
     assert len(na) == len(nb), rel
+    integers = [t for t in na if b"." not in t and b"e" not in t.lower()]
+    assert integers == [t for t in nb if b"." not in t and b"e" not in t.lower()], \
+        f"{rel}: the integers differ (counts, seeds, versions, indices are exact)"
     x = np.array([float(t) for t in na])
     y = np.array([float(t) for t in nb])
     tol = np.array([_last_place(t) for t in na]) * 1.000001 + 1e-9 * np.maximum(np.abs(x), 1.0)
@@ -325,6 +333,8 @@ def test_rebuild_comparison_catches_a_real_change(tmp_path):
     _assert_same_text(b'{"x": 0.481600, "n": 3}', b'{"x": 0.481601, "n": 3}', "a.json")   # one last place
     _assert_same_text(b"[3.6555533404008513]", b"[3.6555533404008517]", "b.json")        # a few ulps
     for a, b in ((b'{"x": 0.481600}', b'{"x": 0.481603}'), (b'{"x": 1.5}', b'{"y": 1.5}'),
-                 (b"[3.6555533404008513]", b"[3.6555533504008513]"), (b"1,2,3", b"1,2")):
+                 (b"[3.6555533404008513]", b"[3.6555533504008513]"), (b"1,2,3", b"1,2"),
+                 (b'"n_frames": 300', b'"n_frames": 301'), (b"seed 1998, generator v1", b"seed 1999, generator v1"),
+                 (b"x = 1e3", b"x = 2e3")):
         with pytest.raises(AssertionError):
             _assert_same_text(a, b, "c.json")

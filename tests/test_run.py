@@ -77,10 +77,11 @@ def test_times_outside_the_recording_are_refused(run, speaker_dir, capsys):
 
 
 @pytest.mark.parametrize("method, bounds", [("nnls", None), ("bounded", (0.0, 1.0)), ("affine", None)])
-def test_the_figures_of_every_solve_method(run, speaker_dir, tmp_path, method, bounds):
+def test_the_figures_of_every_solve_method(run, speaker_dir, tmp_path, method, bounds):  # noqa: PLR0913
     """The figures read what the solve wrote (its held-out errors too): any method, any bounds, nothing re-solved."""
     import numpy as np
 
+    import facevis.weights
     from facevis.pipeline import make_figures
     from facevis.session import load_session
     from facevis.solve import read_solve, solve_session
@@ -88,7 +89,14 @@ def test_the_figures_of_every_solve_method(run, speaker_dir, tmp_path, method, b
     session = load_session(speaker_dir)
     out = tmp_path / method
     report = solve_session(session, out, method=method, bounds=bounds, fit_dir=run / "fit", time_series=False)
-    figs = make_figures(session, out)
+
+    def no_solving(*a, **k):
+        raise AssertionError("the figures solved again")
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(facevis.weights, "solve_weights", no_solving)
+        mp.setattr(facevis.weights, "held_out_errors", no_solving)
+        figs = make_figures(session, out)
     assert {p.name for p in figs.values()} >= {"weights.png", "marker_errors.png", "frames.png", "error_heatmap.png"}
     result = read_solve(out / "solve")
     assert np.sqrt(np.nanmean(result.held_out ** 2)) == pytest.approx(report["held_out"]["rms"], rel=1e-6)

@@ -82,8 +82,10 @@ def test_times_outside_the_recording(session_copy):
 @pytest.mark.parametrize("options, match", [
     ({"method": "bounded", "bounds": (1.0, 0.0)}, "expected LO < HI"),
     ({"method": "bounded", "bounds": (float("nan"), 1.0)}, "expected LO < HI"),
-    ({"method": "bounded"}, "needs --bounds"),
-    ({"method": "lstsq", "bounds": (0.0, 1.0)}, "is for --method bounded"),
+    ({"method": "bounded"}, "needs bounds"),
+    ({"method": "lstsq", "bounds": (0.0, 1.0)}, "bounds are not used by method 'lstsq'"),
+    ({"method": "nnls", "smooth": 1.0}, "smoothing .* not with the bounds of 'nnls'"),
+    ({"method": "bounded", "bounds": ([0.0] * 7, 1.0), "n_shapes": 8}, "bounds must be"),
     ({"ridge": float("nan")}, "--ridge nan"),
     ({"smooth": -5.0}, "--smooth -5"),
     ({"fill_gaps": -1}, "--fill-gaps -1"),
@@ -95,5 +97,15 @@ def test_bad_solve_options(options, match):
 
 
 def test_good_solve_options_pass():
-    check_solve_options(method="bounded", bounds=(-np.inf, 1.0), ridge=0.1, smooth=2.0, fill_gaps=0)
+    check_solve_options(method="bounded", bounds=(-np.inf, 1.0), ridge=0.1, fill_gaps=0)
+    check_solve_options(method="bounded", bounds=(np.zeros(8), np.linspace(1, 2, 8)), n_shapes=8)   # per shape
+    check_solve_options(method="lstsq", smooth=2.0, ridge=0.5)
     check_solve_options(method="nnls")
+
+
+@pytest.mark.parametrize("rel, damage", [("truth/scans.json", '{"neutral": '),
+                                         ("truth/scans.json", '{"neutral": {"markers": {"ULC": {"xyz": "x"}}}}'),
+                                         ("truth/phonemes.csv", "phoneme,start_s,end_s\nb,0.1,x\n")])
+def test_damaged_truth_files_are_named_before_any_work(session_copy, rel, damage):
+    session_copy.own(rel).write_text(damage)
+    _fails(session_copy, rel.split("/")[1].replace(".", r"\."))

@@ -6,8 +6,6 @@ digital speaker's ground truth (``truth/model.json``).
 
 from __future__ import annotations
 
-import csv
-
 import numpy as np
 
 from .._progress import progress
@@ -21,12 +19,12 @@ SURFACE_FRAME_STEP = 6
 
 
 def _bilabial_segments(truth_dir):
+    from ..figures import read_phonemes
+
     path = truth_dir / "phonemes.csv"
     if not path.is_file():
         return []
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    return [(r["phoneme"], float(r["start_s"]), float(r["end_s"])) for r in rows if r["phoneme"] in ("b", "m")]
+    return [(ph, a, b) for ph, a, b in read_phonemes(path) if ph in ("b", "m")]
 
 
 def lip_gaps(points, upper_lip: int, lower_lip: int) -> np.ndarray:
