@@ -1,8 +1,14 @@
-"""What the verbs share: the output folder of a call, checked before any work and written through a staging folder."""
+"""What the verbs share: the inputs and the output folder of a call, and the argparse type of number options.
+
+Every verb that writes a folder checks it first
+(:func:`facevis._atomic.check_output_folder`, before the slower
+:func:`facevis.validate.check_session`) and then writes through
+:func:`facevis._atomic.staged_folder`: a failed or interrupted call leaves
+``--out`` as it was.
+"""
 
 from __future__ import annotations
 
-import contextlib
 import math
 from pathlib import Path
 
@@ -12,54 +18,88 @@ def run_inputs(session, *extra) -> list[Path]:
     return [*session.inputs(), *(Path(p) for p in extra if p is not None)]
 
 
-@contextlib.contextmanager
-def staged_output(out: Path, inputs):
-    """Check ``out`` (a folder that holds no input, writable) and yield a staging folder inside it.
-
-    The call writes everything into the staging folder; its entries replace
-    those of ``out`` only when the call succeeds.  A failed or interrupted
-    call leaves ``out`` as it was, and no folder where there was none.
-    """
-    from facevis._atomic import staged_folder
-
-    with staged_folder(out, inputs=inputs) as stage:
-        yield stage
-
-
 def default_out(args, session) -> Path:
     """``--out``, or ``out/<session name>`` (the name is a safe file name, checked by the manifest reader)."""
     return args.out if args.out is not None else Path("out") / session.name
 
 
-def finite(kind: str = "number", *, minimum: float | None = None, positive: bool = False):
-    """An argparse type: a finite float, optionally ``>= minimum`` or ``> 0``."""
+def number(kind: str = "number", *, unit: str = "", minimum: float | None = None, maximum: float | None = None,
+           positive: bool = False, integer: bool = False, allow_inf: bool = False, allow_auto: bool = False,
+           plausible: str | None = None, note: str | None = None):
+    """An argparse type for a number option, with a message that says what is expected.
+
+    Parameters
+    ----------
+    kind : str
+        What the value is, for the messages (``"penalty"``, ``"marker frame rate"``).
+    unit : str
+        The unit written after the numbers of the range (``"mm"``, ``"Hz"``).
+    minimum, maximum : float, optional
+        The accepted range, both ends included.
+    positive : bool
+        Only values ``> 0``.
+    integer : bool
+        A whole number (parsed by :class:`int`: ``1.5`` and ``1e3`` are refused), else a float.
+    allow_inf : bool
+        ``inf`` and ``-inf`` accepted (never NaN); else only finite values.
+    allow_auto : bool
+        The word ``auto`` accepted too, returned as the string ``"auto"``.
+    plausible : str, optional
+        The range is a plausibility limit: a value outside it is called
+        "not a plausible <plausible>".
+    note : str, optional
+        Added in parentheses to the messages (e.g. a limit checked later).
+
+    Examples
+    --------
+    >>> number("penalty", minimum=0)("0.5")
+    0.5
+    >>> number("penalty", minimum=0)("-1")
+    Traceback (most recent call last):
+    ...
+    argparse.ArgumentTypeError: '-1' must be a finite penalty >= 0
+    """
     import argparse
 
-    def parse(text: str) -> float:
+    def show(v: float) -> str:
+        text = str(int(v)) if integer and float(v).is_integer() else f"{v:g}"
+        return text + (f" {unit}" if unit else "")
+
+    if minimum is not None and maximum is not None:
+        span = f"from {show(minimum)} to {show(maximum)}"
+    elif maximum is not None:
+        span = f"at most {show(maximum)}"
+    elif minimum is not None:
+        span = f">= {show(minimum)}"
+    else:
+        span = f"in {unit}" if unit else ""
+    quality = "whole" if integer else "finite" if not allow_inf else ""
+    expected = " ".join(w for w in ("a", "positive" if positive else "", quality, kind, span) if w)
+    if allow_inf:
+        expected += ": a number, -inf or inf"
+    if allow_auto:
+        expected = f"'auto' or {expected}"
+    if note:
+        expected += f" ({note})"
+
+    def parse(text: str):
+        if allow_auto and text == "auto":
+            return "auto"
         try:
-            v = float(text)
+            v = int(text) if integer else float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-        if not math.isfinite(v):
-            raise argparse.ArgumentTypeError(f"{text!r}: expected a finite {kind}")
+            what = "a whole number" if integer else "a number"
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}; expected {expected}") from None
+        if math.isnan(v) or (math.isinf(v) and not allow_inf):
+            raise argparse.ArgumentTypeError(f"{text!r} must be {expected}")
         if positive and v <= 0:
-            raise argparse.ArgumentTypeError(f"{text!r}: expected a {kind} > 0")
-        if minimum is not None and v < minimum:
-            raise argparse.ArgumentTypeError(f"{text!r}: expected a {kind} >= {minimum:g}")
+            raise argparse.ArgumentTypeError(f"{text!r} must be {expected}")
+        if (minimum is not None and v < minimum) or (maximum is not None and v > maximum):
+            if plausible is not None:
+                raise argparse.ArgumentTypeError(f"{text!r}{' ' + unit if unit else ''} is not a plausible "
+                                                 f"{plausible}; expected {expected}")
+            raise argparse.ArgumentTypeError(f"{text!r} must be {expected}")
         return v
 
     parse.__name__ = kind
     return parse
-
-
-def bound(text: str) -> float:
-    """An argparse type for a weight bound: a number, or -inf / inf; never NaN."""
-    import argparse
-
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if math.isnan(v):
-        raise argparse.ArgumentTypeError(f"{text!r}: a bound must be a number, -inf or inf")
-    return v

@@ -110,8 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         # the environment, not a bug: a file that vanished, a full or read-only disk, a folder where a file goes
         if args.debug or exc.strerror is None:
             raise
-        where = exc.filename if exc.filename is not None else "facevis"
-        print(f"facevis {args.verb}: error: {where}: {exc.strerror}", file=sys.stderr)
+        print(f"facevis {args.verb}: error: {_one_line(_os_error_text(exc))}", file=sys.stderr)
         return 2
     except Terminated:
         print("terminated", file=sys.stderr)
@@ -123,6 +122,13 @@ def main(argv: list[str] | None = None) -> int:
         if in_main:
             signal.signal(signal.SIGTERM, previous)
         restore()
+
+
+def _os_error_text(exc: OSError) -> str:
+    """``FILE: strerror`` (``FILE -> FILE2: strerror`` for a rename), or the strerror alone when no file is named."""
+    names = [os.fsdecode(n) if isinstance(n, bytes) else str(n)
+             for n in (exc.filename, exc.filename2) if n is not None]
+    return f"{' -> '.join(names)}: {exc.strerror}" if names else exc.strerror
 
 
 def _one_line(text: str) -> str:

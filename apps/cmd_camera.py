@@ -5,11 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 from pathlib import Path
 
 from facevis import InputError
 from facevis._atomic import check_not_input, check_output_file
+
+from ._common import number
 
 log = logging.getLogger("facevis")
 
@@ -18,30 +19,11 @@ MAX_VIDEO_START_S = 1.0e6
 #: The largest video frame index ``--frames`` accepts.
 MAX_FRAME_INDEX = 10**9
 
-
-def _seconds(text: str) -> float:
-    """An argparse type: a finite number of seconds within +-MAX_VIDEO_START_S."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number of seconds")
-    if abs(v) > MAX_VIDEO_START_S:
-        raise argparse.ArgumentTypeError(f"{text!r} s is not a plausible video offset (at most "
-                                         f"{MAX_VIDEO_START_S:g} s either way)")
-    return v
-
-
-def _frame(text: str) -> int:
-    """An argparse type: a video frame index, 0 .. MAX_FRAME_INDEX."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole frame number") from None
-    if not 0 <= v <= MAX_FRAME_INDEX:
-        raise argparse.ArgumentTypeError(f"{text!r}: video frames are numbered 0 .. {MAX_FRAME_INDEX}")
-    return v
+#: ``--video-start``: seconds, within +-MAX_VIDEO_START_S.
+_seconds = number("number of seconds", unit="s", minimum=-MAX_VIDEO_START_S, maximum=MAX_VIDEO_START_S,
+                  plausible="video offset")
+#: ``--frames``: video frame indices, 0 .. MAX_FRAME_INDEX.
+_frame = number("video frame index", integer=True, minimum=0, maximum=MAX_FRAME_INDEX)
 
 
 def register(subparsers) -> None:

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
-import math
 from pathlib import Path
 
 from facevis._atomic import check_output_file
 from facevis.errors import InputError
+
+from ._common import number
 
 log = logging.getLogger("facevis")
 
@@ -24,44 +24,19 @@ MAX_COMPONENTS = 10_000
 _MARKER_SUFFIXES = (".trc", ".c3d", ".csv")
 
 
-def _positive(text: str) -> float:
-    """An argparse type: a positive finite number (a tolerance in mm), at most MAX_TOL_MM."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a positive finite number")
-    if v > MAX_TOL_MM:
-        raise argparse.ArgumentTypeError(f"{text!r} mm is not a plausible tolerance (at most {MAX_TOL_MM:g} mm)")
-    return v
+#: ``--tol`` (and ``facevis run --compress``): a tolerance in mm, > 0 and at most MAX_TOL_MM.
+tolerance_mm = number("number", unit="mm", positive=True, maximum=MAX_TOL_MM, plausible="tolerance")
+#: ``--components`` (and ``facevis run --compress-components``): 'auto' or 1 .. MAX_COMPONENTS.
+components = number("number of components", integer=True, minimum=1, maximum=MAX_COMPONENTS, allow_auto=True,
+                    note="3 per marker at most")
 
 
 def _rate(text: str) -> float:
-    """An argparse type: a frame rate in MIN_RATE_HZ .. MAX_RATE_HZ Hz (a plausible marker rate)."""
+    """``decompress --rate``: a frame rate in MIN_RATE_HZ .. MAX_RATE_HZ Hz (facevis.viapoints read when parsing)."""
     from facevis.viapoints import MAX_RATE_HZ, MIN_RATE_HZ
 
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of Hz") from None
-    if not (math.isfinite(v) and MIN_RATE_HZ <= v <= MAX_RATE_HZ):
-        raise argparse.ArgumentTypeError(f"{text!r}: a marker frame rate must be {MIN_RATE_HZ:g} to {MAX_RATE_HZ:g} "
-                                         f"Hz")
-    return v
-
-
-def _components(text: str):
-    """An argparse type: 'auto' or a number of principal components, 1 .. MAX_COMPONENTS."""
-    if text == "auto":
-        return "auto"
-    try:
-        k = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: a number of components or 'auto'") from None
-    if not 1 <= k <= MAX_COMPONENTS:
-        raise argparse.ArgumentTypeError(f"{text!r}: from 1 to {MAX_COMPONENTS} components (3 per marker at most)")
-    return k
+    return number("marker frame rate", unit="Hz", minimum=MIN_RATE_HZ, maximum=MAX_RATE_HZ,
+                  plausible="marker frame rate")(text)
 
 
 def _no_folder_where_a_file_goes(out: Path, option: str, names) -> None:
@@ -82,7 +57,7 @@ def add_compress_options(parser) -> None:
                         help="the error the tolerance bounds: RMS or max of the 3D distance (default rms)")
     parser.add_argument("--ends", choices=("natural", "rest"), default="natural",
                         help="end velocities and accelerations free (natural, default) or zero (rest)")
-    parser.add_argument("--components", type=_components, default=None, metavar="K|auto",
+    parser.add_argument("--components", type=components, default=None, metavar="K|auto",
                         help="joint mode in K principal components (auto: the fewest leaving half the "
                              "tolerance); the via points then carry K scores instead of 3 per marker")
     parser.add_argument("--refine", action="store_true",
@@ -109,7 +84,7 @@ def register(subparsers) -> None:
                "(the marker with the most motion, its via points and reconstruction). The files are staged and "
                "move into DIR only when all are written; DIR may not be a file or hold the input.")
     p.add_argument("markers", type=Path, metavar="MARKERS", help="a marker file (.c3d, .trc or .csv)")
-    p.add_argument("--tol", type=_positive, default=0.3, metavar="MM", help="error tolerance in mm (default 0.3)")
+    p.add_argument("--tol", type=tolerance_mm, default=0.3, metavar="MM", help="error tolerance in mm (default 0.3)")
     add_compress_options(p)
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="write the files listed below into DIR")
     p.add_argument("--marker", default=None, metavar="NAME",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from ._common import finite, run_inputs, staged_output
+from ._common import number, run_inputs
 
 log = logging.getLogger("facevis")
 
@@ -20,26 +20,24 @@ def register(subparsers) -> None:
                     "run's solve/ (and fit/) folders: run 'facevis run' or 'facevis solve' first.")
     parser.add_argument("session", type=Path, metavar="SESSION", help="a session folder or its session.toml")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="the run's output folder")
-    parser.add_argument("--times", type=finite("time in seconds"), nargs="+", default=None, metavar="S",
+    parser.add_argument("--times", type=number("time in seconds"), nargs="+", default=None, metavar="S",
                         help="marker-clock times of the frame grid (default 0.00 1.17 2.43 3.20 when the "
                              "recording spans them, else four frames spread over it)")
     parser.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from facevis._atomic import check_output_folder
+    from facevis._atomic import check_output_folder, staged_folder
     from facevis.pipeline import make_figures
     from facevis.session import load_session
-    from facevis.solve import read_solve
-    from facevis.validate import check_session, check_times
+    from facevis.validate import check_session
 
     session = load_session(args.session)
     inputs = run_inputs(session)
-    check_output_folder(args.out, inputs)
-    result = read_solve(args.out / "solve")
-    check_times(args.times, float(result.times[0]), float(result.times[-1]))
+    check_output_folder(args.out, inputs)  # the cheap check first
     check_session(session, stages=("video",))
-    with staged_output(args.out, inputs) as stage:
+    with staged_folder(args.out, inputs=inputs) as stage:
+        # make_figures reads and checks the solve (once), and --times against it, before it writes anything
         figs = make_figures(session, args.out, times=args.times, dest=stage)
     for caption, path in figs.items():
         print(f"{args.out / path.relative_to(stage)}  {caption}")

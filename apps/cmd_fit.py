@@ -6,7 +6,7 @@ import logging
 import time
 from pathlib import Path
 
-from ._common import default_out, finite, run_inputs, staged_output
+from ._common import default_out, number, run_inputs
 
 log = logging.getLogger("facevis")
 
@@ -26,15 +26,15 @@ def register(subparsers) -> None:
                         help="output folder (default: out/<session name>)")
     parser.add_argument("--method", choices=("beier-neely", "tps"), default="beier-neely",
                         help="warp of the non-feature nodes (default: beier-neely)")
-    parser.add_argument("--tolerance", type=finite("tolerance in mm", positive=True), default=None, metavar="MM",
+    parser.add_argument("--tolerance", type=number("tolerance", unit="mm", positive=True), default=None, metavar="MM",
                         help="draw |distance| <= MM in neutral grey on the heatmaps")
     parser.add_argument("--no-crosscheck", action="store_true", help="skip the pymeshlab cross-check")
     parser.add_argument("--progress", action="store_true", default=None, help="show progress bars")
     parser.set_defaults(func=run)
 
 
-def fit(session, out: Path, args, *, method: str | None = None, shown: Path | None = None) -> dict:
-    """Run the fit stage into ``out`` and print its table (``shown``: the folder named in the log)."""
+def fit(session, out: Path, args, *, method: str | None = None) -> dict:
+    """Run the fit stage into ``out`` (a staging folder) and print its table; the caller logs what it wrote."""
     from facevis.fit import fit_session
     from facevis.fitquality import format_report_table
 
@@ -45,20 +45,22 @@ def fit(session, out: Path, args, *, method: str | None = None, shown: Path | No
     print(format_report_table(report["scans"]), flush=True)
     s = report["summary"]
     marker = "" if s["marker_rms_mm"] is None else f", marker nodes {s['marker_rms_mm']:.2f} mm RMS against the truth"
-    log.info("fit (%s): worst scan-to-mesh RMS %.3f mm, %d flipped triangles%s; wrote %s (%.1f s)", method,
-             s["rms_mm_max"], s["n_flipped_total"], marker, (shown or out) / "fit", time.perf_counter() - t0)
+    log.info("fit (%s): worst scan-to-mesh RMS %.3f mm, %d flipped triangles%s (%.1f s)", method,
+             s["rms_mm_max"], s["n_flipped_total"], marker, time.perf_counter() - t0)
     return report
 
 
 def run(args) -> int:
-    from facevis._atomic import check_output_folder
+    from facevis._atomic import check_output_folder, staged_folder
     from facevis.session import load_session
     from facevis.validate import check_session
 
     session = load_session(args.session)
     out = default_out(args, session)
-    check_output_folder(out, run_inputs(session))
+    inputs = run_inputs(session)
+    check_output_folder(out, inputs)  # the cheap check first
     check_session(session, stages=("fit",), show_progress=args.progress)
-    with staged_output(out, run_inputs(session)) as stage:
-        fit(session, stage, args, shown=out)
+    with staged_folder(out, inputs=inputs) as stage:
+        fit(session, stage, args)
+    log.info("wrote %s", out / "fit")  # in place only once the staging folder is committed
     return 0

@@ -8,8 +8,8 @@ import logging
 import time
 from pathlib import Path
 
-from ._common import finite, run_inputs, staged_output
-from .cmd_compress import _components, _positive
+from ._common import number, run_inputs
+from .cmd_compress import components, tolerance_mm
 from .cmd_session import format_text
 from .cmd_solve import add_solve_options, solve_options
 
@@ -29,10 +29,10 @@ def register(subparsers) -> None:
     parser.add_argument("--fit-method", dest="fit_method", choices=("beier-neely", "tps"), default="beier-neely",
                         help="fitting warp (see 'facevis fit')")
     add_solve_options(parser)
-    parser.add_argument("--tolerance", type=finite("tolerance in mm", positive=True), default=None, metavar="MM",
+    parser.add_argument("--tolerance", type=number("tolerance", unit="mm", positive=True), default=None, metavar="MM",
                         help="heatmap tolerance band")
     parser.add_argument("--no-crosscheck", action="store_true", help="skip the pymeshlab cross-check of the fit")
-    parser.add_argument("--times", type=finite("time in seconds"), nargs="+", default=None, metavar="S",
+    parser.add_argument("--times", type=number("time in seconds"), nargs="+", default=None, metavar="S",
                         help="marker-clock times of the frame grid figure (default 0.00 1.17 2.43 3.20 when the "
                              "recording spans them, else four frames spread over it)")
     parser.add_argument("--no-video", action="store_true", help="skip animation.mp4 and compare.mp4")
@@ -41,10 +41,10 @@ def register(subparsers) -> None:
     parser.add_argument("--panels", type=_panels, default=None, metavar="LIST",
                         help="the panels of compare.mp4, comma-separated, in order, from video, face, error "
                              "(default video,face,error: 1920 x 480 for a 640 x 480 video)")
-    parser.add_argument("--compress", type=_positive, default=None, metavar="MM",
+    parser.add_argument("--compress", type=tolerance_mm, default=None, metavar="MM",
                         help="also compress the recording to via points within MM (RMS) and drive the videos "
                              "from the compressed trajectories; the report gives the difference (DIR/compress/)")
-    parser.add_argument("--compress-components", type=_components, default=None, metavar="K|auto",
+    parser.add_argument("--compress-components", type=components, default=None, metavar="K|auto",
                         help="with --compress: in K principal components (auto: the fewest leaving half the "
                              "tolerance)")
     parser.add_argument("--progress", action="store_true", default=None, help="show progress bars")
@@ -61,7 +61,7 @@ def _panels(text: str) -> tuple[str, ...]:
 
 
 def run(args) -> int:
-    from facevis._atomic import check_output_folder
+    from facevis._atomic import check_output_folder, staged_folder
     from facevis.session import load_session
     from facevis.validate import check_session, session_stages
 
@@ -69,16 +69,19 @@ def run(args) -> int:
     options = solve_options(args)
     session = load_session(args.session)
     inputs = run_inputs(session, args.markers)
-    check_output_folder(args.out, inputs)
+    check_output_folder(args.out, inputs)  # the cheap check first
     stages = session_stages(session, markers=args.markers)
     fit, solve = "fit" in stages, "solve" in stages
     summary = check_session(session, stages=stages, markers=args.markers, times=args.times if solve else None,
                             show_progress=args.progress)
     print(format_text(summary), flush=True)
-    with staged_output(args.out, inputs) as stage:
+    with staged_folder(args.out, inputs=inputs) as stage:
         report = _run(session, summary, stage, args, options, fit=fit, solve=solve)
     if report is not None:
         _log_summary(report, args, t0)
+    else:  # the files are in place only once the staging folder is committed
+        log.info("wrote %s: session.json, scans.png%s (%.1f s)", args.out, ", fit/" if fit else "",
+                 time.perf_counter() - t0)
     return 0
 
 
@@ -94,7 +97,6 @@ def _run(session, summary, stage: Path, args, options, *, fit: bool, solve: bool
         tmp.write_text(json.dumps(summary, indent=2) + "\n")
     items = [(name, scan_to_mesh(session.read_scan(name))) for name in session.shapes]
     render_scan_grid(items, path=stage / "scans.png")
-    log.info("wrote %s and %s", args.out / "session.json", args.out / "scans.png")
     if not fit:
         log.info("no generic mesh or marks in the session: the rest of the pipeline is skipped")
         return None
@@ -102,7 +104,7 @@ def _run(session, summary, stage: Path, args, options, *, fit: bool, solve: bool
         log.info("no markers in the session: only the fit runs")
         from .cmd_fit import fit as fit_stage
 
-        fit_stage(session, stage, args, method=args.fit_method, shown=args.out)
+        fit_stage(session, stage, args, method=args.fit_method)
         return None
     report = run_pipeline(session, stage, fit_method=args.fit_method, crosscheck=not args.no_crosscheck,
                           solve_options=options, times=args.times, video=not args.no_video, overlay=args.overlay,
@@ -128,6 +130,7 @@ def _log_summary(report: dict, args, t0: float) -> None:
         log.info("compression: %.1fx at %.3f mm RMS (%d via points); the synthesized face differs from the "
                  "uncompressed one by %.3f mm RMS, %.3f mm max", c["ratio"], c["trajectory_rms_mm"], c["n_via"],
                  c["face_difference_mm"]["rms"], c["face_difference_mm"]["max"])
-    log.info("wrote %s: fit/, solve/, %sanimation.mp4%s, figures/, report.json, report.html (%.1f s)", args.out,
-             "compress/, " if report.get("compression") else "",
-             ", compare.mp4" if (args.out / "compare.mp4").is_file() else "", time.perf_counter() - t0)
+    outputs = report.get("outputs") or {}
+    videos = "".join(f"{name}.mp4, " for name in ("animation", "compare") if outputs.get(name))
+    log.info("wrote %s: session.json, scans.png, fit/, solve/, %s%sfigures/, report.json, report.html (%.1f s)",
+             args.out, "compress/, " if report.get("compression") else "", videos, time.perf_counter() - t0)

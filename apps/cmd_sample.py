@@ -6,6 +6,8 @@ import logging
 import time
 from pathlib import Path
 
+from ._common import number
+
 log = logging.getLogger("facevis")
 
 
@@ -21,7 +23,8 @@ def register(subparsers) -> None:
                     "with its camera, and the ground truth. Deterministic for a given --seed. DIR must not exist "
                     "or be empty; nothing is left behind if the build fails.")
     build.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
-    build.add_argument("--seed", type=int, default=None, help="random seed (default: the shipped session's)")
+    build.add_argument("--seed", type=number("seed", integer=True, minimum=0), default=None,
+                       help="random seed (default: the shipped session's)")
     build.add_argument("--no-video", action="store_true", help="skip rendering the video (the slowest part)")
     build.add_argument("--progress", action="store_true", default=None,
                        help="show progress bars even when standard error is not a terminal")

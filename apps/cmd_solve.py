@@ -2,24 +2,13 @@
 
 from __future__ import annotations
 
-import argparse
 import logging
 import time
 from pathlib import Path
 
-from ._common import bound, default_out, finite, run_inputs, staged_output
+from ._common import default_out, number, run_inputs
 
 log = logging.getLogger("facevis")
-
-
-def _frames(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of frames") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a number of frames >= 0")
-    return n
 
 
 def solve_options(args) -> dict:
@@ -56,22 +45,22 @@ def add_solve_options(parser) -> None:
                         help="use this marker file (C3D, TRC or CSV, the session's marker names) instead")
     parser.add_argument("--method", choices=("lstsq", "affine", "bounded", "nnls"), default="lstsq",
                         help="weight solver (default: lstsq, the paper's; negative weights allowed)")
-    parser.add_argument("--bounds", type=bound, nargs=2, default=None, metavar=("LO", "HI"),
+    parser.add_argument("--bounds", type=number("bound", allow_inf=True), nargs=2, default=None, metavar=("LO", "HI"),
                         help="weight bounds for --method bounded (LO < HI; -inf and inf allowed)")
-    parser.add_argument("--ridge", type=finite("penalty", minimum=0.0), default=0.0, metavar="L",
+    parser.add_argument("--ridge", type=number("penalty", minimum=0.0), default=0.0, metavar="L",
                         help="Tikhonov penalty on the weights (>= 0)")
-    parser.add_argument("--smooth", type=finite("penalty", minimum=0.0), default=0.0, metavar="S",
+    parser.add_argument("--smooth", type=number("penalty", minimum=0.0), default=0.0, metavar="S",
                         help="temporal smoothing penalty (second differences, >= 0), solved over the whole sequence")
     parser.add_argument("--registration", choices=("lstsq", "irls", "trimmed"), default="lstsq",
                         help="rigid registration of the basis meshes (default: closed-form least squares)")
-    parser.add_argument("--fill-gaps", type=_frames, default=5, metavar="N",
+    parser.add_argument("--fill-gaps", type=number("number of frames", integer=True, minimum=0), default=5, metavar="N",
                         help="fill marker gaps of at most N frames (default 5; 0: none)")
     parser.add_argument("--correct", action="store_true",
                         help="apply the local correction so the animated face meets the measured markers")
 
 
-def solve(session, out: Path, args, *, shown: Path | None = None, fit_dir: Path | None = None) -> dict:
-    """Run the solve stage into ``out`` and log its summary (``shown``: the folder named in the log)."""
+def solve(session, out: Path, args, *, fit_dir: Path | None = None) -> dict:
+    """Run the solve stage into ``out`` (a staging folder) and log its summary; the caller logs what it wrote."""
     from facevis.solve import solve_session
 
     t0 = time.perf_counter()
@@ -90,12 +79,12 @@ def solve(session, out: Path, args, *, shown: Path | None = None, fit_dir: Path 
                     f"({worst['corrected_held_out']:.2f} corrected without the lip markers)")
     if report.get("truth_note"):
         msg += f" ({report['truth_note']})"
-    log.info("%s; wrote %s (%.1f s)", msg, (shown or out) / "solve", time.perf_counter() - t0)
+    log.info("%s (%.1f s)", msg, time.perf_counter() - t0)
     return report
 
 
 def run(args) -> int:
-    from facevis._atomic import check_output_folder
+    from facevis._atomic import check_output_folder, staged_folder
     from facevis.session import load_session
     from facevis.validate import check_session
 
@@ -103,11 +92,12 @@ def run(args) -> int:
     session = load_session(args.session)
     out = default_out(args, session)
     inputs = run_inputs(session, args.markers)
-    check_output_folder(out, inputs)
+    check_output_folder(out, inputs)  # the cheap check first
     fit_dir = out / "fit"
     have_fit = all((fit_dir / f"{s}.vtp").is_file() for s in session.shapes)
     check_session(session, stages=("solve",) if have_fit else ("fit", "solve"), markers=args.markers,
                   show_progress=args.progress)
-    with staged_output(out, inputs) as stage:
-        solve(session, stage, args, shown=out, fit_dir=fit_dir if have_fit else None)
+    with staged_folder(out, inputs=inputs) as stage:
+        solve(session, stage, args, fit_dir=fit_dir if have_fit else None)
+    log.info("wrote %s%s", out / "solve", "" if have_fit else f" and {out / 'fit'}")  # in place only now
     return 0

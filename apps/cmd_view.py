@@ -5,6 +5,8 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+from ._common import number
+
 log = logging.getLogger("facevis")
 
 
@@ -18,24 +20,23 @@ def register(subparsers) -> None:
                     "browser and drives the frames), the basis scans with their fit heatmaps, and the "
                     "feature-mark editor (drag, save, refit). Open the printed address in a browser.",
         epilog="SESSION_OR_RUN_DIR is a run folder (the --out of facevis run) or a session folder; for a session "
-               "the run goes to --out (default out/view/<session>) and fit and solve run there when missing. "
+               "the run goes to --out (default out/view/<session>) and fit, solve and the figures run there when it "
+               "holds no complete run (checked first and staged, as in facevis run: a failure leaves DIR as it "
+               "was). "
                "The server binds 127.0.0.1 unless --host says otherwise and serves no file outside "
                "RUN/view/ (its own media and exports); edited marks are saved to RUN/view/marks/.")
     p.add_argument("path", type=Path, metavar="SESSION_OR_RUN_DIR")
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="the run folder for a session")
-    p.add_argument("--port", type=int, default=8080, metavar="P", help="TCP port (default 8080; 0: any free one)")
+    p.add_argument("--port", type=number("TCP port", integer=True, minimum=0, maximum=65535), default=8080,
+                   metavar="P", help="TCP port (default 8080; 0: any free one)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     p.add_argument("--progress", action="store_true", default=None, help="show progress bars while preparing")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from facevis.errors import InputError
-
     from .viewer import FaceViewer, resolve_run
 
-    if not 0 <= args.port <= 65535:
-        raise InputError(f"--port {args.port}: not a TCP port")
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         log.warning("binding %s: the viewer is reachable from other machines", args.host)
     session, run_dir = resolve_run(args.path, out=args.out, show_progress=args.progress)

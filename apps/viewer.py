@@ -62,7 +62,13 @@ def resolve_run(path, *, out=None, show_progress=None):
     A run folder holds ``session.json`` (its ``root`` names the session)
     and ``solve/``; a session folder holds ``session.toml``; for a session,
     the run goes to ``out`` (default ``out/view/<session name>`` under the
-    current folder) and fit and solve run there when they are missing.
+    current folder).  A run is complete when its solve folder holds every
+    file :func:`facevis.solve.read_solve` needs (:data:`facevis.solve.SOLVE_FILES`
+    and a basis mesh per shape) and ``fit/report.json`` exists; otherwise
+    (no run yet, or one made before a file was added, such as
+    ``held_out.csv``) fit, solve and the figures run there, as every verb
+    runs: the folder and the session are checked first, and the outputs are
+    staged, so a failure leaves the folder as it was.
     """
     from facevis.session import load_session
 
@@ -77,12 +83,39 @@ def resolve_run(path, *, out=None, show_progress=None):
     else:
         session = load_session(path)
         run = Path(out) if out is not None else Path("out") / "view" / session.name
-    if not (run / "solve" / "weights.csv").is_file() or not (run / "fit" / "report.json").is_file():
-        from facevis.pipeline import run_pipeline
-
-        log.info("%s holds no complete run: running fit, solve and the figures there", run)
-        run_pipeline(session, run, video=False, crosscheck=False, show_progress=show_progress)
+    missing = missing_run_files(session, run)
+    if missing:
+        _make_run(session, run, missing, show_progress=show_progress)
     return session, run
+
+
+def missing_run_files(session, run) -> list[str]:
+    """The files of a complete run (fit and solve, as the viewer reads them) that ``run`` lacks, relative to it."""
+    from facevis.solve import SOLVE_FILES
+
+    run = Path(run)
+    needed = ["fit/report.json", *(f"solve/{name}" for name in SOLVE_FILES),
+              *(f"solve/basis/{shape}.vtp" for shape in session.shapes)]
+    return [rel for rel in needed if not (run / rel).is_file()]
+
+
+def _make_run(session, run: Path, missing: list[str], *, show_progress=None) -> None:
+    """Fit, solve and the figures into ``run`` (checked first, staged), saying why in the log."""
+    from facevis._atomic import check_output_folder, staged_folder
+    from facevis.pipeline import run_pipeline
+    from facevis.validate import check_session
+
+    inputs = session.inputs()
+    check_output_folder(run, inputs)  # the cheap check first, then every input of the run
+    check_session(session, stages=("fit", "solve"), show_progress=show_progress)
+    if not (run / "fit").exists() and not (run / "solve").exists():
+        why = "holds no run"
+    else:
+        shown = ", ".join(missing[:3]) + (f" and {len(missing) - 3} more" if len(missing) > 3 else "")
+        why = f"holds an incomplete or older run (no {shown})"
+    log.info("%s %s: running fit, solve and the figures there", run, why)
+    with staged_folder(run, inputs=inputs) as stage:
+        run_pipeline(session, stage, video=False, crosscheck=False, check=False, show_progress=show_progress)
 
 
 def _png_data_url(rgb: np.ndarray) -> str:
@@ -567,24 +600,20 @@ class FaceViewer:
 
         Made in a scratch folder that sees the run's ``fit`` and ``solve``, so
         the run's own ``figures/`` stay as they are; the frame grid at the
-        paper's times that lie within the recording (else four evenly spaced).
+        default times of :func:`facevis.pipeline.make_figures` (the paper's
+        when the recording spans them, else four frames spread over it).
         """
         import tempfile
 
-        from facevis.figures import PAPER_TIMES_S
         from facevis.pipeline import make_figures
 
-        t0, t1 = float(self.times[0]), float(self.times[-1])
-        times = [t for t in PAPER_TIMES_S if t0 <= t <= t1]
-        if len(times) < 2:
-            times = list(np.linspace(t0, t1, 4))
         dest = self._media_path("exports", "figures")
         dest.mkdir(parents=True, exist_ok=True)
         links = []
         with tempfile.TemporaryDirectory() as tmp:
             for part in ("fit", "solve"):
                 (Path(tmp) / part).symlink_to((self.run / part).resolve(), target_is_directory=True)
-            figs = make_figures(self.session, tmp, times=times)
+            figs = make_figures(self.session, tmp, times=None)  # the default times of facevis figures
             for _, path in sorted(figs.items()):
                 path = Path(path)
                 shutil.copyfile(path, dest / path.name)

@@ -108,3 +108,104 @@ def test_fit_with_the_thin_plate_spline(speaker_dir, tmp_path):
     assert main(["fit", str(speaker_dir), "--out", str(tmp_path), "--method", "tps", "--no-crosscheck"]) == 0
     report = json.loads((tmp_path / "fit" / "report.json").read_text())
     assert report["method"] == "tps" and report["summary"]["n_flipped_total"] == 0
+
+
+# ------------------------------------------------------------------------------------------ number options
+
+def _type_error(parse, text):
+    import argparse
+
+    with pytest.raises(argparse.ArgumentTypeError) as e:
+        parse(text)
+    return str(e.value)
+
+
+@pytest.mark.parametrize("kwargs, good, bad", [
+    ({"kind": "penalty", "minimum": 0.0}, {"0": 0.0, "2.5": 2.5}, ["-1", "nan", "inf", "x"]),
+    ({"kind": "bound", "allow_inf": True}, {"-inf": -np.inf, "inf": np.inf, "-3": -3.0}, ["nan", "x"]),
+    ({"kind": "tolerance", "unit": "mm", "positive": True}, {"0.1": 0.1}, ["0", "-1", "inf", "nan"]),
+    ({"kind": "rate", "unit": "Hz", "minimum": 0.01, "maximum": 1e4}, {"0.01": 0.01, "10000": 1e4},
+     ["0.001", "10000.5", "nan"]),
+    ({"kind": "number of frames", "integer": True, "minimum": 0}, {"0": 0, "5": 5}, ["-1", "1.5", "1e3", "inf"]),
+    ({"kind": "number of components", "integer": True, "minimum": 1, "maximum": 9, "allow_auto": True},
+     {"auto": "auto", "1": 1, "9": 9}, ["0", "10", "Auto", "2.0"]),
+])
+def test_number_options_accept_their_range_only(kwargs, good, bad):
+    from facevis_apps._common import number
+
+    parse = number(**kwargs)
+    for text, value in good.items():
+        assert parse(text) == value and type(parse(text)) is type(value)
+    for text in bad:
+        message = _type_error(parse, text)
+        assert message.startswith(repr(text)) and kwargs["kind"] in message
+
+
+def test_number_messages_name_the_bounds():
+    from facevis_apps._common import number
+
+    assert _type_error(number("penalty", minimum=0.0), "-1") == "'-1' must be a finite penalty >= 0"
+    assert "from 0.01 Hz to 10000 Hz" in _type_error(number("rate", unit="Hz", minimum=0.01, maximum=1e4), "0")
+    assert "from 0 to 1000000000" in _type_error(number("frame", integer=True, minimum=0, maximum=10**9), "-1")
+    assert "is not a plausible tolerance" in _type_error(
+        number("number", unit="mm", positive=True, maximum=1e4, plausible="tolerance"), "1e300")
+    assert _type_error(number("bound", allow_inf=True), "nan") == "'nan' must be a bound: a number, -inf or inf"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["fit", "S", "--tolerance", "0"], "argument --tolerance: '0' must be a positive finite tolerance in mm"),
+    (["figures", "S", "--out", "D", "--times", "nan"], "argument --times: 'nan' must be a finite time in seconds"),
+    (["solve", "S", "--fill-gaps", "1.5"], "argument --fill-gaps: '1.5' is not a whole number"),
+    (["solve", "S", "--ridge", "-1"], "argument --ridge: '-1' must be a finite penalty >= 0"),
+    (["solve", "S", "--bounds", "0", "nan"], "argument --bounds: 'nan' must be a bound"),
+    (["run", "S", "--out", "D", "--compress", "inf"], "argument --compress: 'inf' must be a positive finite number"),
+    (["run", "S", "--out", "D", "--compress-components", "0"], "from 1 to 10000 (3 per marker at most)"),
+    (["decompress", "V", "--out", "x.trc", "--rate", "0"], "not a plausible marker frame rate"),
+    (["view", "S", "--port", "70000"], "argument --port: '70000' must be a whole TCP port from 0 to 65535"),
+    (["sample", "build", "--out", "D", "--seed", "-1"], "argument --seed: '-1' must be a whole seed >= 0"),
+    (["camera", "calibrate", "S", "--points2d", "p", "--out", "c", "--video-start", "1e9"],
+     "not a plausible video offset; expected a finite number of seconds from -1e+06 s to 1e+06 s"),
+])
+def test_every_verb_refuses_bad_numbers_at_the_parser_in_one_line(argv, message, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err.count("\n") == 1 and message in err, err
+
+
+# ------------------------------------------------------------------------------------------ errors of the environment
+
+@pytest.mark.parametrize("exc, line", [
+    (OSError(28, "No space left on device"), "facevis markers: error: No space left on device"),
+    (OSError(28, "No space left on device", "/x/y.trc"), "facevis markers: error: /x/y.trc: No space left on device"),
+    (OSError(18, "Invalid cross-device link", "/a", None, "/b"), "facevis markers: error: /a -> /b: Invalid "
+                                                                 "cross-device link"),
+    (OSError(5, "cannot write\nthe image", b"/x/z.png"), "facevis markers: error: /x/z.png: cannot write the image"),
+])
+def test_an_os_error_is_one_line_naming_its_files(monkeypatch, capsys, exc, line):
+    import facevis_apps.cmd_markers
+
+    def fail(path):
+        raise exc
+
+    monkeypatch.setattr(facevis_apps.cmd_markers, "read_markers", fail)
+    assert main(["markers", "info", "m.trc"]) == 2
+    assert capsys.readouterr().err == line + "\n"
+
+
+def test_run_says_it_wrote_only_what_it_committed(speaker_dir, tmp_path, monkeypatch, caplog):
+    """A run that fails after the scans overview was staged: no 'wrote' in the log, no --out."""
+    import logging
+
+    import facevis.pipeline
+    from facevis import InputError
+
+    def failing(*args, **kwargs):
+        raise InputError("a later stage failed")
+
+    monkeypatch.setattr(facevis.pipeline, "run_pipeline", failing)
+    out = tmp_path / "out"
+    with caplog.at_level(logging.INFO, logger="facevis"):
+        assert main(["run", str(speaker_dir), "--out", str(out), "--no-video"]) == 2
+    assert "wrote" not in caplog.text and "session.json" not in caplog.text
+    assert not out.exists()

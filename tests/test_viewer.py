@@ -46,6 +46,150 @@ def test_marks_survive_the_round_trip_through_the_editor_points(speaker_dir):
     assert all(0 <= p["x"] <= mapping["width"] and 0 <= p["y"] <= mapping["height"] for p in pts)
 
 
+def _complete_run(run, session):
+    """A run folder with every file the viewer needs (contents do not matter to resolve_run)."""
+    from facevis.solve import SOLVE_FILES
+
+    for rel in ["fit/report.json", *(f"solve/{n}" for n in SOLVE_FILES),
+                *(f"solve/basis/{s}.vtp" for s in session.shapes)]:
+        (run / rel).parent.mkdir(parents=True, exist_ok=True)
+        (run / rel).write_text(f"old {rel}")
+
+
+def _tree(folder):
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture()
+def pipeline_calls(monkeypatch):
+    """facevis.pipeline.run_pipeline replaced by a recorder that writes a small complete run."""
+    import facevis.pipeline
+
+    calls = []
+
+    def fake(session, out, **kwargs):
+        calls.append((Path(out), kwargs))
+        _complete_run(Path(out), session)
+        (Path(out) / "solve" / "held_out.csv").write_text("new")
+        return {}
+
+    monkeypatch.setattr(facevis.pipeline, "run_pipeline", fake)
+    return calls
+
+
+def test_a_complete_run_is_viewed_as_it_is(speaker_dir, tmp_path, pipeline_calls):
+    from facevis.session import load_session
+    from facevis_apps.viewer import resolve_run
+
+    session = load_session(speaker_dir)
+    run = tmp_path / "run"
+    _complete_run(run, session)
+    before = _tree(run)
+    got, folder = resolve_run(speaker_dir, out=run)
+    assert folder == run and got.name == session.name
+    assert pipeline_calls == [] and _tree(run) == before
+
+
+def test_an_older_run_without_held_out_is_run_again_staged(speaker_dir, tmp_path, pipeline_calls, caplog):
+    import logging
+
+    from facevis.session import load_session
+    from facevis_apps.viewer import missing_run_files, resolve_run
+
+    session = load_session(speaker_dir)
+    run = tmp_path / "run"
+    _complete_run(run, session)
+    (run / "solve" / "held_out.csv").unlink()                  # a run from before held_out.csv existed
+    (run / "keep.txt").write_text("mine")
+    assert missing_run_files(session, run) == ["solve/held_out.csv"]
+    with caplog.at_level(logging.INFO, logger="facevis"):
+        resolve_run(speaker_dir, out=run)
+    (stage, kwargs), = pipeline_calls
+    assert stage.parent == run.resolve() and stage.name.startswith(".facevis-")   # staged, not into RUN
+    assert kwargs["check"] is False and kwargs["video"] is False
+    assert "incomplete or older run (no solve/held_out.csv)" in caplog.text
+    assert (run / "solve" / "held_out.csv").read_text() == "new" and (run / "keep.txt").read_text() == "mine"
+    assert not [p for p in run.iterdir() if p.name.startswith(".facevis-")]
+    assert missing_run_files(session, run) == []
+
+
+def test_a_failed_run_leaves_the_folder_as_it_was(speaker_dir, tmp_path, monkeypatch):
+    import facevis.pipeline
+    from facevis.session import load_session
+    from facevis_apps.viewer import resolve_run
+
+    session = load_session(speaker_dir)
+
+    def failing(session, out, **kwargs):
+        _complete_run(Path(out), session)
+        raise RuntimeError("stage failed")
+
+    monkeypatch.setattr(facevis.pipeline, "run_pipeline", failing)
+    run = tmp_path / "run"
+    _complete_run(run, session)
+    (run / "solve" / "held_out.csv").unlink()
+    before = _tree(run)
+    with pytest.raises(RuntimeError, match="stage failed"):
+        resolve_run(speaker_dir, out=run)
+    assert _tree(run) == before and sorted(p.name for p in run.iterdir()) == ["fit", "solve"]
+    with pytest.raises(RuntimeError):
+        resolve_run(speaker_dir, out=tmp_path / "new" / "run")
+    assert not (tmp_path / "new").exists()                     # no folder where there was none
+
+
+def test_an_output_that_cannot_be_a_folder_is_refused_before_any_work(speaker_dir, tmp_path, monkeypatch):
+    import facevis.pipeline
+    from facevis import InputError
+    from facevis_apps.viewer import resolve_run
+
+    pipeline_calls = []
+    monkeypatch.setattr(facevis.pipeline, "run_pipeline", lambda *a, **k: pipeline_calls.append(a))
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(InputError, match="not a folder"):
+        resolve_run(speaker_dir, out=tmp_path / "file")
+    with pytest.raises(InputError, match="holds an input"):
+        resolve_run(speaker_dir, out=speaker_dir.parent)
+    assert pipeline_calls == []
+
+
+def test_view_on_a_file_out_exits_2_with_one_line(speaker_dir, tmp_path, capsys):
+    from facevis_apps.cli import main
+
+    (tmp_path / "file").write_text("x")
+    assert main(["view", str(speaker_dir), "--out", str(tmp_path / "file")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "file" in err and (tmp_path / "file").read_text() == "x"
+
+
+def test_exported_figures_use_the_default_times_of_make_figures(tmp_path, monkeypatch):
+    """The viewer does not choose its own frame-grid times: make_figures' default (times=None) decides."""
+    import types
+
+    import facevis.pipeline
+    from facevis_apps.viewer import FaceViewer
+
+    seen = {}
+
+    def fake(session, out, *, times=None, **kwargs):
+        seen["times"] = times
+        png = Path(out) / "figures" / "frames.png"
+        png.parent.mkdir(parents=True)
+        png.write_bytes(b"png")
+        return {"frames": png}
+
+    monkeypatch.setattr(facevis.pipeline, "make_figures", fake)
+    run = tmp_path / "run"
+    for part in ("fit", "solve"):
+        (run / part).mkdir(parents=True)
+    links = []
+    me = types.SimpleNamespace(session=None, run=run, times=np.array([0.0, 1.0]),
+                               _media_path=lambda *parts: run.joinpath("view", *parts),
+                               _add_exports=links.extend)
+    dest = FaceViewer.export_figures(me)
+    assert seen == {"times": None}
+    assert (dest / "frames.png").read_bytes() == b"png" and links[0]["name"] == "figures/frames.png"
+
+
 @pytest.fixture(scope="module")
 def viewer(speaker_dir, tmp_path_factory):
     if CHROMIUM is None:
