@@ -57,7 +57,13 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM, raised in the main thread so that every staged or temporary output is removed on the way out."""
 
 
+#: Set once SIGTERM arrived: whatever the interrupted work raises after it is the termination, not a bug.
+_terminated = threading.Event()
+
+
 def _terminate(signum, frame):  # noqa: ARG001 - the signal handler's signature
+    _terminated.set()
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)    # a second SIGTERM ends the process at once
     raise Terminated()
 
 
@@ -99,6 +105,9 @@ def main(argv: list[str] | None = None) -> int:
     except FacevisError as exc:
         if args.debug:
             raise
+        if _terminated.is_set():         # raised by work that the termination cut short
+            print("terminated", file=sys.stderr)
+            return 128 + signal.SIGTERM
         print(f"facevis {args.verb}: error: {_one_line(str(exc))}", file=sys.stderr)
         return 2
     except BrokenPipeError:
@@ -118,7 +127,14 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except Exception:
+        # a library that caught the interrupt (VTK inside a filter) fails on the empty result it left behind
+        if not _terminated.is_set() or args.debug:
+            raise
+        print("terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
     finally:
+        _terminated.clear()
         if in_main:
             signal.signal(signal.SIGTERM, previous)
         restore()

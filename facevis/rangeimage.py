@@ -150,20 +150,15 @@ def write_range_image(scan: CylindricalScan, path: str | os.PathLike) -> Path:
 
 
 def _write_float_image(pixels: np.ndarray, tmp: Path, path: Path) -> None:
-    out = oiio.ImageOutput.create(str(tmp))
-    if out is None:
-        raise FileFormatError(path, f"cannot create an image writer: {oiio.geterror()}")
+    from .texture import write_image_checked
+
     nlg, nlt = pixels.shape
     spec = oiio.ImageSpec(nlt, nlg, 1, "float")
     spec.channelnames = ("Y",)
     spec.attribute("compression", "zip")
     spec.attribute("ImageDescription", f"facevis range image: radius in mm, NaN = void; grid in {path.name}.json")
     # OpenImageIO wants (height, width, channels): a 2-D array would be misread
-    ok = out.open(str(tmp), spec) and out.write_image(pixels.reshape(nlg, nlt, 1))
-    err = "" if ok else out.geterror()
-    out.close()
-    if not ok:
-        raise FileFormatError(path, f"cannot write the image: {err}")
+    write_image_checked(pixels.reshape(nlg, nlt, 1), tmp, path, spec, what="range image")
 
 
 def _labels(nlg, nlt, lgincr, ltincr) -> dict[str, str]:

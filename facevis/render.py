@@ -6,7 +6,6 @@ the environment before the first render.
 
 from __future__ import annotations
 
-import errno
 import logging
 import os
 from pathlib import Path
@@ -187,33 +186,17 @@ def write_png(image: np.ndarray, path: str | os.PathLike) -> Path:
     """
     import OpenImageIO as oiio
 
-    from .texture import CapturedStderrFd, oiio_error_text
+    from .texture import write_image_checked
 
     path = Path(path)
     image = np.ascontiguousarray(image)
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise InputError(f"{path}: write_png needs a (height, width, 3) uint8 image, got {image.shape} {image.dtype}")
-    with atomic_path(path) as tmp, CapturedStderrFd() as noise:
-        oiio_error_text()                                    # forget any stale message
-        out = oiio.ImageOutput.create(str(tmp))
-        if out is None:
-            raise _write_error(path, "cannot create an image writer", oiio_error_text(noise=noise))
-        spec = oiio.ImageSpec(image.shape[1], image.shape[0], image.shape[2], "uint8")
-        try:
-            ok = bool(out.open(str(tmp), spec)) and not out.has_error
-            ok = ok and bool(out.write_image(image)) and not out.has_error
-        finally:
-            closed = bool(out.close()) and not out.has_error  # also after a failure: the file is released
-        if not (ok and closed):
-            raise _write_error(path, "cannot write the PNG image", oiio_error_text(out, noise=noise))
+    with atomic_path(path) as tmp:
+        write_image_checked(image, tmp, path, oiio.ImageSpec(image.shape[1], image.shape[0], 3, "uint8"),
+                            what="PNG image")
     log.debug("wrote %s", path)
     return path
-
-
-def _write_error(path: Path, what: str, detail: str) -> OSError:
-    """The OSError of a failed image write: ``path``, what failed and OpenImageIO's (first) message."""
-    first, *more = detail.split("; ")  # a short write gives one message per buffer: the first says what happened
-    return OSError(errno.EIO, f"{what} ({first}{'; ...' if more else ''})", os.fspath(path))
 
 
 def render_scan_grid(items, *, ncols: int = 4, tile_size: tuple[int, int] = (360, 440), background=(0.74, 0.77, 0.82),

@@ -336,6 +336,41 @@ def _read_image_uint8(path: Path, shape, noise: CapturedStderrFd):
         oiio_error_text(inp)                          # a message left behind would be printed at exit
 
 
+def _write_error(path, what: str, detail: str) -> OSError:
+    """The OSError of a failed image write: ``path``, what failed and OpenImageIO's (first) message."""
+    import errno
+
+    first, *more = detail.split("; ")  # a short write gives one message per buffer: the first says what happened
+    return OSError(errno.EIO, f"{what} ({first}{'; ...' if more else ''})", os.fspath(path))
+
+
+def write_image_checked(pixels: np.ndarray, tmp, path, spec, *, what: str = "image") -> None:
+    """Write ``pixels`` ``(height, width, channels)`` to ``tmp`` with OpenImageIO, every call checked.
+
+    OpenImageIO's PNG writer reports success after a short write (a full
+    disk, a file-size limit) and keeps the failure in its error state; each
+    call's result (and for PNG the error state) is checked, ``close`` runs
+    even after a failure, and an ``OSError`` naming ``path`` (the file being
+    made, of which ``tmp`` is the temporary) with OpenImageIO's message is
+    raised.
+    """
+    # PNG's writer reports short writes only through its error state; TIFF's error state also holds notes
+    # that do not make the file bad (libtiff's "failed TIFFWriteCustomDirectory() of the Exif data")
+    state = Path(path).suffix.lower() == ".png"
+    with CapturedStderrFd() as noise:
+        oiio_error_text()                                    # forget any stale message
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None:
+            raise _write_error(path, "cannot create an image writer", oiio_error_text(noise=noise))
+        try:
+            ok = bool(out.open(str(tmp), spec)) and not (state and out.has_error)
+            ok = ok and bool(out.write_image(pixels)) and not (state and out.has_error)
+        finally:
+            closed = bool(out.close()) and not (state and out.has_error)  # also after a failure: released
+        if not (ok and closed):
+            raise _write_error(path, f"cannot write the {what}", oiio_error_text(out, noise=noise))
+
+
 def write_texture(texture: np.ndarray, path: str | os.PathLike) -> Path:
     """Write a grid texture as an image (atomically), format by extension.
 
@@ -376,17 +411,10 @@ def write_texture(texture: np.ndarray, path: str | os.PathLike) -> Path:
         raise InputError(f"{path}: a texture must be a (nlg, nlt, 3) uint8 array, got {texture.shape} "
                          f"{texture.dtype}")
     nlg, nlt = texture.shape[:2]
+    spec = oiio.ImageSpec(nlt, nlg, 3, "uint8")
+    if path.suffix.lower() in (".tif", ".tiff"):
+        spec.attribute("compression", "zip")
     with atomic_path(path) as tmp:
-        out = oiio.ImageOutput.create(str(tmp))
-        if out is None:
-            raise FileFormatError(path, f"cannot create an image writer: {oiio.geterror()}")
-        spec = oiio.ImageSpec(nlt, nlg, 3, "uint8")
-        if path.suffix.lower() in (".tif", ".tiff"):
-            spec.attribute("compression", "zip")
-        ok = out.open(str(tmp), spec) and out.write_image(texture_to_image(texture))
-        err = "" if ok else out.geterror()
-        out.close()
-        if not ok:
-            raise FileFormatError(path, f"cannot write the image: {err}")
+        write_image_checked(texture_to_image(texture), tmp, path, spec)
     log.debug("wrote texture %s: %d x %d", path, nlt, nlg)
     return path

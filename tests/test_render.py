@@ -10,6 +10,7 @@ import types
 import numpy as np
 import pytest
 
+import facevis.texture
 from facevis.render import write_png
 
 
@@ -74,8 +75,9 @@ def test_a_failing_write_raises_naming_the_file_and_leaves_nothing(tmp_path, mon
         made.append(_FailingOutput(fail, pending_only))
         return made[-1]
 
-    fake = types.SimpleNamespace(ImageOutput=types.SimpleNamespace(create=create), ImageSpec=oiio.ImageSpec)
-    monkeypatch.setitem(sys.modules, "OpenImageIO", fake)
+    fake = types.SimpleNamespace(ImageOutput=types.SimpleNamespace(create=create), ImageSpec=oiio.ImageSpec,
+                                 geterror=oiio.geterror)
+    monkeypatch.setattr(facevis.texture, "oiio", fake)         # the checked writer every image write goes through
     target = tmp_path / "out" / "heatmaps.png"
     with pytest.raises(OSError) as e:
         write_png(_image(), target)
@@ -89,8 +91,9 @@ def test_a_failing_write_raises_naming_the_file_and_leaves_nothing(tmp_path, mon
 def test_no_writer_for_the_file_is_an_error(tmp_path, monkeypatch):
     import OpenImageIO as oiio
 
-    fake = types.SimpleNamespace(ImageOutput=types.SimpleNamespace(create=lambda path: None), ImageSpec=oiio.ImageSpec)
-    monkeypatch.setitem(sys.modules, "OpenImageIO", fake)
+    fake = types.SimpleNamespace(ImageOutput=types.SimpleNamespace(create=lambda path: None), ImageSpec=oiio.ImageSpec,
+                                 geterror=oiio.geterror)
+    monkeypatch.setattr(facevis.texture, "oiio", fake)
     with pytest.raises(OSError, match="cannot create an image writer") as e:
         write_png(_image(), tmp_path / "x.png")
     assert e.value.filename == str(tmp_path / "x.png") and list(tmp_path.iterdir()) == []
