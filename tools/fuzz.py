@@ -996,13 +996,18 @@ def _walk(doc, pointer):
     return doc
 
 
-def apply_op(op: list, data: Path, paths: dict) -> None:
-    """Apply one damage operation ``op`` (``[name, file, *args]``) to the data folder ``data``."""
+def apply_op(op: list, data: Path, paths: dict) -> bool:
+    """Apply one damage operation ``op`` (``[name, file, *args]``) to the data folder ``data``.
+
+    Returns False when the operation could change nothing (a cut past the end of the file).
+    """
     name, rel, *args = op
     path = data / _expand(rel, paths)
     if name == "truncate":
         size = args[0]
         n = int(path.stat().st_size * size) if isinstance(size, float) else min(size, path.stat().st_size)
+        if n >= path.stat().st_size:
+            return False                    # at or past the end: nothing cut
         with open(path, "r+b") as f:
             f.truncate(n)
     elif name == "flip":
@@ -1567,8 +1572,10 @@ def prepare(case: Case, root: Path, ctx: Context) -> dict[str, str]:
     for sub in ("w", "tmp", "a/b/cwd"):
         (root / sub).mkdir(parents=True, exist_ok=True)
     _copytree(ctx.base / "data", root / "data")
-    for op in case.ops:
-        apply_op(op, root / "data", paths)
+    changed = [apply_op(op, root / "data", paths) is not False for op in case.ops]
+    if case.ops and not any(changed) and case.bad:
+        case.bad = False                    # a cut past the end: the input is the pristine one
+        case.mutation += " (past the end: no change)"
     out = Path(paths["OUT"])
     old = "result of an earlier run: must survive a failed call\n"
     if case.pre in ("empty", "ro"):
