@@ -70,7 +70,7 @@ _CANONICAL_ORDER = ("NAME", "SPACE", "NLG", "LGINCR", "LGMIN", "LGMAX", "NLT", "
                     "RMIN", "RMAX", "RSHIFT", "LGSHIFT")
 _INT16_MAX = 32767
 # Header integers: optional sign and up to 10 decimal digits (Cyberware's are C ints), blanks around.
-_INTEGER = re.compile(r"\s*[+-]?[0-9]{1,10}\s*")
+_INTEGER = re.compile(r"[ \t]*[+-]?[0-9]{1,10}[ \t\r]*")
 _DECIMAL = re.compile(r"\s*[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]{1,3})?\s*")
 #: Decimal fields facevis does not use but checks for damage: present, they must be in (0, 10000].
 _SCALE_FIELDS = ("SCALE", "RPROP")
@@ -170,7 +170,7 @@ def _int_field(header: dict, key: str, path) -> int:
     value = header[key]
     if not _INTEGER.fullmatch(value):
         raise FileFormatError(path, f"header field {key}={_short(value)} is not an integer (of at most 10 digits)")
-    return int(value)
+    return int(value.strip(" \t\r"))
 
 
 def _short(value: str, limit: int = 40) -> str:

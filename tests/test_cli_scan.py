@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import threading
 import time
 
 import numpy as np
 import pytest
 import pyvista as pv
+from _damage import fifo as _fifo
 
 from facevis.echo import read_echo
 from facevis.rangeimage import sidecar_path
@@ -148,20 +147,6 @@ def test_bad_input_exits_2_naming_the_file_and_writes_nothing(name, verb, fran_c
     assert named in err
     assert list(out.iterdir()) == []
 
-
-def _fifo(path, *, after: float = 10.0):
-    """A named pipe at ``path``; should a reader block opening it, a writer comes after ``after`` s (test fails)."""
-    os.mkfifo(path)
-
-    def unblock():
-        time.sleep(after)
-        try:
-            os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))
-        except OSError:
-            pass
-
-    threading.Thread(target=unblock, daemon=True).start()
-    return path
 
 
 def _bad_input(name, fran_copy):

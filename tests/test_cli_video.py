@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import json
-import os
 import struct
-import threading
 import time
 
 import numpy as np
 import pytest
+from _damage import fifo as _fifo
 
 from facevis_apps.cli import main
 
@@ -38,20 +37,6 @@ def test_video_info_of_a_bad_file_exits_2_with_one_line(tmp_path, capsys, conten
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "bad.mp4" in err and "Traceback" not in err
 
-
-def _fifo(path, *, after: float = 10.0):
-    """A named pipe at ``path``; should a reader block opening it, a writer comes after ``after`` s (test fails)."""
-    os.mkfifo(path)
-
-    def unblock():
-        time.sleep(after)
-        try:
-            os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))
-        except OSError:
-            pass
-
-    threading.Thread(target=unblock, daemon=True).start()
-    return path
 
 
 def _zero_timescale(data: bytes) -> bytes:

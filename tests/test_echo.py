@@ -5,11 +5,12 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
-import threading
 import time
 
 import numpy as np
 import pytest
+from _damage import damaged_bytes as _damaged_bytes
+from _damage import fifo as _fifo
 
 from facevis import CylindricalScan, FacevisError, FileFormatError, InputError
 from facevis.echo import (
@@ -271,20 +272,6 @@ def test_missing_file_is_a_file_format_error(tmp_path):
         read_echo(tmp_path / "nothing.echo")
 
 
-def _fifo(path, *, after: float = 10.0):
-    """A named pipe at ``path``; should a reader block opening it, a writer comes after ``after`` s (test fails)."""
-    os.mkfifo(path)
-
-    def unblock():
-        time.sleep(after)
-        try:
-            os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))
-        except OSError:
-            pass            # no reader blocked on it: good
-
-    threading.Thread(target=unblock, daemon=True).start()
-    return path
-
 
 @pytest.mark.parametrize("kind, expected", [
     ("fifo", "is a named pipe (FIFO), not a regular file; expected an echo file"),
@@ -318,24 +305,6 @@ def test_a_scan_read_echo_would_refuse_is_not_written(change, expected, tmp_path
     assert list(tmp_path.iterdir()) == []
 
 
-def _damaged_bytes(st, data: bytes, hot: int):
-    """A hypothesis strategy: ``data`` truncated, with bits flipped (often in its first ``hot`` bytes), or noise."""
-    n = len(data)
-
-    def flip(edits):
-        b = bytearray(data)
-        for i, x in edits:
-            b[i % n] ^= x
-        return bytes(b)
-
-    return st.one_of(
-        st.integers(0, n - 1).map(lambda k: data[:k]),
-        st.lists(st.tuples(st.integers(0, hot - 1), st.integers(1, 255)), min_size=1, max_size=6).map(flip),
-        st.lists(st.tuples(st.integers(0, n - 1), st.integers(1, 255)), min_size=1, max_size=6).map(flip),
-        st.binary(max_size=4096),
-        st.tuples(st.integers(0, hot), st.binary(max_size=64)).map(lambda t: data[:t[0]] + t[1] + data[t[0]:]),
-    )
-
 
 def test_damaged_bytes_give_a_scan_or_one_clear_error(fran_bytes, tmp_path, capfd):
     hypothesis = pytest.importorskip("hypothesis")
@@ -368,3 +337,12 @@ def test_trailing_bytes_can_be_accepted_with_a_logged_warning(fran_bytes, tmp_pa
 def test_parse_header_returns_fields_and_data_offset(fran_bytes):
     header, offset = parse_echo_header(fran_bytes)
     assert offset == 255 and header == FRAN_HEADER
+
+
+@pytest.mark.parametrize("value", ["\x1d512", "512\x0b", "5\x1c12", "\u2003512"])
+def test_a_header_integer_with_control_characters_is_refused(tmp_path, fran_bytes, value):
+    """Python's int() and regex \\s take some control characters for space; the header's integers may not."""
+    path = tmp_path / "x.echo"
+    path.write_bytes(fran_bytes.replace(b"\nNLG=512\n", b"\nNLG=" + value.encode("utf-8") + b"\n", 1))
+    with pytest.raises(FileFormatError, match="NLG=.* is not an integer"):
+        read_echo(path)

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import os
-import threading
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import pyvista as pv
+from _damage import damaged_bytes as _damaged_bytes
+from _damage import fifo as _fifo
 from vtkmodules.vtkFiltersCore import vtkThreshold
 from vtkmodules.vtkFiltersGeometry import vtkImageDataGeometryFilter
 
@@ -265,20 +264,6 @@ def test_damaged_echo_gives_empty_outputs_in_a_pipeline(tmp_path):
     assert reader.GetOutputDataObject(1).GetNumberOfPoints() == 115_164
 
 
-def _fifo(path, *, after: float = 10.0):
-    """A named pipe at ``path``; should a reader block opening it, a writer comes after ``after`` s (test fails)."""
-    os.mkfifo(path)
-
-    def unblock():
-        time.sleep(after)
-        try:
-            os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))
-        except OSError:
-            pass
-
-    threading.Thread(target=unblock, daemon=True).start()
-    return path
-
 
 @pytest.mark.parametrize("name", ["pipe.echo", "pipe.exr", "pipe.tif"])
 def test_a_named_pipe_is_refused_before_the_pipeline_opens_it(name, tmp_path):
@@ -406,24 +391,6 @@ def test_grid_to_scan_copies_are_c_ordered():
     back = grid_to_scan(scan_to_grid(scan))
     assert back.radius.flags["C_CONTIGUOUS"] and back.texture.flags["C_CONTIGUOUS"]
 
-
-def _damaged_bytes(st, data: bytes, hot: int):
-    """A hypothesis strategy: ``data`` truncated, with bits flipped (often in its first ``hot`` bytes), or noise."""
-    n = len(data)
-
-    def flip(edits):
-        b = bytearray(data)
-        for i, x in edits:
-            b[i % n] ^= x
-        return bytes(b)
-
-    return st.one_of(
-        st.integers(0, n - 1).map(lambda k: data[:k]),
-        st.lists(st.tuples(st.integers(0, hot - 1), st.integers(1, 255)), min_size=1, max_size=6).map(flip),
-        st.lists(st.tuples(st.integers(0, n - 1), st.integers(1, 255)), min_size=1, max_size=6).map(flip),
-        st.binary(max_size=4096),
-        st.tuples(st.integers(0, hot), st.binary(max_size=64)).map(lambda t: data[:t[0]] + t[1] + data[t[0]:]),
-    )
 
 
 def test_damaged_bytes_give_a_grid_or_one_clear_error(tmp_path, capfd):

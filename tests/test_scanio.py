@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import itertools
-import os
-import threading
-import time
 
 import numpy as np
 import pytest
 import pyvista as pv
+from _damage import fifo as _fifo
 
 from facevis import CylindricalScan, FileFormatError, InputError
 from facevis.echo import read_echo
@@ -211,20 +209,6 @@ def test_read_scan_dispatches_on_extension(fran_dir, tmp_path):
     with pytest.raises(FileFormatError, match="unknown scan file extension"):
         read_scan(tmp_path / "fran.xyz")
 
-
-def _fifo(path, *, after: float = 10.0):
-    """A named pipe at ``path``; should a reader block opening it, a writer comes after ``after`` s (test fails)."""
-    os.mkfifo(path)
-
-    def unblock():
-        time.sleep(after)
-        try:
-            os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))
-        except OSError:
-            pass
-
-    threading.Thread(target=unblock, daemon=True).start()
-    return path
 
 
 @pytest.mark.parametrize("ext", [".echo", ".exr", ".tif", ".tiff"])

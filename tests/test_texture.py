@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import os
 import struct
-import threading
-import time
 import zlib
 
 import numpy as np
 import OpenImageIO as oiio
 import pytest
+from _damage import damaged_bytes as _damaged_bytes
+from _damage import fifo as _fifo
 
 from facevis import FileFormatError, InputError
 from facevis.echo import read_echo
@@ -240,20 +240,6 @@ def test_oiio_error_text_is_one_printable_line():
     assert oiio_error_text(Source(""), default="none") == "none"
 
 
-def _fifo(path, *, after: float = 10.0):
-    """A named pipe at ``path``; should a reader block opening it, a writer comes after ``after`` s (test fails)."""
-    os.mkfifo(path)
-
-    def unblock():
-        time.sleep(after)
-        try:
-            os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))
-        except OSError:
-            pass
-
-    threading.Thread(target=unblock, daemon=True).start()
-    return path
-
 
 def test_what_is_not_a_regular_file_is_refused(fran_dir, tmp_path):
     with pytest.raises(FileFormatError, match="is a named pipe"):
@@ -264,24 +250,6 @@ def test_what_is_not_a_regular_file_is_refused(fran_dir, tmp_path):
     with pytest.raises(FileFormatError, match="pipe.ppm: is a named pipe"):
         read_echo(fran_dir / "fran_cut.echo", texture=tmp_path / "pipe.ppm")
 
-
-def _damaged_bytes(st, data: bytes, hot: int):
-    """A hypothesis strategy: ``data`` truncated, with bits flipped (often in its first ``hot`` bytes), or noise."""
-    n = len(data)
-
-    def flip(edits):
-        b = bytearray(data)
-        for i, x in edits:
-            b[i % n] ^= x
-        return bytes(b)
-
-    return st.one_of(
-        st.integers(0, n - 1).map(lambda k: data[:k]),
-        st.lists(st.tuples(st.integers(0, hot - 1), st.integers(1, 255)), min_size=1, max_size=6).map(flip),
-        st.lists(st.tuples(st.integers(0, n - 1), st.integers(1, 255)), min_size=1, max_size=6).map(flip),
-        st.binary(max_size=4096),
-        st.tuples(st.integers(0, hot), st.binary(max_size=64)).map(lambda t: data[:t[0]] + t[1] + data[t[0]:]),
-    )
 
 
 @pytest.mark.parametrize("sample", ["digital_speaker/scans/a.png", "fran/fran_cut.ppm"])

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import os
 import struct
 import threading
-import time
 
 import numpy as np
 import pytest
+from _damage import damaged_bytes as _damaged_bytes
+from _damage import fifo as _fifo
 
 from facevis import FacevisError, FileFormatError
 from facevis.videoio import VideoSource, VideoWriter, probe_video, read_video_audio, read_video_frames, video_info
@@ -197,7 +197,6 @@ def test_prefetched_frames_equal_direct_decoding(sample_video):
 
 
 def test_prefetch_stops_its_worker_when_the_consumer_stops(sample_video):
-    import threading
 
     frames = read_video_frames(sample_video, prefetch=2)
     next(frames)
@@ -287,20 +286,6 @@ def test_metadata_that_is_not_utf8_does_not_stop_reading(sample_bytes, tmp_path)
         assert src.frame(2).shape == (480, 640, 3)
 
 
-def _fifo(path, *, after: float = 10.0):
-    """A named pipe at ``path``; should a reader block opening it, a writer comes after ``after`` s (test fails)."""
-    os.mkfifo(path)
-
-    def unblock():
-        time.sleep(after)
-        try:
-            os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))
-        except OSError:
-            pass
-
-    threading.Thread(target=unblock, daemon=True).start()
-    return path
-
 
 @pytest.mark.parametrize("read", [video_info, VideoSource, read_video_audio, lambda p: read_video_frames(p, [0]),
                                   lambda p: read_video_frames(p, prefetch=2)],
@@ -312,24 +297,6 @@ def test_what_is_not_a_regular_file_is_refused_at_once(read, tmp_path):
     with pytest.raises(FileFormatError, match="dir.mp4: is a directory, expected a video file"):
         read(tmp_path / "dir.mp4")
 
-
-def _damaged_bytes(st, data: bytes, hot: range):
-    """A hypothesis strategy: ``data`` truncated, with bits flipped (often in the bytes ``hot``), or noise."""
-    n = len(data)
-
-    def flip(edits):
-        b = bytearray(data)
-        for i, x in edits:
-            b[i % n] ^= x
-        return bytes(b)
-
-    return st.one_of(
-        st.integers(0, n - 1).map(lambda k: data[:k]),
-        st.lists(st.tuples(st.sampled_from(hot), st.integers(1, 255)), min_size=1, max_size=6).map(flip),
-        st.lists(st.tuples(st.integers(0, n - 1), st.integers(1, 255)), min_size=1, max_size=6).map(flip),
-        st.binary(max_size=4096),
-        st.tuples(st.sampled_from(hot), st.binary(max_size=64)).map(lambda t: data[:t[0]] + t[1] + data[t[0]:]),
-    )
 
 
 def test_damaged_bytes_give_a_video_or_one_clear_error(sample_bytes, tmp_path, capfd):
