@@ -9,6 +9,15 @@ import pytest
 
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
+try:        # property tests: the same examples on every run of make test; FACEVIS_HYPOTHESIS=explore for new ones
+    from hypothesis import settings as _settings
+
+    _settings.register_profile("facevis", derandomize=True, database=None, deadline=None)
+    _settings.register_profile("explore", derandomize=False, database=None, deadline=None)
+    _settings.load_profile(os.environ.get("FACEVIS_HYPOTHESIS", "facevis"))
+except ImportError:  # pragma: no cover - hypothesis is in the dev extra
+    pass
+
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "sample_data"
 SPEAKER = SAMPLE / "digital_speaker"
