@@ -41,3 +41,54 @@ def damaged_bytes(st, data: bytes, hot):
         st.binary(max_size=4096),
         st.tuples(st.sampled_from(hot), st.binary(max_size=64)).map(lambda t: data[:t[0]] + t[1] + data[t[0]:]),
     )
+
+
+def json_values():
+    """A hypothesis strategy: any JSON value (nested lists and objects of a few leaves)."""
+    from hypothesis import strategies as st
+
+    leaves = (st.none() | st.booleans() | st.integers(-10**20, 10**20) | st.floats() | st.text(max_size=6))
+    return st.recursive(leaves, lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=6), c,
+                                                                                      max_size=4), max_leaves=10)
+
+
+#: The plausible-looking but wrong numbers of ``mutated_json(numbers=True)``: the subtle damage.
+WRONG_NUMBERS = (0, -1, 1, 2, 1e-300, 1e300, 0.5, 3, 10**9, -0.0, float("nan"))
+
+
+def mutated_json(data, doc, *, depth: int = 5, numbers: bool = False):
+    """``doc`` with a few random entries replaced, deleted or added (drawn by Hypothesis from ``data``).
+
+    An entry up to ``depth`` levels down is changed; with ``numbers`` an entry
+    may also become one of :data:`WRONG_NUMBERS`.
+    """
+    import copy
+
+    from hypothesis import strategies as st
+
+    actions = ["replace", "delete", "add"] + (["number"] if numbers else [])
+    doc = copy.deepcopy(doc)
+    for _ in range(data.draw(st.integers(1, 3), label="changes")):
+        parent, key, node = None, None, doc
+        for _ in range(data.draw(st.integers(0, depth), label="depth")):
+            if isinstance(node, dict) and node:
+                k = data.draw(st.sampled_from(sorted(node)), label="key")
+            elif isinstance(node, list) and node:
+                k = data.draw(st.integers(0, len(node) - 1), label="index")
+            else:
+                break
+            parent, key, node = node, k, node[k]
+        action = data.draw(st.sampled_from(actions), label="action")
+        if parent is None:
+            if action == "replace":
+                doc = data.draw(json_values(), label="document")
+            continue
+        if action == "delete":
+            parent.pop(key)
+        elif action == "add" and isinstance(parent, dict):
+            parent[data.draw(st.text(max_size=8), label="new key")] = data.draw(json_values(), label="value")
+        elif action == "number":
+            parent[key] = data.draw(st.sampled_from(WRONG_NUMBERS), label="number")
+        else:
+            parent[key] = data.draw(json_values(), label="value")
+    return doc

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import copy
 import json
 import os
 
 import numpy as np
 import pytest
+from _damage import mutated_json
 from scipy.spatial.transform import Rotation
 
 from facevis import FacevisError
@@ -167,41 +167,10 @@ def test_rendering_with_an_off_centre_camera_names_its_file(tmp_path):
         read_camera(path).apply_to_vtk(pv.Camera())
 
 
-def _json_values():
-    from hypothesis import strategies as st
-
-    leaves = (st.none() | st.booleans() | st.integers(-10**20, 10**20) | st.floats() | st.text(max_size=6))
-    return st.recursive(leaves, lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=6), c,
-                                                                                      max_size=4), max_leaves=10)
 
 
 def _mutated(data, doc):
-    """``doc`` with a few random entries replaced, deleted or added (drawn by Hypothesis)."""
-    from hypothesis import strategies as st
-
-    doc = copy.deepcopy(doc)
-    for _ in range(data.draw(st.integers(1, 3), label="changes")):
-        parent, key, node = None, None, doc
-        for _ in range(data.draw(st.integers(0, 5), label="depth")):
-            if isinstance(node, dict) and node:
-                k = data.draw(st.sampled_from(sorted(node)), label="key")
-            elif isinstance(node, list) and node:
-                k = data.draw(st.integers(0, len(node) - 1), label="index")
-            else:
-                break
-            parent, key, node = node, k, node[k]
-        action = data.draw(st.sampled_from(["replace", "delete", "add"]), label="action")
-        if parent is None:
-            if action == "replace":
-                doc = data.draw(_json_values(), label="document")
-            continue
-        if action == "delete":
-            parent.pop(key)
-        elif action == "add" and isinstance(parent, dict):
-            parent[data.draw(st.text(max_size=8), label="new key")] = data.draw(_json_values(), label="value")
-        else:
-            parent[key] = data.draw(_json_values(), label="value")
-    return doc
+    return mutated_json(data, doc, depth=5)
 
 
 def _damaged_bytes(data, doc) -> bytes:

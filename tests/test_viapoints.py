@@ -9,6 +9,7 @@ import os
 
 import numpy as np
 import pytest
+from _damage import mutated_json
 
 from facevis import FacevisError
 from facevis.errors import FileFormatError, InputError
@@ -432,44 +433,10 @@ def test_a_truncated_via_file_gives_one_line(via_docs, tmp_path):
             read_via_points(path)
 
 
-def _json_values():
-    from hypothesis import strategies as st
-
-    leaves = (st.none() | st.booleans() | st.integers(-10**20, 10**20) | st.floats() | st.text(max_size=6))
-    return st.recursive(leaves, lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=6), c,
-                                                                                      max_size=4), max_leaves=10)
 
 
 def _mutated(data, doc):
-    """``doc`` with a few random entries replaced, deleted or added (drawn by Hypothesis)."""
-    from hypothesis import strategies as st
-
-    doc = copy.deepcopy(doc)
-    for _ in range(data.draw(st.integers(1, 3), label="changes")):
-        parent, key, node = None, None, doc
-        for _ in range(data.draw(st.integers(0, 6), label="depth")):
-            if isinstance(node, dict) and node:
-                k = data.draw(st.sampled_from(sorted(node)), label="key")
-            elif isinstance(node, list) and node:
-                k = data.draw(st.integers(0, len(node) - 1), label="index")
-            else:
-                break
-            parent, key, node = node, k, node[k]
-        action = data.draw(st.sampled_from(["replace", "delete", "add", "number"]), label="action")
-        if parent is None:
-            if action == "replace":
-                doc = data.draw(_json_values(), label="document")
-            continue
-        if action == "delete":
-            parent.pop(key)
-        elif action == "add" and isinstance(parent, dict):
-            parent[data.draw(st.text(max_size=8), label="new key")] = data.draw(_json_values(), label="value")
-        elif action == "number":  # a plausible-looking but wrong number: the subtle damage
-            parent[key] = data.draw(st.sampled_from([0, -1, 1, 2, 1e-300, 1e300, 0.5, 3, 10**9, -0.0, float("nan")]),
-                                    label="number")
-        else:
-            parent[key] = data.draw(_json_values(), label="value")
-    return doc
+    return mutated_json(data, doc, depth=6, numbers=True)
 
 
 def test_property_damaged_via_json_is_valid_or_one_file_error(via_docs, tmp_path_factory):
