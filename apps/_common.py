@@ -1,9 +1,9 @@
 """What the verbs share: the inputs and the output folder of a call, and the argparse type of number options.
 
 Every verb that writes a folder checks it first
-(:func:`facevis._atomic.check_output_folder`, before the slower
-:func:`facevis.validate.check_session`) and then writes through
-:func:`facevis._atomic.staged_folder`: a failed or interrupted call leaves
+(:func:`facevis.files.check_output_folder`, before the slower
+:func:`facevis.pipeline.validate.check_session`) and then writes through
+:func:`facevis.files.staged_folder`: a failed or interrupted call leaves
 ``--out`` as it was.
 """
 

@@ -8,7 +8,7 @@ import logging
 from pathlib import Path
 
 from facevis import InputError
-from facevis._atomic import check_not_input, check_output_file
+from facevis.files import check_not_input, check_output_file
 
 from ._common import number
 
@@ -68,7 +68,7 @@ def _inputs(args):
     src = args.source
     protected = [src, args.points2d]
     if src.is_dir() or src.suffix.lower() == ".toml":
-        from facevis.session import load_session
+        from facevis.io.session import load_session
 
         session = load_session(src)
         markers = args.markers or session.markers
@@ -90,8 +90,8 @@ def _inputs(args):
 
 
 def run_calibrate(args: argparse.Namespace) -> int:
-    from facevis.camera import calibrate_dlt, marker_correspondences, read_points2d, write_camera
-    from facevis.markers import read_markers
+    from facevis.evaluation.camera import calibrate_dlt, marker_correspondences, read_points2d, write_camera
+    from facevis.io.markers import read_markers
 
     from .cmd_video import checked_video_info
 

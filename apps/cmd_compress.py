@@ -6,8 +6,8 @@ import json
 import logging
 from pathlib import Path
 
-from facevis._atomic import check_output_file
 from facevis.errors import InputError
+from facevis.files import check_output_file
 
 from ._common import number
 
@@ -32,8 +32,8 @@ components = number("number of components", integer=True, minimum=1, maximum=MAX
 
 
 def _rate(text: str) -> float:
-    """``decompress --rate``: a frame rate in MIN_RATE_HZ .. MAX_RATE_HZ Hz (facevis.viapoints read when parsing)."""
-    from facevis.viapoints import MAX_RATE_HZ, MIN_RATE_HZ
+    """``decompress --rate``: a frame rate in MIN_RATE_HZ .. MAX_RATE_HZ Hz (read from kinematics.viapoints)."""
+    from facevis.kinematics.viapoints import MAX_RATE_HZ, MIN_RATE_HZ
 
     return number("marker frame rate", unit="Hz", minimum=MIN_RATE_HZ, maximum=MAX_RATE_HZ,
                   plausible="marker frame rate")(text)
@@ -116,10 +116,10 @@ def _settings(args, tol) -> dict:
 
 
 def run_compress(args) -> int:
-    from facevis._atomic import check_not_input, check_output_folder, staged_folder
-    from facevis.markers import read_markers, write_markers
-    from facevis.viafigures import write_compression_figures
-    from facevis.viapoints import MAX_SAMPLES, compress_markers, write_via_points
+    from facevis.figures.viapoints import write_compression_figures
+    from facevis.files import check_not_input, check_output_folder, staged_folder
+    from facevis.io.markers import read_markers, write_markers
+    from facevis.kinematics.viapoints import MAX_SAMPLES, compress_markers, write_via_points
 
     if args.out is not None:  # before any work: a file, a folder holding the input (or a link to it), ...
         check_output_folder(args.out, [args.markers])
@@ -164,9 +164,9 @@ def run_compress(args) -> int:
 
 
 def run_decompress(args) -> int:
-    from facevis._atomic import check_not_input
-    from facevis.markers import write_markers
-    from facevis.viapoints import read_via_points
+    from facevis.files import check_not_input
+    from facevis.io.markers import write_markers
+    from facevis.kinematics.viapoints import read_via_points
 
     if args.out.suffix.lower() not in _MARKER_SUFFIXES:
         raise InputError(f"--out {args.out}: expected a marker file to write, {', '.join(_MARKER_SUFFIXES[:-1])} or "

@@ -27,10 +27,10 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from facevis._atomic import check_output_folder, staged_folder
-    from facevis.pipeline import make_figures
-    from facevis.session import load_session
-    from facevis.validate import check_session
+    from facevis.files import check_output_folder, staged_folder
+    from facevis.io.session import load_session
+    from facevis.pipeline.run import make_figures
+    from facevis.pipeline.validate import check_session
 
     session = load_session(args.session)
     inputs = run_inputs(session)

@@ -35,8 +35,8 @@ def register(subparsers) -> None:
 
 def fit(session, out: Path, args, *, method: str | None = None) -> dict:
     """Run the fit stage into ``out`` (a staging folder) and print its table; the caller logs what it wrote."""
-    from facevis.fit import fit_session
-    from facevis.fitquality import format_report_table
+    from facevis.fit.quality import format_report_table
+    from facevis.fit.stage import fit_session
 
     t0 = time.perf_counter()
     method = args.method if method is None else method
@@ -51,9 +51,9 @@ def fit(session, out: Path, args, *, method: str | None = None) -> dict:
 
 
 def run(args) -> int:
-    from facevis._atomic import check_output_folder, staged_folder
-    from facevis.session import load_session
-    from facevis.validate import check_session
+    from facevis.files import check_output_folder, staged_folder
+    from facevis.io.session import load_session
+    from facevis.pipeline.validate import check_session
 
     session = load_session(args.session)
     out = default_out(args, session)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from facevis.markers import markers_info, read_markers
+from facevis.io.markers import markers_info, read_markers
 
 #: Gap runs listed per marker in the table before "... and N more".
 MAX_RUNS_SHOWN = 6
@@ -40,7 +40,7 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def format_info(info: dict) -> str:
-    """The readable table of ``facevis markers info`` for a :func:`facevis.markers.markers_info` dict."""
+    """The readable table of ``facevis markers info`` for a :func:`facevis.io.markers.markers_info` dict."""
     n_frames = info["n_frames"]
     last = info["start_time_s"] + (n_frames - 1) / info["rate_hz"]
     lines = [

@@ -52,7 +52,7 @@ def register(subparsers) -> None:
 
 
 def _panels(text: str) -> tuple[str, ...]:
-    from facevis.animate import COMPARE_PANELS
+    from facevis.render.animation import COMPARE_PANELS
 
     panels = tuple(p.strip() for p in text.split(",") if p.strip())
     if not panels or len(set(panels)) != len(panels) or not set(panels) <= set(COMPARE_PANELS):
@@ -61,9 +61,9 @@ def _panels(text: str) -> tuple[str, ...]:
 
 
 def run(args) -> int:
-    from facevis._atomic import check_output_folder, staged_folder
-    from facevis.session import load_session
-    from facevis.validate import check_session, session_stages
+    from facevis.files import check_output_folder, staged_folder
+    from facevis.io.session import load_session
+    from facevis.pipeline.validate import check_session, session_stages
 
     t0 = time.perf_counter()
     options = solve_options(args)
@@ -87,11 +87,11 @@ def run(args) -> int:
 
 def _run(session, summary, stage: Path, args, options, *, fit: bool, solve: bool):
     """Every stage into the staging folder ``stage``; the report, or None when the session allows no solve."""
-    from facevis._atomic import atomic_path
-    from facevis.fitquality import format_report_table
-    from facevis.pipeline import run_pipeline
-    from facevis.render import render_scan_grid
-    from facevis.scanio import scan_to_mesh
+    from facevis.files import atomic_path
+    from facevis.fit.quality import format_report_table
+    from facevis.io.scans import scan_to_mesh
+    from facevis.pipeline.run import run_pipeline
+    from facevis.render.scans import render_scan_grid
 
     with atomic_path(stage / "session.json") as tmp:
         tmp.write_text(json.dumps(summary, indent=2) + "\n")

@@ -9,9 +9,9 @@ import math
 from pathlib import Path
 
 from facevis import InputError
-from facevis._atomic import check_not_input
-from facevis.rangeimage import RANGE_IMAGE_EXTENSIONS
-from facevis.scanio import (
+from facevis.files import check_not_input
+from facevis.io.rangeimage import RANGE_IMAGE_EXTENSIONS
+from facevis.io.scans import (
     MESH_EXTENSIONS,
     read_scan,
     scan_summary,

@@ -24,7 +24,7 @@ def register(subparsers) -> None:
 
 def describe(session) -> dict:
     """The manifest summary plus facts read from the files, every input checked as a run would check it."""
-    from facevis.validate import check_session, session_stages
+    from facevis.pipeline.validate import check_session, session_stages
 
     return check_session(session, stages=session_stages(session))
 
@@ -61,7 +61,7 @@ def format_text(d: dict) -> str:
 
 
 def run_info(args) -> int:
-    from facevis.session import load_session
+    from facevis.io.session import load_session
 
     d = describe(load_session(args.session))
     print(json.dumps(d, indent=2) if args.json else format_text(d))

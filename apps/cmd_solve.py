@@ -13,7 +13,7 @@ log = logging.getLogger("facevis")
 
 def solve_options(args) -> dict:
     """The solve options of parsed arguments, checked together (``--bounds`` needs ``--method bounded``...)."""
-    from facevis.validate import check_solve_options
+    from facevis.pipeline.validate import check_solve_options
 
     options = {"markers": args.markers, "method": args.method, "bounds": args.bounds, "ridge": args.ridge,
                "smooth": args.smooth, "registration": args.registration, "fill_gaps": args.fill_gaps,
@@ -61,7 +61,7 @@ def add_solve_options(parser) -> None:
 
 def solve(session, out: Path, args, *, fit_dir: Path | None = None) -> dict:
     """Run the solve stage into ``out`` (a staging folder) and log its summary; the caller logs what it wrote."""
-    from facevis.solve import solve_session
+    from facevis.kinematics.solve import solve_session
 
     t0 = time.perf_counter()
     options = solve_options(args)
@@ -84,9 +84,9 @@ def solve(session, out: Path, args, *, fit_dir: Path | None = None) -> dict:
 
 
 def run(args) -> int:
-    from facevis._atomic import check_output_folder, staged_folder
-    from facevis.session import load_session
-    from facevis.validate import check_session
+    from facevis.files import check_output_folder, staged_folder
+    from facevis.io.session import load_session
+    from facevis.pipeline.validate import check_session
 
     solve_options(args)
     session = load_session(args.session)

@@ -35,14 +35,14 @@ def _positive(v, integral: bool) -> bool:
 
 
 def checked_video_info(path: Path) -> dict:
-    """:func:`facevis.videoio.video_info`, with any failure of the reader on a damaged file as one FileFormatError.
+    """:func:`facevis.io.video.video_info`, with any failure of the reader on a damaged file as one FileFormatError.
 
     The reader is FFmpeg's (through PyAV): whatever it raises on a damaged
     file (a decoding error, undecodable metadata, ...) is the file's fault,
     and so is a result without a positive frame rate or image size. The
     original exception stays chained for ``--debug``.
     """
-    from facevis.videoio import video_info
+    from facevis.io.video import video_info
 
     path = Path(path)
     try:

@@ -63,14 +63,14 @@ def resolve_run(path, *, out=None, show_progress=None):
     and ``solve/``; a session folder holds ``session.toml``; for a session,
     the run goes to ``out`` (default ``out/view/<session name>`` under the
     current folder).  A run is complete when its solve folder holds every
-    file :func:`facevis.solve.read_solve` needs (:data:`facevis.solve.SOLVE_FILES`
+    file :func:`facevis.kinematics.solve.read_solve` needs (:data:`facevis.kinematics.solve.SOLVE_FILES`
     and a basis mesh per shape) and ``fit/report.json`` exists; otherwise
     (no run yet, or one made before a file was added, such as
     ``held_out.csv``) fit, solve and the figures run there, as every verb
     runs: the folder and the session are checked first, and the outputs are
     staged, so a failure leaves the folder as it was.
     """
-    from facevis.session import load_session
+    from facevis.io.session import load_session
 
     path = Path(path)
     if (path / "session.json").is_file():
@@ -91,7 +91,7 @@ def resolve_run(path, *, out=None, show_progress=None):
 
 def missing_run_files(session, run) -> list[str]:
     """The files of a complete run (fit and solve, as the viewer reads them) that ``run`` lacks, relative to it."""
-    from facevis.solve import SOLVE_FILES
+    from facevis.kinematics.solve import SOLVE_FILES
 
     run = Path(run)
     needed = ["fit/report.json", *(f"solve/{name}" for name in SOLVE_FILES),
@@ -101,9 +101,9 @@ def missing_run_files(session, run) -> list[str]:
 
 def _make_run(session, run: Path, missing: list[str], *, show_progress=None) -> None:
     """Fit, solve and the figures into ``run`` (checked first, staged), saying why in the log."""
-    from facevis._atomic import check_output_folder, staged_folder
-    from facevis.pipeline import run_pipeline
-    from facevis.validate import check_session
+    from facevis.files import check_output_folder, staged_folder
+    from facevis.pipeline.run import run_pipeline
+    from facevis.pipeline.validate import check_session
 
     inputs = session.inputs()
     check_output_folder(run, inputs)  # the cheap check first, then every input of the run
@@ -150,7 +150,7 @@ def time_plots(times, weights, names, audio=None, audio_rate=None, audio_start=0
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from facevis.figures import figure_style
+    from facevis.figures.timeseries import figure_style
 
     t0, t1 = float(times[0]), float(times[-1])
     out = {"t0": t0, "t1": t1}
@@ -193,7 +193,7 @@ def editor_image(scan, marks, *, margin_rad=0.25, margin_mm=15.0, scale_mm_per_r
     ``X = (theta_max - theta) * sx`` (mm, ``sx`` = ``scale_mm_per_rad``),
     ``Y = height_max - height``.
     """
-    from facevis.animate import _fill_void_texture
+    from facevis.render.animation import _fill_void_texture
 
     pts = np.concatenate([*marks.contours.values(), *[p[None] for p in marks.markers.values()]])
     th0, th1 = pts[:, 0].min() - margin_rad, pts[:, 0].max() + margin_rad
@@ -227,7 +227,7 @@ def marks_to_points(marks, mapping) -> list[dict]:
 
 def points_to_marks(points, mapping, template):
     """The marks of edited points (the inverse of :func:`marks_to_points`)."""
-    from facevis.marks import Marks
+    from facevis.fit.marks import Marks
 
     contours = {k: np.array(v, dtype=np.float64, copy=True) for k, v in template.contours.items()}
     markers = {k: np.array(v, dtype=np.float64, copy=True) for k, v in template.markers.items()}
@@ -334,9 +334,9 @@ class FaceViewer:
 
     # -- data ------------------------------------------------------------------------------
     def _load(self):
-        from facevis.animate import animation_scale, load_animation
-        from facevis.audio import read_wav
-        from facevis.videoio import VideoSource
+        from facevis.io.audio import read_wav
+        from facevis.io.video import VideoSource
+        from facevis.render.animation import animation_scale, load_animation
 
         s = self.state
         s.error = ""
@@ -398,7 +398,7 @@ class FaceViewer:
     def _build_scene(self):
         import pyvista as pv
 
-        from facevis.animate import BACKGROUND, _face_actor, _heat_actor, _plotter
+        from facevis.render.animation import BACKGROUND, _face_actor, _heat_actor, _plotter
 
         d = self.data
         self.plotter = p = _plotter(VIEW_SIZE)
@@ -422,7 +422,7 @@ class FaceViewer:
         self._update_frame()
 
     def _update_frame(self):
-        from facevis.animate import _set_points, marker_field
+        from facevis.render.animation import _set_points, marker_field
 
         s, d = self.state, self.data
         k = int(np.clip(s.frame, 0, d.times.size - 1))
@@ -479,8 +479,8 @@ class FaceViewer:
         """The selected scan coloured by its signed distance to its fitted mesh (the fit heatmap), in 3D."""
         import pyvista as pv
 
-        from facevis.fitfigures import _heatmap_tiles, distance_colormap, nice_ceil
-        from facevis.render import _front_camera
+        from facevis.render.fit import _heatmap_tiles, distance_colormap, nice_ceil
+        from facevis.render.scans import _front_camera
 
         s = self.state
         s.scan_note = ""
@@ -519,7 +519,7 @@ class FaceViewer:
         return self._media_path("marks", f"{self._shape(name)}.json")
 
     def _load_editor(self):
-        from facevis.marks import read_marks
+        from facevis.fit.marks import read_marks
 
         s = self.state
         name = self._shape(s.edit_scan)
@@ -539,7 +539,7 @@ class FaceViewer:
 
     def save_marks(self):
         """Write the edited marks to ``RUN/view/marks/<scan>.json`` (the marks file format)."""
-        from facevis.marks import read_marks, write_marks
+        from facevis.fit.marks import read_marks, write_marks
 
         marks = self._edited_marks()
         path = self._edit_marks_path(self.state.edit_scan)
@@ -553,9 +553,9 @@ class FaceViewer:
         """Fit the edited scan again with the edited marks; show its fit heatmap and numbers."""
         import tempfile
 
-        from facevis.fit import fit_generic_mesh, read_generic
-        from facevis.fitfigures import render_fit_heatmaps
-        from facevis.fitquality import fit_report
+        from facevis.fit.quality import fit_report
+        from facevis.fit.stage import fit_generic_mesh, read_generic
+        from facevis.render.fit import render_fit_heatmaps
 
         s = self.state
         name = self._shape(s.edit_scan)
@@ -577,8 +577,8 @@ class FaceViewer:
     # -- export -----------------------------------------------------------------------------
     def export_png(self):
         """The current 3D view as PNG into ``RUN/view/exports/``; returns the path."""
-        from facevis.animate import _grab
-        from facevis.render import write_png
+        from facevis.render.animation import _grab
+        from facevis.render.scans import write_png
 
         p = self.scan_plotter if self.state.tab == "scans" else self.plotter
         if self.state.tab == "scans":
@@ -600,12 +600,12 @@ class FaceViewer:
 
         Made in a scratch folder that sees the run's ``fit`` and ``solve``, so
         the run's own ``figures/`` stay as they are; the frame grid at the
-        default times of :func:`facevis.pipeline.make_figures` (the paper's
+        default times of :func:`facevis.pipeline.run.make_figures` (the paper's
         when the recording spans them, else four frames spread over it).
         """
         import tempfile
 
-        from facevis.pipeline import make_figures
+        from facevis.pipeline.run import make_figures
 
         dest = self._media_path("exports", "figures")
         dest.mkdir(parents=True, exist_ok=True)

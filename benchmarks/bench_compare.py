@@ -17,11 +17,19 @@ from pathlib import Path
 
 import numpy as np
 
-from facevis.animate import COMPARE_PANELS, _face_actor, _grab, _plotter, _set_points, load_animation, render_compare
-from facevis.camera import read_camera
-from facevis.session import load_session
-from facevis.solve import solve_session
-from facevis.videoio import VideoWriter, read_video_frames
+from facevis.evaluation.camera import read_camera
+from facevis.io.session import load_session
+from facevis.io.video import VideoWriter, read_video_frames
+from facevis.kinematics.solve import solve_session
+from facevis.render.animation import (
+    COMPARE_PANELS,
+    _face_actor,
+    _grab,
+    _plotter,
+    _set_points,
+    load_animation,
+    render_compare,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 SESSION = REPO / "sample_data" / "digital_speaker"

@@ -3,14 +3,14 @@
 The pairs are the digital speaker's neutral scan, over its face region,
 against
 
-- the generic mesh fitted to it (``facevis.fit.fit_generic_mesh``, when that
+- the generic mesh fitted to it (``facevis.fit.stage.fit_generic_mesh``, when that
   module is present): the real case, 544 nodes;
 - the scan resampled on coarse grids (every 4th and every 2nd sample,
-  :func:`facevis.fitquality.subsampled_scan_mesh`): larger meshes.
+  :func:`facevis.fit.quality.subsampled_scan_mesh`): larger meshes.
 
-For each pair it times :func:`facevis.fitquality.scan_to_mesh_distance`
+For each pair it times :func:`facevis.fit.quality.scan_to_mesh_distance`
 (vtkImplicitPolyDataDistance, on all cores, and on one) and
-:func:`facevis.fitquality.hausdorff_pymeshlab` (``get_hausdorff_distance``),
+:func:`facevis.fit.quality.hausdorff_pymeshlab` (``get_hausdorff_distance``),
 both from numpy arrays to per-point distances, and prints the medians, both
 RMS values and the largest per-point difference.  Target: VTK no slower than
 pymeshlab, the same values within sampling tolerance (1e-5 mm).
@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from facevis.conventions import cylindrical_to_cartesian
-from facevis.fitquality import face_region, hausdorff_pymeshlab, scan_to_mesh_distance, subsampled_scan_mesh
-from facevis.scanio import read_scan
+from facevis.fit.quality import face_region, hausdorff_pymeshlab, scan_to_mesh_distance, subsampled_scan_mesh
+from facevis.io.scans import read_scan
 
 REPO = Path(__file__).resolve().parents[1]
 SPEAKER = REPO / "sample_data" / "digital_speaker"
@@ -46,13 +46,13 @@ def _seconds(func) -> float:
 def _pairs(scan):
     pairs = []
     try:
-        from facevis.fit import fit_generic_mesh, read_generic
+        from facevis.fit.stage import fit_generic_mesh, read_generic
 
         generic = read_generic(SPEAKER / "generic" / "generic_mesh.vtp", SPEAKER / "generic" / "contours.json")
         pairs.append(("fitted generic mesh", fit_generic_mesh(scan, SPEAKER / "marks" / "neutral.json",
                                                               generic=generic)))
     except ImportError:
-        print("(facevis.fit not available: only the resampled meshes)")
+        print("(facevis.fit.stage not available: only the resampled meshes)")
     pairs.append(("scan resampled every 4th sample", subsampled_scan_mesh(scan, step=4)))
     pairs.append(("scan resampled every 2nd sample", subsampled_scan_mesh(scan, step=2)))
     return pairs

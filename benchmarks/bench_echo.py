@@ -1,6 +1,6 @@
 """Benchmark: reading a 512 x 512 Cyberware echo file (Fran).
 
-Times :func:`facevis.echo.read_echo` beside a naive reader that unpacks one
+Times :func:`facevis.io.echo.read_echo` beside a naive reader that unpacks one
 sample at a time with ``struct.unpack`` in pure Python, in the same run, and
 prints the medians in milliseconds with the target (under 10 ms).
 
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from facevis.echo import parse_echo_header, read_echo
+from facevis.io.echo import parse_echo_header, read_echo
 
 REPO = Path(__file__).resolve().parents[1]
 FRAN = REPO / "sample_data" / "fran" / "fran_cut.echo"

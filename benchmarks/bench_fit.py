@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from facevis.fit import fit_generic_mesh, read_generic, refine_generic
-from facevis.marks import match_marks, read_marks
-from facevis.morph import BN_A, BN_B, BN_P
-from facevis.session import load_session
+from facevis.fit.marks import match_marks, read_marks
+from facevis.fit.morph import BN_A, BN_B, BN_P
+from facevis.fit.stage import fit_generic_mesh, read_generic, refine_generic
+from facevis.io.session import load_session
 
 REPO = Path(__file__).resolve().parents[1]
 SESSION = REPO / "sample_data" / "digital_speaker"

@@ -6,7 +6,7 @@ do (jaw opening, spreading, rounding, closure) plus 0.3 mm of scan-to-scan scatt
 the neutral one-hot with smooth variation (some exactly zero, so bounds are active), 0.1 mm marker
 noise and a few gaps (NaN runs on some markers).
 
-Times :func:`facevis.weights.solve_weights` for ``lstsq`` (target >= 1e6 frames/s) and ``bounded``
+Times :func:`facevis.kinematics.weights.solve_weights` for ``lstsq`` (target >= 1e6 frames/s) and ``bounded``
 (target >= 2e4 frames/s), each beside a per-frame ``scipy.optimize.lsq_linear`` loop measured in the
 same run on the first 2,000 frames (frames/s extrapolated), and the bounded solution's largest
 difference from lsq_linear there; also ``affine``, ``nnls`` and smoothed ``lstsq``.  Run it as
@@ -27,8 +27,8 @@ import time
 import numpy as np
 import scipy.optimize
 
+from facevis.kinematics.weights import condition_number, solve_weights
 from facevis.speaker.layout import FACE_MARKERS
-from facevis.weights import condition_number, solve_weights
 
 N_FRAMES = 216_000
 RATE_HZ = 60.0

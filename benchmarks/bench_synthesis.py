@@ -1,6 +1,6 @@
 """Benchmark: synthesis frames per second, the 544-node basis and a 52,772-node refinement of it.
 
-For each mesh size: the blend kernel alone (``facevis.weights.blend`` over all frames
+For each mesh size: the blend kernel alone (``facevis.kinematics.weights.blend`` over all frames
 at once), ``BlendShapes`` driven frame by frame through the VTK pipeline
 (``UPDATE_TIME_STEP``), and the same with the local correction on.  The
 baseline in the same run is a per-frame Python loop over the shapes
@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from facevis.fit import fit_generic_mesh, read_generic, refine_generic
-from facevis.session import load_session
-from facevis.synthesis import BlendShapes
-from facevis.weights import blend
+from facevis.fit.stage import fit_generic_mesh, read_generic, refine_generic
+from facevis.io.session import load_session
+from facevis.kinematics.synthesis import BlendShapes
+from facevis.kinematics.weights import blend
 
 REPO = Path(__file__).resolve().parents[1]
 SESSION = REPO / "sample_data" / "digital_speaker"

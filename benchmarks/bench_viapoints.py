@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from facevis.markers import MarkerData, read_markers
-from facevis.session import load_session
-from facevis.viapoints import compress_markers
+from facevis.io.markers import MarkerData, read_markers
+from facevis.io.session import load_session
+from facevis.kinematics.viapoints import compress_markers
 
 REPO = Path(__file__).resolve().parents[1]
 SESSION = REPO / "sample_data" / "digital_speaker"

@@ -7,6 +7,6 @@ rendering, video or GUI code; those modules load on first use.
 
 from ._version import __version__
 from .errors import FacevisError, FileFormatError, InputError
-from .scan import CylindricalScan
+from .io.scan import CylindricalScan
 
 __all__ = ["CylindricalScan", "FacevisError", "FileFormatError", "InputError", "__version__"]

@@ -1,4 +1,7 @@
-"""The coordinate conventions of facevis, in one place (DESIGN section 4).
+"""The coordinate conventions of facevis, in one place: the scan frame, the lab frame, units.
+
+The scan (head) frame
+---------------------
 
 Cylindrical scans are sampled on a grid of longitude index ``lg`` (0..NLG-1)
 and latitude index ``lt`` (0..NLT-1)::
@@ -17,6 +20,25 @@ column ``lt``), which is the bottom-up SGI layout of the Cyberware colour map
 and of ``fran_cut.ppm``.  Texture coordinates of sample (lg, lt) are
 ``(s, t) = (lt / (NLT-1), lg / (NLG-1))`` in VTK's convention (t = 0 at the
 bottom row of the image), as in VTK's original ``vtkCyberReader``.
+
+The fitted basis meshes, the synthesized face and every per-vertex error field
+live in this scan frame (the *head frame*).
+
+The lab frame
+-------------
+Markers are recorded in the lab frame of the motion-capture system, whose
+axes and origin are the lab's own.  Registration finds the rigid transform
+from the head frame to the lab frame (``p_lab = R p_head + t``); nothing in
+facevis depends on where the lab's origin is.  The only lab directions that
+facevis uses are for pictures drawn in the lab frame: which lab axis is *up*
+and which way the face *looks*.  A session states them in ``[markers] up``
+and ``[markers] front`` (``"+x"`` ... ``"-z"`` or a 3-vector); a session that
+does not say gets :data:`LAB_UP` and :data:`LAB_FRONT`, the usual Z-up
+convention of C3D labs with the subject facing -y.
+
+Phonetics
+---------
+:data:`BILABIALS` are the phonemes at which the lips close.
 """
 
 from __future__ import annotations
@@ -25,6 +47,10 @@ import numpy as np
 
 __all__ = [
     "BASIS_SHAPES",
+    "BILABIALS",
+    "LAB_FRONT",
+    "LAB_UP",
+    "axis_vector",
     "cartesian_to_cylindrical",
     "cylindrical_to_cartesian",
     "grid_height",
@@ -33,6 +59,46 @@ __all__ = [
 
 #: The basis shape names of the paper, in their canonical order.
 BASIS_SHAPES = ("neutral", "a", "i", "u", "e", "o", "open", "close")
+
+#: The phonemes at which the lips close (bilabial stops and nasal).
+BILABIALS = ("p", "b", "m")
+
+#: The lab's up direction when a session does not state ``[markers] up``.
+LAB_UP = "+z"
+
+#: The direction the face looks in the lab when a session does not state ``[markers] front``.
+LAB_FRONT = "-y"
+
+_AXES = {"x": 0, "y": 1, "z": 2}
+
+
+def axis_vector(spec) -> np.ndarray:
+    """The unit vector of a direction: ``"+x"``, ``"-y"``, ... or three numbers.
+
+    Examples
+    --------
+    >>> axis_vector("-y")
+    array([ 0., -1.,  0.])
+    >>> axis_vector([0, 0, 2])
+    array([0., 0., 1.])
+    """
+    if isinstance(spec, str):
+        s = spec.strip().lower()
+        sign = -1.0 if s.startswith("-") else 1.0
+        s = s.lstrip("+-")
+        if s not in _AXES or len(spec.strip()) > 2:
+            raise ValueError(f"a direction is '+x', '-x', '+y', '-y', '+z', '-z' or three numbers, not {spec!r}")
+        v = np.zeros(3)
+        v[_AXES[s]] = sign
+        return v
+    try:
+        v = np.asarray(spec, dtype=np.float64).reshape(3)
+    except (TypeError, ValueError):
+        raise ValueError(f"a direction is '+x', '-x', '+y', '-y', '+z', '-z' or three numbers, not {spec!r}") from None
+    n = float(np.linalg.norm(v))
+    if not np.isfinite(v).all() or n < 1e-9:
+        raise ValueError(f"a direction must be a finite, non-zero vector, not {spec!r}")
+    return v / n
 
 
 def grid_theta(nlg: int, lgincr: float) -> np.ndarray:

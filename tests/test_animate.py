@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from facevis import FacevisError
-from facevis.animate import render_animation, render_compare
-from facevis.session import load_session
-from facevis.videoio import probe_video, read_video_frames
+from facevis.io.session import load_session
+from facevis.io.video import probe_video, read_video_frames
+from facevis.render.animation import render_animation, render_compare
 from facevis_apps.cli import main
 
 
@@ -85,7 +85,7 @@ def test_compare_rejects_bad_panels(run, tmp_path, panels):
 
 
 def test_video_panel_labels_are_drawn_and_time_stamped():
-    from facevis.animate import _TextStamp
+    from facevis.render.animation import _TextStamp
 
     text = _TextStamp()
     a, b = text.rgba("t = 1.000 s"), text.rgba("t = 1.017 s")

@@ -6,8 +6,8 @@ import os
 
 import pytest
 
-from facevis._atomic import AtomicFile, StagedFolder, atomic_path, check_output_folder, staged_folder, temporary_folder
 from facevis.errors import InputError
+from facevis.files import AtomicFile, StagedFolder, atomic_path, check_output_folder, staged_folder, temporary_folder
 
 
 def test_a_staged_folder_replaces_entries_only_on_success(tmp_path):

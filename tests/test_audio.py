@@ -12,7 +12,7 @@ from _damage import damaged_bytes as _damaged_bytes
 from _damage import fifo as _fifo
 
 from facevis import FileFormatError, InputError
-from facevis.audio import read_wav, write_wav
+from facevis.io.audio import read_wav, write_wav
 
 
 def _tone(n=2000, rate=10_000, amp=0.8):
@@ -56,7 +56,7 @@ def test_full_scale_codes_map_to_minus_one_and_just_below_one(tmp_path):
 def test_clipping_is_logged_and_the_input_is_not_modified(tmp_path, caplog):
     x = np.array([0.0, 1.5, -2.0, 0.5])
     before = x.copy()
-    with caplog.at_level(logging.WARNING, logger="facevis.audio"):
+    with caplog.at_level(logging.WARNING, logger="facevis.io.audio"):
         y, _ = read_wav(write_wav(tmp_path / "c.wav", x, 8000))
     assert "clipping 2 of 4 samples" in caplog.text
     np.testing.assert_array_equal(x, before)

@@ -11,7 +11,8 @@ from _damage import mutated_json
 from scipy.spatial.transform import Rotation
 
 from facevis import FacevisError
-from facevis.camera import (
+from facevis.errors import FileFormatError, InputError
+from facevis.evaluation.camera import (
     Camera,
     calibrate_dlt,
     camera_from_json,
@@ -21,7 +22,6 @@ from facevis.camera import (
     read_points2d,
     write_camera,
 )
-from facevis.errors import FileFormatError, InputError
 
 
 def _camera():
@@ -219,7 +219,7 @@ def test_vtk_render_agrees_with_projection():
     """A small sphere rendered with the camera lands where Camera.project puts its centre."""
     import pyvista as pv
 
-    from facevis._gl import ensure_offscreen
+    from facevis.render.offscreen import ensure_offscreen
 
     ensure_offscreen()
     cam = Camera(width=320, height=240, fx=600.0, fy=600.0, cx=160.0, cy=120.0, R=_camera().R, t=_camera().t)
@@ -298,7 +298,7 @@ def test_square_pixels_and_centred_principal_point_options():
 
 
 def test_the_digital_speaker_camera_is_recovered_from_its_markers(speaker_dir):
-    from facevis.markers import read_markers
+    from facevis.io.markers import read_markers
 
     cam = read_camera(speaker_dir / "recording" / "camera.json")
     X = read_markers(speaker_dir / "truth" / "markers_lab.trc").positions[::10].reshape(-1, 3)
@@ -437,7 +437,7 @@ def test_nan_for_both_coordinates_means_not_visible(tmp_path):
 
 
 def test_correspondences_follow_the_video_clock():
-    from facevis.markers import MarkerData
+    from facevis.io.markers import MarkerData
 
     # marker A moves along x at 60 mm/s, sampled at 60 Hz from t = 0
     pos = np.zeros((61, 2, 3))
@@ -458,7 +458,7 @@ def test_correspondences_follow_the_video_clock():
 
 
 def test_correspondences_refuse_frames_beyond_the_video_points_off_the_image_and_bad_clocks():
-    from facevis.markers import MarkerData
+    from facevis.io.markers import MarkerData
 
     markers = MarkerData(np.zeros((61, 1, 3)), ("A",), 60.0)
     pts = {0: {"A": (1.0, 2.0)}, 200: {"A": (3.0, 4.0)}}
@@ -487,8 +487,8 @@ def test_correspondences_refuse_frames_beyond_the_video_points_off_the_image_and
 @pytest.fixture(scope="module")
 def speaker_points2d(speaker_dir, tmp_path_factory):
     """Exact projections of the recorded markers in video frames 10..39 of the digital speaker."""
-    from facevis.markers import read_markers
-    from facevis.session import load_session
+    from facevis.io.markers import read_markers
+    from facevis.io.session import load_session
 
     session = load_session(speaker_dir)
     cam = read_camera(session.camera)
@@ -584,7 +584,7 @@ def test_calibrate_command_never_writes_over_an_input_or_into_a_file(speaker_dir
 
 
 def test_video_info_on_damaged_files_gives_one_line(speaker_dir, tmp_path, capsys, monkeypatch):
-    import facevis.videoio
+    import facevis.io.video
 
     video = speaker_dir / "recording" / "video.mp4"
     cut = tmp_path / "cut.mp4"
@@ -595,10 +595,10 @@ def test_video_info_on_damaged_files_gives_one_line(speaker_dir, tmp_path, capsy
         code, io = _cli(["video", "info", path], capsys)
         assert code == 2 and io.err.startswith("facevis video: error: ") and io.err.count("\n") == 1, io.err
     # whatever the reader raises on a damaged file, or a result without a frame rate, is one line too
-    real = facevis.videoio.video_info
+    real = facevis.io.video.video_info
     for fake in (lambda p: b"\x9e".decode(), lambda p: {**real(p), "fps": float("nan")},
                  lambda p: {**real(p), "width": 0}):
-        monkeypatch.setattr(facevis.videoio, "video_info", fake)
+        monkeypatch.setattr(facevis.io.video, "video_info", fake)
         code, io = _cli(["video", "info", video, "--json"], capsys)
         assert code == 2 and io.err.startswith(f"facevis video: error: {video}: ") and io.err.count("\n") == 1
         assert io.out == ""

@@ -197,13 +197,13 @@ def test_run_says_it_wrote_only_what_it_committed(speaker_dir, tmp_path, monkeyp
     """A run that fails after the scans overview was staged: no 'wrote' in the log, no --out."""
     import logging
 
-    import facevis.pipeline
+    import facevis.pipeline.run
     from facevis import InputError
 
     def failing(*args, **kwargs):
         raise InputError("a later stage failed")
 
-    monkeypatch.setattr(facevis.pipeline, "run_pipeline", failing)
+    monkeypatch.setattr(facevis.pipeline.run, "run_pipeline", failing)
     out = tmp_path / "out"
     with caplog.at_level(logging.INFO, logger="facevis"):
         assert main(["run", str(speaker_dir), "--out", str(out), "--no-video"]) == 2

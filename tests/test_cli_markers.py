@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from facevis.markers import MarkerData, write_markers
+from facevis.io.markers import MarkerData, write_markers
 from facevis_apps.cli import main
 
 VICON = Path(__file__).resolve().parents[1] / "sample_data" / "vicon" / "Vicon.c3d"

@@ -11,8 +11,8 @@ import pytest
 import pyvista as pv
 from _damage import fifo as _fifo
 
-from facevis.echo import read_echo
-from facevis.rangeimage import sidecar_path
+from facevis.io.echo import read_echo
+from facevis.io.rangeimage import sidecar_path
 from facevis_apps.cli import main
 
 

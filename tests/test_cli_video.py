@@ -87,8 +87,8 @@ def test_video_info_reads_metadata_that_is_not_utf8(speaker_dir, tmp_path, capfd
 
 def _write_points2d(path, speaker_dir, *, noise_px, frames=range(0, 156, 5), seed=0):
     """Truth markers at the video frames' times, projected through the true camera, as the CSV a tracker writes."""
-    from facevis.camera import read_camera
-    from facevis.markers import read_markers
+    from facevis.evaluation.camera import read_camera
+    from facevis.io.markers import read_markers
 
     cam = read_camera(speaker_dir / "recording" / "camera.json")
     markers = read_markers(speaker_dir / "truth" / "markers_lab.trc")
@@ -106,7 +106,7 @@ def _write_points2d(path, speaker_dir, *, noise_px, frames=range(0, 156, 5), see
 
 @pytest.mark.parametrize("noise_px, bound_px", [(0.0, 0.01), (0.3, 0.5)])
 def test_calibrate_recovers_the_digital_speaker_camera(speaker_dir, tmp_path, capsys, noise_px, bound_px):
-    from facevis.camera import read_camera
+    from facevis.evaluation.camera import read_camera
 
     csv_path = tmp_path / "points2d.csv"
     truth = _write_points2d(csv_path, speaker_dir, noise_px=noise_px)
@@ -132,7 +132,7 @@ def test_calibrate_with_a_marker_file_and_a_centred_principal_point(speaker_dir,
                  "--video-start", "-0.1", "--centre-principal-point", "--frames", "10", "20", "30"]) == 0
     text = capsys.readouterr().out
     assert "69 correspondences in 3 video frames" in text and "RMS 0.000 px" in text
-    from facevis.camera import read_camera
+    from facevis.evaluation.camera import read_camera
 
     cam = read_camera(out)
     assert (cam.cx, cam.cy) == (320.0, 240.0)

@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 from scipy.ndimage import map_coordinates
 
-from facevis.audio import read_wav
-from facevis.camera import read_camera
 from facevis.conventions import BASIS_SHAPES
-from facevis.echo import read_echo
-from facevis.markers import read_markers
-from facevis.session import load_session
+from facevis.evaluation.camera import read_camera
+from facevis.io.audio import read_wav
+from facevis.io.echo import read_echo
+from facevis.io.markers import read_markers
+from facevis.io.session import load_session
+from facevis.io.video import probe_video, read_video_frames
 from facevis.speaker.layout import FACE_MARKERS, HEAD_MARKERS, MARKERS
 from facevis.speaker.truth import lab_from_head, true_markers, true_surface
-from facevis.videoio import probe_video, read_video_frames
 
 
 @pytest.fixture(scope="module")
@@ -143,7 +143,7 @@ def test_generic_contours_and_marks_have_the_same_layout(session):
 
 
 def test_textures_show_lips_skin_and_marker_dots(session, truth_scans):
-    from facevis.texture import read_texture
+    from facevis.io.texture import read_texture
 
     tex = read_texture(session.scans["neutral"].texture, shape=(512, 512)).astype(int)
     scan = read_echo(session.scans["neutral"].file)
@@ -247,7 +247,7 @@ def _assert_same_text(a: bytes, b: bytes, rel) -> None:
 
 def _assert_same_echo(a: bytes, b: bytes, rel) -> None:
     """Echo scans agree: the same header fields, the same void samples, radii within one stored quantum."""
-    from facevis.echo import parse_echo_header
+    from facevis.io.echo import parse_echo_header
 
     ha, oa = parse_echo_header(a, rel)
     hb, ob = parse_echo_header(b, rel)
@@ -270,7 +270,7 @@ def _assert_same_file(a, b, rel) -> None:
     """``a`` and ``b`` hold the same data, compared decoded with the tolerance of each format."""
     import pyvista as pv
 
-    from facevis.texture import read_texture
+    from facevis.io.texture import read_texture
 
     suffix = rel.suffix.lower()
     if suffix in (".json", ".csv", ".trc", ".toml", ".md", ".txt"):

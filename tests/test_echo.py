@@ -13,7 +13,7 @@ from _damage import damaged_bytes as _damaged_bytes
 from _damage import fifo as _fifo
 
 from facevis import CylindricalScan, FacevisError, FileFormatError, InputError
-from facevis.echo import (
+from facevis.io.echo import (
     ECHO_VOID,
     decode_radius,
     echo_header,
@@ -328,7 +328,7 @@ def test_damaged_bytes_give_a_scan_or_one_clear_error(fran_bytes, tmp_path, capf
 def test_trailing_bytes_can_be_accepted_with_a_logged_warning(fran_bytes, tmp_path, caplog):
     path = tmp_path / "padded.echo"
     path.write_bytes(fran_bytes + b"\x00" * 10)
-    with caplog.at_level(logging.WARNING, logger="facevis.echo"):
+    with caplog.at_level(logging.WARNING, logger="facevis.io.echo"):
         scan = read_echo(path, trailing="warn")
     assert scan.n_valid == 115_164
     assert "10 bytes after" in caplog.text and "padded.echo" in caplog.text

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from facevis.errorfield import (
+from facevis.errors import InputError
+from facevis.evaluation.fields import (
     error_field_sequence,
     field_correlation,
     fixed_scale,
@@ -14,7 +15,6 @@ from facevis.errorfield import (
     speaker_error_frames,
     true_vertex_error,
 )
-from facevis.errors import InputError
 
 RNG = np.random.default_rng(7)
 
@@ -132,7 +132,7 @@ def test_the_sequence_matches_frame_by_frame_fields():
 
 
 def test_the_sequence_works_in_chunks(monkeypatch):
-    import facevis.errorfield as ef
+    import facevis.evaluation.fields as ef
 
     vertices, markers = _scene(n=50, m=6)
     e = RNG.uniform(0, 2, size=(9, len(markers)))
@@ -207,8 +207,8 @@ def test_true_markers_lie_on_the_true_surface():
 
 @pytest.fixture(scope="module")
 def speaker_frames(speaker_dir, tmp_path_factory):
-    from facevis.session import load_session
-    from facevis.solve import solve_session
+    from facevis.io.session import load_session
+    from facevis.kinematics.solve import solve_session
 
     out = tmp_path_factory.mktemp("errorfield")
     session = load_session(speaker_dir)

@@ -7,8 +7,8 @@ import pytest
 import pyvista as pv
 
 from facevis import FacevisError
-from facevis.errorfilter import MarkerErrorField, geodesic_distances, mesh_error_field
-from facevis.synthesis import BlendShapes
+from facevis.evaluation.filter import MarkerErrorField, geodesic_distances, mesh_error_field
+from facevis.kinematics.synthesis import BlendShapes
 
 
 def _grid(n=21, step=2.0):

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import pyvista as pv
 
-from facevis.camera import Camera
 from facevis.errors import InputError
-from facevis.errorviz import plot_error_scatter, render_error_comparison, render_error_heatmap
+from facevis.evaluation.camera import Camera
+from facevis.render.errors import plot_error_scatter, render_error_comparison, render_error_heatmap
 
 
 @pytest.fixture(scope="module")
@@ -126,8 +126,8 @@ def test_horizontal_colorbar_title_is_a_text_of_its_own_above_the_bar():
     """vtkScalarBarActor draws a horizontal bar's title over its labels: the helper moves the title out."""
     import pyvista as pv
 
-    from facevis._gl import ensure_offscreen
-    from facevis.render import add_horizontal_colorbar
+    from facevis.render.offscreen import ensure_offscreen
+    from facevis.render.scans import add_horizontal_colorbar
 
     ensure_offscreen()
     mesh = pv.Sphere()
@@ -155,7 +155,7 @@ def test_horizontal_colorbar_title_is_a_text_of_its_own_above_the_bar():
 
 
 def test_heatmap_texts_grow_with_the_render_width():
-    from facevis.errorviz import _text_scale
+    from facevis.render.errors import _text_scale
 
     assert _text_scale((480, 600)) == 1.0
     assert _text_scale((320, 400)) == 1.0                 # never smaller than the default

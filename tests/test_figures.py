@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from facevis.audio import read_wav
 from facevis.errors import FacevisError, FileFormatError, InputError
-from facevis.figures import (
+from facevis.figures.timeseries import (
     FIGURE_EXTENSIONS,
     OKABE_ITO,
     PAPER_TIMES_S,
@@ -24,6 +23,7 @@ from facevis.figures import (
     plot_weights,
     read_phonemes,
 )
+from facevis.io.audio import read_wav
 
 RATE = 60.0
 T = np.arange(180) / RATE
@@ -135,7 +135,7 @@ def test_blank_heat_strip_pixels_differ_where_errors_differ(tmp_path):
 
 
 def test_importing_the_modules_does_not_import_matplotlib():
-    code = "import sys, facevis, facevis.figures; print('matplotlib' in sys.modules)"
+    code = "import sys, facevis, facevis.figures.timeseries; print('matplotlib' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 

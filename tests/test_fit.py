@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from facevis import CylindricalScan, FacevisError
-from facevis.fit import FeatureMorphFilter, fit_generic_mesh, read_generic
-from facevis.marks import Marks, match_marks, read_marks, write_marks
-from facevis.morph import flipped_triangles
-from facevis.session import load_session
+from facevis.fit.marks import Marks, match_marks, read_marks, write_marks
+from facevis.fit.morph import flipped_triangles
+from facevis.fit.stage import FeatureMorphFilter, fit_generic_mesh, read_generic
+from facevis.io.session import load_session
 
 
 @pytest.fixture(scope="module")
@@ -204,7 +204,7 @@ def test_damaged_marks_files_name_the_file(tmp_path, text, message):
 
 
 def test_a_refined_generic_mesh_fits_without_folds_and_agrees_with_the_coarse_fit(session, generic, fits):
-    from facevis.fit import refine_generic
+    from facevis.fit.stage import refine_generic
 
     fine = refine_generic(generic, max_edge_mm=2.0)
     assert fine.mesh.n_points > 5 * generic.mesh.n_points

@@ -9,8 +9,8 @@ import pytest
 from test_fitquality import HEIGHT_RANGE, cylinder_scan, grid_fitted_mesh, region_points
 
 from facevis.errors import FacevisError, InputError
-from facevis.fitfigures import distance_colormap, nice_ceil, plot_fit_histograms, render_fit_heatmaps
-from facevis.fitquality import face_region, scan_to_mesh_distance
+from facevis.fit.quality import face_region, scan_to_mesh_distance
+from facevis.render.fit import distance_colormap, nice_ceil, plot_fit_histograms, render_fit_heatmaps
 
 TILE = (200, 240)
 BAR = 130

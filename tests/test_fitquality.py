@@ -12,7 +12,7 @@ import pyvista as pv
 from facevis import CylindricalScan
 from facevis.conventions import cylindrical_to_cartesian
 from facevis.errors import FacevisError, InputError
-from facevis.fitquality import (
+from facevis.fit.quality import (
     distance_statistics,
     face_region,
     fit_report,
@@ -23,7 +23,7 @@ from facevis.fitquality import (
     triangle_quality,
     triangles_cover_grid,
 )
-from facevis.scanio import read_scan
+from facevis.io.scans import read_scan
 
 NLG, NLT = 512, 256
 LGINCR, LTINCR = 2 * np.pi / NLG, 0.8

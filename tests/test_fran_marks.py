@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from facevis.conventions import cylindrical_to_cartesian
-from facevis.echo import read_echo
-from facevis.session import load_session
+from facevis.io.echo import read_echo
+from facevis.io.session import load_session
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from facevis.errors import InputError
-from facevis.headmotion import (
+from facevis.io.markers import MarkerData, read_markers
+from facevis.io.session import load_session
+from facevis.kinematics.headmotion import (
     fill_short_gaps,
     head_poses,
     mean_configuration,
@@ -17,9 +19,7 @@ from facevis.headmotion import (
     smooth_poses,
     to_head_frame,
 )
-from facevis.markers import MarkerData, read_markers
-from facevis.rigid import apply_rigid, kabsch
-from facevis.session import load_session
+from facevis.kinematics.rigid import apply_rigid, kabsch
 
 HEAD = ["H1", "H2", "H3", "H4"]
 FACE = ["F1", "F2", "F3"]

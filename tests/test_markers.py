@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from facevis import FacevisError, FileFormatError, InputError
-from facevis import markers as fm
-from facevis.markers import MarkerData, markers_info, read_markers, write_markers
+from facevis.io import markers as fm
+from facevis.io.markers import MarkerData, markers_info, read_markers, write_markers
 
 NAMES = ("ULIP", "LLIP", "LCORNER", "JAW")
 #: (marker index, first frame, length) of the NaN runs of the fixture.

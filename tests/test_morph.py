@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from facevis import FacevisError
-from facevis.morph import beier_neely, flipped_triangles, morph_points, tps_warp, untangle
+from facevis.fit.morph import beier_neely, flipped_triangles, morph_points, tps_warp, untangle
 
 
 def _features(rng):

@@ -13,8 +13,8 @@ from _damage import damaged_bytes as _damaged_bytes
 from _damage import fifo as _fifo
 
 from facevis import CylindricalScan, FileFormatError, InputError
-from facevis.echo import read_echo
-from facevis.rangeimage import (
+from facevis.io.echo import read_echo
+from facevis.io.rangeimage import (
     MAX_SIDECAR_BYTES,
     RANGE_IMAGE_FORMAT,
     read_range_image,
@@ -128,7 +128,7 @@ def test_non_float_image_is_refused(scan, tmp_path):
 
 
 def test_failed_image_write_leaves_nothing(scan, tmp_path, monkeypatch):
-    import facevis.rangeimage as ri
+    import facevis.io.rangeimage as ri
 
     def boom(*args):
         raise FileFormatError(tmp_path / "r.exr", "disk full")
@@ -140,7 +140,7 @@ def test_failed_image_write_leaves_nothing(scan, tmp_path, monkeypatch):
 
 
 def test_failed_sidecar_rename_removes_the_image_too(scan, tmp_path, monkeypatch):
-    import facevis._atomic as atomic
+    import facevis.files as atomic
 
     real_replace = os.replace
 

@@ -13,7 +13,7 @@ from vtkmodules.vtkFiltersCore import vtkThreshold
 from vtkmodules.vtkFiltersGeometry import vtkImageDataGeometryFilter
 
 from facevis import CylindricalScan, FacevisError, FileFormatError, InputError
-from facevis.readers import (
+from facevis.io.readers import (
     CylindricalScanReader,
     _run,
     grid_to_scan,
@@ -21,7 +21,7 @@ from facevis.readers import (
     read_scan_grid,
     scan_to_grid,
 )
-from facevis.scanio import read_scan, scan_to_mesh, write_scan
+from facevis.io.scans import read_scan, scan_to_mesh, write_scan
 
 FRAN = Path(__file__).resolve().parents[1] / "sample_data" / "fran"
 ECHO = FRAN / "fran_cut.echo"
@@ -138,7 +138,7 @@ def test_pyvista_read_goes_through_the_entry_point():
     assert mesh.n_points == 115_164
     assert "rgb" not in mesh.point_data
     regs = {r.extension: r.source for r in pv.registered_readers()}
-    assert regs[".echo"] == "facevis.readers:pyvista_read_scan"
+    assert regs[".echo"] == "facevis.io.readers:pyvista_read_scan"
 
 
 def test_pyvista_read_passes_the_texture_on(fran):

@@ -11,17 +11,17 @@ import pyvista as pv
 from scipy.spatial.transform import Rotation
 
 from facevis.errors import InputError
-from facevis.headmotion import remove_head_motion
-from facevis.markers import MarkerData, read_markers
-from facevis.registration import (
+from facevis.io.markers import MarkerData, read_markers
+from facevis.io.session import load_session
+from facevis.kinematics.headmotion import remove_head_motion
+from facevis.kinematics.registration import (
     Registration,
     basis_marker_positions,
     mean_marker_positions,
     register_basis,
     registration_report,
 )
-from facevis.rigid import apply_rigid
-from facevis.session import load_session
+from facevis.kinematics.rigid import apply_rigid
 
 NAMES = [f"M{i}" for i in range(16)] + ["MNT", "CHN"]
 METHODS = ["lstsq", "irls", "trimmed"]

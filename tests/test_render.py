@@ -1,4 +1,4 @@
-"""facevis.render.write_png: every OpenImageIO call checked, a failed write leaves nothing behind."""
+"""facevis.render.scans.write_png: every OpenImageIO call checked, a failed write leaves nothing behind."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import types
 import numpy as np
 import pytest
 
-import facevis.texture
-from facevis.render import write_png
+import facevis.io.texture
+from facevis.render.scans import write_png
 
 
 def _image(h=40, w=30):
@@ -77,7 +77,7 @@ def test_a_failing_write_raises_naming_the_file_and_leaves_nothing(tmp_path, mon
 
     fake = types.SimpleNamespace(ImageOutput=types.SimpleNamespace(create=create), ImageSpec=oiio.ImageSpec,
                                  geterror=oiio.geterror)
-    monkeypatch.setattr(facevis.texture, "oiio", fake)         # the checked writer every image write goes through
+    monkeypatch.setattr(facevis.io.texture, "oiio", fake)         # the checked writer every image write goes through
     target = tmp_path / "out" / "heatmaps.png"
     with pytest.raises(OSError) as e:
         write_png(_image(), target)
@@ -93,7 +93,7 @@ def test_no_writer_for_the_file_is_an_error(tmp_path, monkeypatch):
 
     fake = types.SimpleNamespace(ImageOutput=types.SimpleNamespace(create=lambda path: None), ImageSpec=oiio.ImageSpec,
                                  geterror=oiio.geterror)
-    monkeypatch.setattr(facevis.texture, "oiio", fake)
+    monkeypatch.setattr(facevis.io.texture, "oiio", fake)
     with pytest.raises(OSError, match="cannot create an image writer") as e:
         write_png(_image(), tmp_path / "x.png")
     assert e.value.filename == str(tmp_path / "x.png") and list(tmp_path.iterdir()) == []
@@ -114,7 +114,7 @@ def test_a_file_size_limit_fails_the_write_instead_of_truncating_it(tmp_path):
     script = textwrap.dedent(f"""
         import resource
         import numpy as np
-        from facevis.render import write_png
+        from facevis.render.scans import write_png
         resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, resource.RLIM_INFINITY))
         img = np.random.default_rng(0).integers(0, 256, (400, 400, 3)).astype(np.uint8)
         try:

@@ -15,8 +15,8 @@ import pytest
 
 from facevis import __version__
 from facevis.errors import FileFormatError, InputError
-from facevis.figures import plot_weights
-from facevis.report import json_ready, report_numbers, write_report_html
+from facevis.figures.timeseries import plot_weights
+from facevis.pipeline.report import json_ready, report_numbers, write_report_html
 
 MARKERS = ["ULC", "LLC", "CUR"]
 
@@ -185,6 +185,6 @@ def test_bad_figures_raise_and_write_nothing(tmp_path, figures):
 
 
 def test_importing_the_report_does_not_import_matplotlib():
-    code = "import sys, facevis.report; print('matplotlib' in sys.modules)"
+    code = "import sys, facevis.pipeline.report; print('matplotlib' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"

@@ -9,7 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from facevis.errors import InputError
-from facevis.rigid import (
+from facevis.kinematics.rigid import (
     apply_rigid,
     invert_rigid,
     kabsch,

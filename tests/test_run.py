@@ -7,7 +7,7 @@ from html.parser import HTMLParser
 
 import pytest
 
-from facevis.videoio import probe_video
+from facevis.io.video import probe_video
 from facevis_apps.cli import main
 
 
@@ -81,10 +81,10 @@ def test_the_figures_of_every_solve_method(run, speaker_dir, tmp_path, method, b
     """The figures read what the solve wrote (its held-out errors too): any method, any bounds, nothing re-solved."""
     import numpy as np
 
-    import facevis.weights
-    from facevis.pipeline import make_figures
-    from facevis.session import load_session
-    from facevis.solve import read_solve, solve_session
+    import facevis.kinematics.weights
+    from facevis.io.session import load_session
+    from facevis.kinematics.solve import read_solve, solve_session
+    from facevis.pipeline.run import make_figures
 
     session = load_session(speaker_dir)
     out = tmp_path / method
@@ -94,8 +94,8 @@ def test_the_figures_of_every_solve_method(run, speaker_dir, tmp_path, method, b
         raise AssertionError("the figures solved again")
 
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(facevis.weights, "solve_weights", no_solving)
-        mp.setattr(facevis.weights, "held_out_errors", no_solving)
+        mp.setattr(facevis.kinematics.weights, "solve_weights", no_solving)
+        mp.setattr(facevis.kinematics.weights, "held_out_errors", no_solving)
         figs = make_figures(session, out)
     assert {p.name for p in figs.values()} >= {"weights.png", "marker_errors.png", "frames.png", "error_heatmap.png"}
     result = read_solve(out / "solve")

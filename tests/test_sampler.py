@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from facevis import CylindricalScan, FacevisError
-from facevis.sampler import sample_scan
+from facevis.fit.sampler import sample_scan
 
 
 def _scan(radius, *, nlg=None, lgincr=None, texture=None):
@@ -101,7 +101,7 @@ def test_void_fill_neighbours_are_the_nearest_over_the_whole_scan(hole):
     """
     from scipy.spatial import cKDTree
 
-    from facevis.sampler import _WINDOW, ARC_RADIUS, _nearest_valid
+    from facevis.fit.sampler import _WINDOW, ARC_RADIUS, _nearest_valid
 
     rng = np.random.default_rng(3)
     r = _linear(nlg=160, nlt=120) + rng.normal(0, 0.01, (160, 120))

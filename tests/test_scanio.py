@@ -10,9 +10,9 @@ import pyvista as pv
 from _damage import fifo as _fifo
 
 from facevis import CylindricalScan, FileFormatError, InputError
-from facevis.echo import read_echo
-from facevis.rangeimage import write_range_image
-from facevis.scanio import (
+from facevis.io.echo import read_echo
+from facevis.io.rangeimage import write_range_image
+from facevis.io.scans import (
     covers_full_circle,
     grid_triangles,
     read_scan,
@@ -233,7 +233,7 @@ def test_summary_of_fran(fran):
 # ------------------------------------------------------------------------------------------ rendering
 
 def test_fran_renders_as_a_textured_face_from_the_front(fran, fran_mesh, tmp_path):
-    from facevis.render import render_front
+    from facevis.render.scans import render_front
 
     size = (240, 300)
     textured = render_front(fran_mesh, texture=fran.texture, window_size=size, path=tmp_path / "front.png")

@@ -7,7 +7,7 @@ import shutil
 import pytest
 
 from facevis import FacevisError
-from facevis.session import is_safe_name, load_session
+from facevis.io.session import is_safe_name, load_session
 
 
 def test_shipped_session_loads_with_absolute_paths(speaker_dir):

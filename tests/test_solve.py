@@ -10,10 +10,10 @@ import pytest
 import pyvista as pv
 
 from facevis import FacevisError
-from facevis.markers import MarkerData, read_markers, write_markers
-from facevis.session import load_session
-from facevis.solve import solve_session
-from facevis.weights import read_weights_csv
+from facevis.io.markers import MarkerData, read_markers, write_markers
+from facevis.io.session import load_session
+from facevis.kinematics.solve import solve_session
+from facevis.kinematics.weights import read_weights_csv
 from facevis_apps.cli import main
 
 
@@ -124,8 +124,8 @@ def test_too_few_face_markers_in_the_session(solved, speaker_dir, tmp_path):
 
 
 def test_the_solve_saves_its_held_out_errors_and_read_solve_gives_them_back(solved, speaker_dir):
-    from facevis.solve import read_solve
-    from facevis.weights import held_out_errors
+    from facevis.kinematics.solve import read_solve
+    from facevis.kinematics.weights import held_out_errors
 
     out, _ = solved
     result = read_solve(out / "solve")
@@ -149,7 +149,7 @@ def test_the_solve_saves_its_held_out_errors_and_read_solve_gives_them_back(solv
     ("weights.csv", "time_s,neutral\n0,x\n", "not a number"),
 ])
 def test_read_solve_names_the_damaged_file(solved, tmp_path, name, damage, match):
-    from facevis.solve import read_solve
+    from facevis.kinematics.solve import read_solve
 
     out, _ = solved
     copy = tmp_path / "solve"
@@ -164,7 +164,7 @@ def test_read_solve_names_the_damaged_file(solved, tmp_path, name, damage, match
 
 
 def test_read_solve_catches_files_of_different_solves(solved, tmp_path):
-    from facevis.solve import read_solve
+    from facevis.kinematics.solve import read_solve
 
     out, _ = solved
     copy = tmp_path / "solve"

@@ -8,8 +8,8 @@ import pyvista as pv
 from vtkmodules.vtkCommonExecutionModel import vtkStreamingDemandDrivenPipeline
 
 from facevis import FacevisError
-from facevis.synthesis import BlendShapes, local_correction, write_time_series
-from facevis.weights import blend
+from facevis.kinematics.synthesis import BlendShapes, local_correction, write_time_series
+from facevis.kinematics.weights import blend
 
 
 def _basis(n_shapes=3, seed=0):

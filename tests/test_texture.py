@@ -13,8 +13,8 @@ from _damage import damaged_bytes as _damaged_bytes
 from _damage import fifo as _fifo
 
 from facevis import FileFormatError, InputError
-from facevis.echo import read_echo
-from facevis.texture import (
+from facevis.io.echo import read_echo
+from facevis.io.texture import (
     CapturedStderrFd,
     oiio_error_text,
     read_texture,
@@ -211,7 +211,7 @@ def test_library_messages_go_into_one_line_and_nothing_reaches_stderr(name, expe
 def test_captured_stderr_fd_restores_the_descriptor_and_logs_at_debug(capfd, caplog):
     import logging
 
-    with caplog.at_level(logging.DEBUG, logger="facevis.texture"):
+    with caplog.at_level(logging.DEBUG, logger="facevis.io.texture"):
         with CapturedStderrFd() as outer:
             os.write(2, b"libfoo error: one\n")
             with CapturedStderrFd() as inner:

@@ -9,8 +9,8 @@ import pytest
 
 from facevis import FacevisError
 from facevis.errors import InputError
-from facevis.session import load_session
-from facevis.validate import check_session, check_solve_options, check_times, session_stages
+from facevis.io.session import load_session
+from facevis.pipeline.validate import check_session, check_solve_options, check_times, session_stages
 
 
 def test_the_digital_speaker_passes_every_check(speaker_dir):
@@ -64,7 +64,7 @@ def test_damaged_contours_are_blamed_on_the_contours_file(session_copy):
 
 
 def test_a_marker_file_without_the_session_names(session_copy, tmp_path):
-    from facevis.markers import MarkerData, read_markers, write_markers
+    from facevis.io.markers import MarkerData, read_markers, write_markers
 
     rec = read_markers(session_copy.path / "recording" / "markers.trc")
     other = write_markers(MarkerData(rec.positions, tuple(n.lower() for n in rec.names), rec.rate_hz),

@@ -13,8 +13,8 @@ from _damage import mutated_json
 
 from facevis import FacevisError
 from facevis.errors import FileFormatError, InputError
-from facevis.markers import MarkerData, read_markers, write_markers
-from facevis.viapoints import (
+from facevis.io.markers import MarkerData, read_markers, write_markers
+from facevis.kinematics.viapoints import (
     MAX_SAMPLES,
     compress_markers,
     extract_via_points,
@@ -29,7 +29,7 @@ from facevis_apps.cli import main
 
 def _derivative(times, states, k, side, order):
     """The ``order``-th derivative at via point ``k`` from the segment on ``side``."""
-    from facevis.viapoints import _M
+    from facevis.kinematics.viapoints import _M
 
     seg = k if side == "right" else k - 1
     T = times[seg + 1] - times[seg]
@@ -73,7 +73,7 @@ def test_velocities_and_accelerations_are_the_minimum_jerk_ones(ends):
     t = np.linspace(0, 1.5, 6001)
 
     def jerk_cost(states):
-        from facevis.viapoints import _segment_basis  # noqa: F401
+        from facevis.kinematics.viapoints import _segment_basis  # noqa: F401
 
         x = min_jerk_trajectory(times, p, t, states=states)
         j = np.diff(x, 3, axis=0) / (t[1] - t[0]) ** 3
@@ -162,7 +162,7 @@ def test_bad_input_is_named():
 
 @pytest.fixture(scope="module")
 def speaker_markers(speaker_dir):
-    from facevis.session import load_session
+    from facevis.io.session import load_session
 
     return read_markers(load_session(speaker_dir).markers)
 
@@ -226,7 +226,7 @@ def test_compress_and_decompress_commands(speaker_dir, tmp_path, capsys):
 
 
 def test_compress_figures_are_drawn(speaker_dir, tmp_path):
-    from facevis.texture import read_texture
+    from facevis.io.texture import read_texture
 
     markers = speaker_dir / "recording" / "markers.trc"
     assert main(["compress", str(markers), "--out", str(tmp_path), "--marker", "LLC"]) == 0
@@ -238,8 +238,8 @@ def test_compress_figures_are_drawn(speaker_dir, tmp_path):
 
 
 def test_the_animation_driven_from_compressed_trajectories(speaker_dir, tmp_path):
-    from facevis.pipeline import compress_run
-    from facevis.session import load_session
+    from facevis.io.session import load_session
+    from facevis.pipeline.run import compress_run
 
     out = tmp_path / "run"
     assert main(["solve", str(speaker_dir), "--out", str(out)]) == 0
@@ -610,7 +610,7 @@ def test_compress_refuses_an_out_folder_that_holds_its_input_or_is_a_file(small_
 
 @pytest.mark.parametrize("existing", [False, True])
 def test_a_failed_compress_leaves_no_half_written_folder(small_trc, tmp_path, capsys, monkeypatch, existing):
-    import facevis.viafigures
+    import facevis.figures.viapoints
 
     out = tmp_path / "deep" / "out"
     if existing:
@@ -622,7 +622,7 @@ def test_a_failed_compress_leaves_no_half_written_folder(small_trc, tmp_path, ca
         (folder / "sweep.png").write_bytes(b"half")
         raise FileFormatError(folder / "sweep.png", "the figure failed halfway")
 
-    monkeypatch.setattr(facevis.viafigures, "write_compression_figures", fail)
+    monkeypatch.setattr(facevis.figures.viapoints, "write_compression_figures", fail)
     code, io = _run(["compress", small_trc, "--out", out], capsys)
     assert code == 2 and "the figure failed halfway" in io.err
     if existing:

@@ -11,7 +11,7 @@ from _damage import damaged_bytes as _damaged_bytes
 from _damage import fifo as _fifo
 
 from facevis import FacevisError, FileFormatError
-from facevis.videoio import VideoSource, VideoWriter, probe_video, read_video_audio, read_video_frames, video_info
+from facevis.io.video import VideoSource, VideoWriter, probe_video, read_video_audio, read_video_frames, video_info
 
 
 def test_video_with_audio_round_trip(tmp_path):
@@ -166,7 +166,7 @@ def test_audio_of_a_video_is_mono_float_at_its_rate(tmp_path):
 
 
 def test_threaded_writer_keeps_every_frame_in_order(tmp_path):
-    from facevis.videoio import VideoWriter as Writer
+    from facevis.io.video import VideoWriter as Writer
 
     out = tmp_path / "t.mp4"
     with Writer(out, fps=30, size=(64, 48), threaded=True) as w:
@@ -179,7 +179,7 @@ def test_threaded_writer_keeps_every_frame_in_order(tmp_path):
 
 
 def test_threaded_writer_failure_leaves_nothing(tmp_path):
-    from facevis.videoio import VideoWriter as Writer
+    from facevis.io.video import VideoWriter as Writer
 
     out = tmp_path / "t.mp4"
     with pytest.raises(FacevisError, match="frame must be"):

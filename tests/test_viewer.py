@@ -28,11 +28,11 @@ def _free_port() -> int:
 
 
 def test_marks_survive_the_round_trip_through_the_editor_points(speaker_dir):
-    from facevis.session import load_session
+    from facevis.io.session import load_session
     from facevis_apps.viewer import editor_image, marks_to_points, points_to_marks
 
     session = load_session(speaker_dir)
-    from facevis.marks import read_marks
+    from facevis.fit.marks import read_marks
 
     marks = read_marks(session.scans["a"].marks)
     url, mapping = editor_image(session.read_scan("a"), marks)
@@ -48,7 +48,7 @@ def test_marks_survive_the_round_trip_through_the_editor_points(speaker_dir):
 
 def _complete_run(run, session):
     """A run folder with every file the viewer needs (contents do not matter to resolve_run)."""
-    from facevis.solve import SOLVE_FILES
+    from facevis.kinematics.solve import SOLVE_FILES
 
     for rel in ["fit/report.json", *(f"solve/{n}" for n in SOLVE_FILES),
                 *(f"solve/basis/{s}.vtp" for s in session.shapes)]:
@@ -62,8 +62,8 @@ def _tree(folder):
 
 @pytest.fixture()
 def pipeline_calls(monkeypatch):
-    """facevis.pipeline.run_pipeline replaced by a recorder that writes a small complete run."""
-    import facevis.pipeline
+    """facevis.pipeline.run.run_pipeline replaced by a recorder that writes a small complete run."""
+    import facevis.pipeline.run
 
     calls = []
 
@@ -73,12 +73,12 @@ def pipeline_calls(monkeypatch):
         (Path(out) / "solve" / "held_out.csv").write_text("new")
         return {}
 
-    monkeypatch.setattr(facevis.pipeline, "run_pipeline", fake)
+    monkeypatch.setattr(facevis.pipeline.run, "run_pipeline", fake)
     return calls
 
 
 def test_a_complete_run_is_viewed_as_it_is(speaker_dir, tmp_path, pipeline_calls):
-    from facevis.session import load_session
+    from facevis.io.session import load_session
     from facevis_apps.viewer import resolve_run
 
     session = load_session(speaker_dir)
@@ -93,7 +93,7 @@ def test_a_complete_run_is_viewed_as_it_is(speaker_dir, tmp_path, pipeline_calls
 def test_an_older_run_without_held_out_is_run_again_staged(speaker_dir, tmp_path, pipeline_calls, caplog):
     import logging
 
-    from facevis.session import load_session
+    from facevis.io.session import load_session
     from facevis_apps.viewer import missing_run_files, resolve_run
 
     session = load_session(speaker_dir)
@@ -114,8 +114,8 @@ def test_an_older_run_without_held_out_is_run_again_staged(speaker_dir, tmp_path
 
 
 def test_a_failed_run_leaves_the_folder_as_it_was(speaker_dir, tmp_path, monkeypatch):
-    import facevis.pipeline
-    from facevis.session import load_session
+    import facevis.pipeline.run
+    from facevis.io.session import load_session
     from facevis_apps.viewer import resolve_run
 
     session = load_session(speaker_dir)
@@ -124,7 +124,7 @@ def test_a_failed_run_leaves_the_folder_as_it_was(speaker_dir, tmp_path, monkeyp
         _complete_run(Path(out), session)
         raise RuntimeError("stage failed")
 
-    monkeypatch.setattr(facevis.pipeline, "run_pipeline", failing)
+    monkeypatch.setattr(facevis.pipeline.run, "run_pipeline", failing)
     run = tmp_path / "run"
     _complete_run(run, session)
     (run / "solve" / "held_out.csv").unlink()
@@ -138,12 +138,12 @@ def test_a_failed_run_leaves_the_folder_as_it_was(speaker_dir, tmp_path, monkeyp
 
 
 def test_an_output_that_cannot_be_a_folder_is_refused_before_any_work(speaker_dir, tmp_path, monkeypatch):
-    import facevis.pipeline
+    import facevis.pipeline.run
     from facevis import InputError
     from facevis_apps.viewer import resolve_run
 
     pipeline_calls = []
-    monkeypatch.setattr(facevis.pipeline, "run_pipeline", lambda *a, **k: pipeline_calls.append(a))
+    monkeypatch.setattr(facevis.pipeline.run, "run_pipeline", lambda *a, **k: pipeline_calls.append(a))
     (tmp_path / "file").write_text("x")
     with pytest.raises(InputError, match="not a folder"):
         resolve_run(speaker_dir, out=tmp_path / "file")
@@ -165,7 +165,7 @@ def test_exported_figures_use_the_default_times_of_make_figures(tmp_path, monkey
     """The viewer does not choose its own frame-grid times: make_figures' default (times=None) decides."""
     import types
 
-    import facevis.pipeline
+    import facevis.pipeline.run
     from facevis_apps.viewer import FaceViewer
 
     seen = {}
@@ -177,7 +177,7 @@ def test_exported_figures_use_the_default_times_of_make_figures(tmp_path, monkey
         png.write_bytes(b"png")
         return {"frames": png}
 
-    monkeypatch.setattr(facevis.pipeline, "make_figures", fake)
+    monkeypatch.setattr(facevis.pipeline.run, "make_figures", fake)
     run = tmp_path / "run"
     for part in ("fit", "solve"):
         (run / part).mkdir(parents=True)
@@ -289,8 +289,8 @@ def test_heatmap_mode_draws_the_error_with_its_colour_bar(page):
 
 
 def test_a_mark_edit_saves_a_valid_marks_file(page, viewer, speaker_dir):
-    from facevis.marks import read_marks
-    from facevis.session import load_session
+    from facevis.fit.marks import read_marks
+    from facevis.io.session import load_session
 
     page.click("#tab-marks")
     page.wait_for_selector("circle.contour", timeout=20000)

@@ -9,8 +9,8 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from facevis import FileFormatError, InputError
-from facevis import weights as fw
-from facevis.weights import (
+from facevis.kinematics import weights as fw
+from facevis.kinematics.weights import (
     WeightSolution,
     blend,
     condition_number,
@@ -185,7 +185,7 @@ def test_bounded_solver_fallback_gives_the_same_weights(monkeypatch, caplog):
     basis, _, measured = _noisy("lstsq", n_frames=60, noise=5.0)
     fast = solve_weights(basis, measured, method="bounded", bounds=(-0.1, 0.6))
     monkeypatch.setattr(fw, "_BOX_MAX_ITER_PER_SHAPE", 0)  # no batched iteration: every open frame falls back
-    with caplog.at_level("WARNING", logger="facevis.weights"):
+    with caplog.at_level("WARNING", logger="facevis.kinematics.weights"):
         slow = solve_weights(basis, measured, method="bounded", bounds=(-0.1, 0.6))
     assert "solving them one by one" in caplog.text
     np.testing.assert_allclose(slow.weights, fast.weights, rtol=0, atol=1e-9)

@@ -21,10 +21,10 @@ STATIC = ROOT / "docs" / "_static"
 SESSION = ROOT / "sample_data" / "digital_speaker"
 sys.path.insert(0, str(ROOT))
 
-from facevis.render import render_scan_grid, write_png  # noqa: E402
-from facevis.scanio import scan_to_mesh  # noqa: E402
-from facevis.session import load_session  # noqa: E402
-from facevis.videoio import probe_video, read_video_frames  # noqa: E402
+from facevis.io.scans import scan_to_mesh  # noqa: E402
+from facevis.io.session import load_session  # noqa: E402
+from facevis.io.video import probe_video, read_video_frames  # noqa: E402
+from facevis.render.scans import render_scan_grid, write_png  # noqa: E402
 
 
 def scans_grid(session):
@@ -99,9 +99,9 @@ def _fitted_view(scan, fitted, size=(420, 520)):
     """The fitted mesh, textured with the scan's colour map, its edges drawn, from the front."""
     import pyvista as pv
 
-    from facevis._gl import ensure_offscreen
-    from facevis.render import _front_camera
-    from facevis.texture import texture_to_image
+    from facevis.io.texture import texture_to_image
+    from facevis.render.offscreen import ensure_offscreen
+    from facevis.render.scans import _front_camera
 
     ensure_offscreen()
     p = pv.Plotter(off_screen=True, window_size=list(size))
@@ -118,9 +118,9 @@ def _fitted_view(scan, fitted, size=(420, 520)):
 
 def fitting(session):
     """Beier-Neely beside the thin-plate spline on scan /open/, in (theta, height) and in 3-D."""
-    from facevis.fit import fit_generic_mesh, read_generic
-    from facevis.fitquality import fit_report
-    from facevis.marks import read_marks
+    from facevis.fit.marks import read_marks
+    from facevis.fit.quality import fit_report
+    from facevis.fit.stage import fit_generic_mesh, read_generic
 
     generic = read_generic(session.generic_mesh, session.generic_contours)
     scan = session.read_scan("open")
@@ -153,9 +153,9 @@ def fitting(session):
 
 def fran(root):
     """Fran fitted: the textured scan, the fitted mesh, the heatmap."""
-    from facevis.fit import fit_generic_mesh, read_generic
-    from facevis.fitfigures import render_fit_heatmaps
-    from facevis.render import render_front
+    from facevis.fit.stage import fit_generic_mesh, read_generic
+    from facevis.render.fit import render_fit_heatmaps
+    from facevis.render.scans import render_front
 
     s = load_session(root / "sample_data" / "fran")
     generic = read_generic(s.generic_mesh, s.generic_contours)
@@ -184,10 +184,10 @@ def lip_closures(session):
 
     import pyvista as pv
 
-    from facevis.markers import read_markers
-    from facevis.solve import solve_session
-    from facevis.synthesis import local_correction
-    from facevis.weights import blend, read_weights_csv
+    from facevis.io.markers import read_markers
+    from facevis.kinematics.solve import solve_session
+    from facevis.kinematics.synthesis import local_correction
+    from facevis.kinematics.weights import blend, read_weights_csv
 
     with tempfile.TemporaryDirectory() as tmp:
         solve_session(session, tmp, time_series=False)
@@ -257,9 +257,9 @@ def via_points(session):
     import shutil
     import tempfile
 
-    from facevis.markers import read_markers
-    from facevis.viafigures import write_compression_figures
-    from facevis.viapoints import compress_markers
+    from facevis.figures.viapoints import write_compression_figures
+    from facevis.io.markers import read_markers
+    from facevis.kinematics.viapoints import compress_markers
 
     markers = read_markers(session.markers)
     via = compress_markers(markers, tol=0.3)
@@ -287,8 +287,8 @@ def fit_heatmaps(session):
 
     import pyvista as pv
 
-    from facevis.fit import fit_session
-    from facevis.fitfigures import render_fit_heatmaps
+    from facevis.fit.stage import fit_session
+    from facevis.render.fit import render_fit_heatmaps
 
     with tempfile.TemporaryDirectory() as tmp:
         fit_session(session, tmp, crosscheck=False)
@@ -302,11 +302,11 @@ def error_figures(session, time_s=1.17):
     """The error field pages' heatmap and comparison: the digital speaker solved, the frame nearest ``time_s``."""
     import tempfile
 
-    from facevis.errorfield import speaker_error_frames
-    from facevis.errorviz import render_error_comparison, render_error_heatmap
-    from facevis.fit import fit_session
-    from facevis.markers import read_markers
-    from facevis.solve import solve_session
+    from facevis.evaluation.fields import speaker_error_frames
+    from facevis.fit.stage import fit_session
+    from facevis.io.markers import read_markers
+    from facevis.kinematics.solve import solve_session
+    from facevis.render.errors import render_error_comparison, render_error_heatmap
 
     with tempfile.TemporaryDirectory() as tmp:
         fit_session(session, tmp, crosscheck=False)

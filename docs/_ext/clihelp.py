@@ -12,7 +12,7 @@
 ``.. facevis-automodule:: MODULE``
     ``.. automodule:: MODULE`` with ``:members:`` under a section titled with the module
     name, if ``MODULE`` can be found; nothing otherwise.  For modules that other work adds
-    later (``facevis.markers``, ``facevis.audio``), so that the API page lists them as soon
+    later (``facevis.io.markers``, ``facevis.io.audio``), so that the API page lists them as soon
     as they exist and the build does not fail before.
 
 ``.. facevis-sample-manifest::``

@@ -19,8 +19,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .._atomic import atomic_path
-from .._progress import progress
+from facevis.files import atomic_path
+from facevis.progress import progress
+
 from ..conventions import BASIS_SHAPES, cartesian_to_cylindrical
 from ..errors import InputError
 from .articulation import POSTURES, Articulation, deform
@@ -140,11 +141,12 @@ def build_session(out: str | Path, *, seed: int = SEED, video: bool = True, show
     Path
         ``out``.
     """
-    from ..audio import write_wav
-    from ..camera import write_camera
-    from ..echo import write_echo
-    from ..markers import MarkerData, write_markers
-    from ..texture import write_texture
+    from facevis.evaluation.camera import write_camera
+    from facevis.io.audio import write_wav
+    from facevis.io.echo import write_echo
+    from facevis.io.markers import MarkerData, write_markers
+    from facevis.io.texture import write_texture
+
     from .video import frontal_camera, render_video
     from .voice import synthesize
 

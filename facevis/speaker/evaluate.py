@@ -1,6 +1,6 @@
 """The digital speaker's truth held against a solved session: true surface error and lip closures.
 
-Used by :func:`facevis.solve.solve_session` when the session has the
+Used by :func:`facevis.kinematics.solve.solve_session` when the session has the
 digital speaker's ground truth (``truth/model.json``).
 """
 
@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._progress import progress
-from ..rigid import apply_rigid
-from ..weights import blend
+from facevis.kinematics.rigid import apply_rigid
+from facevis.kinematics.weights import blend
+from facevis.progress import progress
 
 __all__ = ["evaluate_solution", "lip_gaps"]
 
@@ -19,7 +19,7 @@ SURFACE_FRAME_STEP = 6
 
 
 def _bilabial_segments(truth_dir):
-    from ..figures import read_phonemes
+    from facevis.figures.timeseries import read_phonemes
 
     path = truth_dir / "phonemes.csv"
     if not path.is_file():
@@ -40,7 +40,7 @@ def evaluate_solution(session, registered: dict, weights, head_motion, face_name
     estimated head pose and held against the true surface of that instant.
     Three versions of the face are measured: the plain blend (the paper's
     method), the blend with the local correction toward all measured markers
-    (:func:`facevis.synthesis.local_correction`), and, for the lip closures,
+    (:func:`facevis.kinematics.synthesis.local_correction`), and, for the lip closures,
     the correction toward every marker but the two lip markers measured
     (the honest version: the correction cannot just copy them).
 
@@ -55,8 +55,9 @@ def evaluate_solution(session, registered: dict, weights, head_motion, face_name
         ``blend``, ``corrected`` and ``corrected_held_out``, with their
         differences; ``closure_max_abs_difference_mm`` per version.
     """
-    from ..fitquality import scan_to_mesh_distance
-    from ..synthesis import CORRECTION_RADIUS_MM, local_correction
+    from facevis.fit.quality import scan_to_mesh_distance
+    from facevis.kinematics.synthesis import CORRECTION_RADIUS_MM, local_correction
+
     from .truth import true_surface
 
     radius = CORRECTION_RADIUS_MM if correction_radius is None else correction_radius

@@ -20,7 +20,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..scan import CylindricalScan
+from facevis.io.scan import CylindricalScan
+
 from .articulation import Articulation
 from .head import CAVITY_COLOR, color0
 from .layout import MARKERS

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._gl import ensure_offscreen
-from .._progress import progress
-from ..camera import Camera
-from ..videoio import VideoWriter
+from facevis.evaluation.camera import Camera
+from facevis.io.video import VideoWriter
+from facevis.progress import progress
+from facevis.render.offscreen import ensure_offscreen
+
 from .articulation import Articulation
 from .head import CAVITY_COLOR, color0
 from .layout import MARKERS

@@ -1,0 +1,7 @@
+"""One generic mesh fitted to every scan by feature morphing.
+
+Feature marks, the generic mesh, the feature morph, the radial sampler, the VTK filters, the fit
+stage, fit quality.
+May import: the core modules and facevis.io. Importing the package loads nothing; import the module
+you need.
+"""

@@ -1,0 +1,745 @@
+"""How well a fitted mesh matches its scan, independent of how the fit was made.
+
+A *fitted mesh* (the output of :mod:`facevis.fit.stage`) is a triangle
+:class:`pyvista.PolyData` in the Cartesian frame of its scan
+(:mod:`facevis.conventions`) with point data ``theta`` (rad) and ``height``
+(mm), the node's place in the scan's (theta, height) plane, ``radius`` (mm),
+``in_void`` (uint8), ``feature_id`` and ``marker`` (int, -1 for none), and
+field data ``marker_names``.  Its triangles are counter-clockwise in the
+(theta, height) plane drawn with theta increasing to the right and height
+up.  Because x = r sin(theta) *decreases* with theta on the face, that
+winding makes the 3-D triangle normals point toward the cylinder axis;
+the distance functions here therefore orient the mesh themselves (normals
+away from the axis) and never rely on the winding.
+
+This module measures, over the *face region* (the valid scan samples that
+fall inside a triangle of the fitted mesh in (theta, height), so the open
+mouth between the lips is left out):
+
+- the signed distance of the scan to the fitted mesh, positive where the
+  scan lies outside the mesh (in front of it, away from the axis), with
+  VTK (:func:`scan_to_mesh_distance`) and, as a cross-check, with
+  pymeshlab's Hausdorff filter (:func:`hausdorff_pymeshlab`);
+- the triangles: flipped in (theta, height), smallest angles, degenerate
+  (:func:`triangle_quality`);
+- the nodes that landed in a void, and the error of the marker nodes
+  against known marker positions (:func:`fit_report`).
+
+Nothing here renders; the figures are in :mod:`facevis.render.fit`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+
+import numpy as np
+
+from facevis.conventions import cylindrical_to_cartesian
+from facevis.errors import InputError
+from facevis.io.scan import CylindricalScan
+
+__all__ = [
+    "THETA_SCALE_MM",
+    "distance_statistics",
+    "face_region",
+    "fit_report",
+    "format_report_table",
+    "hausdorff_pymeshlab",
+    "scan_to_mesh_distance",
+    "subsampled_scan_mesh",
+    "triangle_quality",
+    "triangles_cover_grid",
+]
+
+log = logging.getLogger(__name__)
+
+#: Millimetres per radian of theta used to measure angles in the (theta, height)
+#: plane: about the radius of a face, so the plane is roughly isometric to it.
+THETA_SCALE_MM = 90.0
+
+
+# ---------------------------------------------------------------------------------------------
+# input checks
+
+
+def _as_polydata(mesh, what: str = "fitted mesh"):
+    """``mesh`` as a :class:`pyvista.PolyData` (a bare ``vtkPolyData`` is wrapped, not copied)."""
+    import pyvista as pv
+
+    if isinstance(mesh, pv.PolyData):
+        return mesh
+    if hasattr(mesh, "IsA") and mesh.IsA("vtkPolyData"):
+        return pv.wrap(mesh)
+    raise InputError(f"{what}: expected a pyvista.PolyData, got {type(mesh).__name__}")
+
+
+def _triangles(mesh, what: str = "fitted mesh") -> np.ndarray:
+    """The ``(n, 3)`` int64 triangles of a PolyData, refusing other cells."""
+    mesh = _as_polydata(mesh, what)
+    n_polys = mesh.GetNumberOfPolys()
+    if mesh.n_cells == 0 or n_polys == 0:
+        raise InputError(f"{what}: the mesh has no triangles")
+    if mesh.n_cells != n_polys or not mesh.is_all_triangles:
+        raise InputError(f"{what}: the mesh must hold triangles only ({mesh.n_cells} cells, {n_polys} polygons)")
+    return np.asarray(mesh.regular_faces, dtype=np.int64)
+
+
+def _point_array(mesh, name: str, what: str = "fitted mesh") -> np.ndarray:
+    if name not in mesh.point_data:
+        have = ", ".join(mesh.point_data.keys()) or "none"
+        raise InputError(f"{what}: point data {name!r} is missing (has: {have})")
+    return np.asarray(mesh.point_data[name])
+
+
+def _theta_height(mesh, what: str = "fitted mesh") -> tuple[np.ndarray, np.ndarray]:
+    theta = np.asarray(_point_array(mesh, "theta", what), dtype=np.float64)
+    height = np.asarray(_point_array(mesh, "height", what), dtype=np.float64)
+    if theta.ndim != 1 or height.ndim != 1:
+        raise InputError(f"{what}: point data 'theta' and 'height' must have one component")
+    if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(height))):
+        raise InputError(f"{what}: point data 'theta'/'height' hold NaN or infinite values")
+    return theta, height
+
+
+def _as_points(points, what: str = "points") -> np.ndarray:
+    if hasattr(points, "points") and not isinstance(points, np.ndarray):
+        points = points.points
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise InputError(f"{what}: expected an (n, 3) array, got shape {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise InputError(f"{what}: {int(np.count_nonzero(~np.isfinite(p).all(axis=1)))} points are NaN or infinite")
+    return p
+
+
+# ---------------------------------------------------------------------------------------------
+# the face region
+
+
+def _signed_areas_2d(u: np.ndarray, v: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """Twice the signed area of every triangle in the (u, v) plane (> 0: counter-clockwise)."""
+    u0, u1, u2 = u[tris[:, 0]], u[tris[:, 1]], u[tris[:, 2]]
+    v0, v1, v2 = v[tris[:, 0]], v[tris[:, 1]], v[tris[:, 2]]
+    return (u1 - u0) * (v2 - v0) - (u2 - u0) * (v1 - v0)
+
+
+def triangles_cover_grid(u: np.ndarray, v: np.ndarray, tris: np.ndarray, shape: tuple[int, int], *,
+                         wrap_u: bool = False, eps: float = 1e-9) -> np.ndarray:
+    """Grid nodes covered by triangles given in grid-index coordinates (kernel).
+
+    Parameters
+    ----------
+    u, v : ndarray, shape (n_points,)
+        Vertex positions in fractional grid indices (``u`` along axis 0,
+        ``v`` along axis 1).
+    tris : ndarray of int, shape (n_triangles, 3)
+    shape : tuple of int
+        The grid shape ``(nu, nv)``.
+    wrap_u : bool
+        Axis 0 is periodic (a scan that closes the circle): index ``k``
+        stands for ``k mod nu``.
+    eps : float
+        Barycentric tolerance, so nodes on an edge shared by two triangles
+        are always covered.
+
+    Returns
+    -------
+    ndarray of bool, shape ``shape``
+        True at every integer node ``(i, j)`` inside (or on the border of) at
+        least one non-degenerate triangle, whatever its orientation.
+    """
+    nu, nv = shape
+    covered = np.zeros(shape, dtype=bool)
+    if len(tris) == 0:
+        return covered
+    uu, vv = u[tris], v[tris]                                           # (m, 3)
+    twice = _signed_areas_2d(u, v, tris)
+    keep = np.abs(twice) > eps * np.maximum(np.ptp(uu, axis=1) * np.ptp(vv, axis=1), 1e-300)
+    uu, vv, twice = uu[keep], vv[keep], twice[keep]
+    i0, i1 = np.ceil(uu.min(axis=1) - eps).astype(np.int64), np.floor(uu.max(axis=1) + eps).astype(np.int64)
+    j0, j1 = np.ceil(vv.min(axis=1) - eps).astype(np.int64), np.floor(vv.max(axis=1) + eps).astype(np.int64)
+    ni, nj = np.maximum(i1 - i0 + 1, 0), np.maximum(j1 - j0 + 1, 0)
+    count = ni * nj
+    total = int(count.sum())
+    if total == 0:
+        return covered
+    # every (triangle, candidate node) pair of the triangles' bounding boxes
+    tri_of = np.repeat(np.arange(len(count)), count)
+    start = np.cumsum(count) - count
+    local = np.arange(total) - np.repeat(start, count)
+    ii = i0[tri_of] + local // nj[tri_of]
+    jj = j0[tri_of] + local % nj[tri_of]
+    pu, pv = ii.astype(np.float64), jj.astype(np.float64)
+    a_u, a_v = uu[tri_of, 0], vv[tri_of, 0]
+    b_u, b_v = uu[tri_of, 1], vv[tri_of, 1]
+    c_u, c_v = uu[tri_of, 2], vv[tri_of, 2]
+    area = twice[tri_of]
+    w0 = ((b_u - pu) * (c_v - pv) - (c_u - pu) * (b_v - pv)) / area
+    w1 = ((c_u - pu) * (a_v - pv) - (a_u - pu) * (c_v - pv)) / area
+    w2 = 1.0 - w0 - w1
+    inside = (w0 >= -eps) & (w1 >= -eps) & (w2 >= -eps)
+    ii, jj = ii[inside], jj[inside]
+    if wrap_u:
+        ii = np.mod(ii, nu)
+    ok = (ii >= 0) & (ii < nu) & (jj >= 0) & (jj < nv)
+    covered[ii[ok], jj[ok]] = True
+    return covered
+
+
+def face_region(scan: CylindricalScan, fitted) -> np.ndarray:
+    """The valid scan samples that lie inside a triangle of the fitted mesh in (theta, height).
+
+    Parameters
+    ----------
+    scan : CylindricalScan
+    fitted : pyvista.PolyData
+        A fitted mesh with point data ``theta`` and ``height`` (see the
+        module docstring).
+
+    Returns
+    -------
+    ndarray of bool, shape (nlg, nlt)
+        True where the sample is valid and its (theta, height) is inside, or
+        on the border of, a triangle of the mesh.  Holes of the mesh (the
+        mouth opening between the lips) are left out.  Theta wraps around
+        the circle when the scan covers it.
+
+    Raises
+    ------
+    InputError
+        The mesh is not a triangle mesh or lacks ``theta``/``height``.
+
+    Examples
+    --------
+    >>> import numpy as np, pyvista as pv
+    >>> from facevis import CylindricalScan
+    >>> scan = CylindricalScan(np.full((8, 8), 100.0), lgincr=0.1, ltincr=1.0)
+    >>> mesh = pv.PolyData.from_regular_faces(np.zeros((3, 3)), [[0, 1, 2]])
+    >>> mesh.point_data["theta"] = [0.1, 0.5, 0.1]     # lg 1..5
+    >>> mesh.point_data["height"] = [-3.0, -3.0, 1.0]  # lt 1..5 (height = lt - 4)
+    >>> int(face_region(scan, mesh).sum())             # the samples of a right triangle
+    15
+    """
+    fitted = _as_polydata(fitted)
+    tris = _triangles(fitted)
+    theta, height = _theta_height(fitted)
+    from facevis.io.scans import covers_full_circle
+
+    u = theta / scan.lgincr
+    v = height / scan.ltincr + scan.nlt // 2
+    wrap = covers_full_circle(scan.nlg, scan.lgincr)
+    covered = triangles_cover_grid(u, v, tris, (scan.nlg, scan.nlt), wrap_u=wrap)
+    return covered & scan.valid
+
+
+# ---------------------------------------------------------------------------------------------
+# distances
+
+
+def _outward_polydata(mesh):
+    """A new vtkPolyData of the mesh's triangles, wound and with cell normals pointing away from the y axis."""
+    import pyvista as pv
+
+    mesh = _as_polydata(mesh, "mesh")
+    tris = _triangles(mesh, "mesh")
+    pts = np.asarray(mesh.points, dtype=np.float64)
+    p0, p1, p2 = pts[tris[:, 0]], pts[tris[:, 1]], pts[tris[:, 2]]
+    fn = np.cross(p1 - p0, p2 - p0)                          # twice the area times the unit normal
+    centre = (p0 + p1 + p2) / 3.0
+    radial = centre * np.array([1.0, 0.0, 1.0])
+    if float(np.einsum("ij,ij->", fn, radial)) < 0.0:         # wound toward the axis: reverse
+        tris = tris[:, [0, 2, 1]]
+        fn = -fn
+    norm = np.linalg.norm(fn, axis=1)
+    unit = fn / np.where(norm > 0, norm, 1.0)[:, None]
+    out = pv.PolyData.from_regular_faces(pts.copy(), tris)
+    out.cell_data["Normals"] = unit
+    out.cell_data.active_normals_name = "Normals"
+    return out
+
+
+@contextlib.contextmanager
+def _smp_backend(name: str | None):
+    """Run VTK's SMP loops on backend ``name`` (if VTK has it) inside the block, then restore the previous one."""
+    from vtkmodules.vtkCommonCore import vtkSMPTools
+
+    before = vtkSMPTools.GetBackend()
+    if name is None or name == before:
+        yield
+        return
+    changed = vtkSMPTools.SetBackend(name) and vtkSMPTools.GetBackend() == name
+    try:
+        yield
+    finally:
+        if changed:
+            vtkSMPTools.SetBackend(before)
+
+
+def scan_to_mesh_distance(points, mesh, *, signed: bool = True, threads: bool = True) -> np.ndarray:
+    """Distance of points to the surface of a mesh, with VTK.
+
+    Parameters
+    ----------
+    points : array_like, shape (n, 3), or pyvista.DataSet
+        Points (mm) in the mesh's frame, typically the scan samples of the
+        face region.
+    mesh : pyvista.PolyData
+        A triangle mesh around the y axis (a fitted mesh, or any mesh in a
+        scan's frame).
+    signed : bool
+        Keep the sign: positive where a point lies outside the mesh (in
+        front of it along the normal that points away from the cylinder
+        axis), negative behind it.  Else the absolute distance.
+    threads : bool
+        Evaluate on all cores (VTK's ``STDThread`` SMP backend, chosen for
+        the call and restored after it).  Else on VTK's current backend.
+
+    Returns
+    -------
+    ndarray, shape (n,), float64
+        Distances in mm.
+
+    Notes
+    -----
+    :class:`vtkImplicitPolyDataDistance` over all points in one call
+    (``FunctionValue`` on a ``vtkDoubleArray``): the exact distance to the
+    closest point of the triangles, signed by the angle-weighted
+    pseudo-normal there.  The mesh is first given cell normals that point
+    away from the y axis (the triangles' winding is reversed when most of
+    the area faces the axis), so the sign does not depend on how the mesh
+    was wound.  Neither input is modified.
+
+    Examples
+    --------
+    >>> import pyvista as pv
+    >>> square = pv.Plane(center=(0, 0, 100), direction=(0, 0, 1), i_size=10, j_size=10).triangulate()
+    >>> scan_to_mesh_distance([[0, 0, 100.5], [1, 1, 99.0]], square).round(6)
+    array([ 0.5, -1. ])
+    """
+    from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
+    from vtkmodules.vtkCommonCore import vtkDoubleArray
+    from vtkmodules.vtkFiltersCore import vtkImplicitPolyDataDistance
+
+    p = _as_points(points)
+    surface = _outward_polydata(mesh)
+    if len(p) == 0:
+        return np.empty(0, dtype=np.float64)
+    implicit = vtkImplicitPolyDataDistance()
+    implicit.SetInput(surface)
+    src = numpy_to_vtk(np.ascontiguousarray(p), deep=True)
+    out = vtkDoubleArray()
+    out.SetNumberOfComponents(1)
+    out.SetNumberOfTuples(len(p))
+    with _smp_backend("STDThread" if threads else None):
+        implicit.FunctionValue(src, out)
+    d = vtk_to_numpy(out).astype(np.float64, copy=True)
+    return d if signed else np.abs(d)
+
+
+def hausdorff_pymeshlab(points, mesh) -> dict:
+    """Scan-to-mesh distances through pymeshlab's Hausdorff filter (a cross-check).
+
+    Parameters
+    ----------
+    points : array_like, shape (n, 3), or pyvista.DataSet
+        The sampled points (a point cloud; every point is a sample).
+    mesh : pyvista.PolyData
+        The target triangle mesh.
+
+    Returns
+    -------
+    dict
+        ``rms``, ``mean``, ``max``, ``min`` (mm, unsigned, as pymeshlab
+        reports them), ``n_samples`` (int) and ``distances`` (ndarray
+        ``(n,)`` of the per-point distances in the order of ``points``, from
+        the filter's saved samples; None if pymeshlab did not give them
+        back one per point).
+
+    Notes
+    -----
+    ``get_hausdorff_distance(sampledmesh=points, targetmesh=mesh,
+    samplevert=True, sampleedge=False, sampleface=False, samplenum=n)``
+    with ``maxdist`` set beyond the bounding box diagonal, so no point is
+    dropped.  On face scans the values agree with the unsigned
+    :func:`scan_to_mesh_distance` to about 1e-7 mm.
+    """
+    import pymeshlab
+
+    p = _as_points(points)
+    if len(p) == 0:
+        raise InputError("hausdorff_pymeshlab: no points")
+    mesh = _as_polydata(mesh, "mesh")
+    tris = _triangles(mesh, "mesh")
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=p), "points")
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(mesh.points, dtype=np.float64), face_matrix=tris), "mesh")
+    both = np.vstack([p, np.asarray(mesh.points)])
+    diag = float(np.linalg.norm(np.ptp(both, axis=0)))
+    res = ms.get_hausdorff_distance(sampledmesh=0, targetmesh=1, savesample=True, samplevert=True,
+                                    sampleedge=False, samplefauxedge=False, sampleface=False,
+                                    samplenum=len(p), maxdist=pymeshlab.PureValue(2.0 * diag + 1.0))
+    distances = None
+    # savesample adds two layers, the closest points and the samples themselves, each holding the
+    # distance as vertex scalar; take the layer whose vertices are the input points, in order
+    for k in range(ms.mesh_number() - 1, 1, -1):
+        layer = ms.mesh(k)
+        if (layer.vertex_number() == len(p) and layer.has_vertex_scalar()
+                and np.allclose(layer.vertex_matrix(), p, rtol=0.0, atol=1e-6 * max(diag, 1.0))):
+            distances = np.asarray(layer.vertex_scalar_array(), dtype=np.float64).copy()
+            break
+    return {"rms": float(res["RMS"]), "mean": float(res["mean"]), "max": float(res["max"]),
+            "min": float(res["min"]), "n_samples": int(res["n_samples"]), "distances": distances}
+
+
+def distance_statistics(d) -> dict:
+    """Summary statistics of signed distances (kernel).
+
+    Parameters
+    ----------
+    d : array_like, shape (n,)
+        Signed distances in mm.
+
+    Returns
+    -------
+    dict
+        ``n_samples``, ``rms``, ``mean`` (signed), ``mean_abs``, ``p95``
+        (95th percentile of ``|d|``), ``max`` (of ``|d|``), ``min_signed``,
+        ``max_signed``; plain floats (None for no samples).
+
+    Examples
+    --------
+    >>> distance_statistics([0.5, -0.5, 1.0])["rms"] == (1.5 / 3) ** 0.5
+    True
+    """
+    d = np.asarray(d, dtype=np.float64).ravel()
+    if d.size == 0:
+        return {"n_samples": 0, "rms": None, "mean": None, "mean_abs": None, "p95": None, "max": None,
+                "min_signed": None, "max_signed": None}
+    a = np.abs(d)
+    return {"n_samples": int(d.size), "rms": float(np.sqrt(np.mean(d * d))), "mean": float(d.mean()),
+            "mean_abs": float(a.mean()), "p95": float(np.percentile(a, 95.0)), "max": float(a.max()),
+            "min_signed": float(d.min()), "max_signed": float(d.max())}
+
+
+# ---------------------------------------------------------------------------------------------
+# triangles
+
+
+def _angles(p0, p1, p2) -> np.ndarray:
+    """The three interior angles (degrees) of triangles given by vertex arrays ``(m, k)``."""
+    def angle(a, b, c):                       # angle at a
+        u, v = b - a, c - a
+        nu, nv = np.linalg.norm(u, axis=1), np.linalg.norm(v, axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cos = np.einsum("ij,ij->i", u, v) / (nu * nv)
+        return np.degrees(np.arccos(np.clip(np.nan_to_num(cos, nan=1.0), -1.0, 1.0)))
+
+    return np.stack([angle(p0, p1, p2), angle(p1, p2, p0), angle(p2, p0, p1)], axis=1)
+
+
+def triangle_quality(fitted, *, theta_scale: float = THETA_SCALE_MM, degenerate_tol: float = 1e-6) -> dict:
+    """Flipped, thin and degenerate triangles of a fitted mesh.
+
+    Parameters
+    ----------
+    fitted : pyvista.PolyData
+        A fitted mesh with point data ``theta`` and ``height``.
+    theta_scale : float
+        Millimetres per radian of theta for the angles in the (theta, height)
+        plane (a face radius: :data:`THETA_SCALE_MM`).
+    degenerate_tol : float
+        A triangle is degenerate when twice its 3-D area is at most this
+        fraction of its longest edge squared (height / base below the
+        tolerance), or when it repeats a node.
+
+    Returns
+    -------
+    dict
+        ``n_triangles``; ``n_flipped`` and ``flipped_ids``: triangles whose
+        signed area in the (theta, height) plane (theta to the right,
+        height up) is <= 0, i.e. not counter-clockwise, which a good fit
+        never has; ``min_angle_plane_deg`` (in the ``(theta *
+        theta_scale, height)`` plane) and ``min_angle_3d_deg``, with the
+        ids of the triangles they belong to; ``n_degenerate`` and
+        ``degenerate_ids``.
+
+    Examples
+    --------
+    >>> import numpy as np, pyvista as pv
+    >>> mesh = pv.PolyData.from_regular_faces(np.array([[0, 0, 100.0], [-10, 0, 100], [0, 10, 100]]), [[0, 1, 2]])
+    >>> mesh.point_data["theta"] = [np.pi, np.pi + 0.1, np.pi]
+    >>> mesh.point_data["height"] = [0.0, 0.0, 10.0]
+    >>> q = triangle_quality(mesh)
+    >>> q["n_flipped"], round(q["min_angle_3d_deg"], 6)
+    (0, 45.0)
+    """
+    fitted = _as_polydata(fitted)
+    tris = _triangles(fitted)
+    theta, height = _theta_height(fitted)
+    twice = _signed_areas_2d(theta, height, tris)
+    flipped = np.nonzero(twice <= 0.0)[0]
+    plane = np.stack([theta * theta_scale, height], axis=1)
+    ang2 = _angles(plane[tris[:, 0]], plane[tris[:, 1]], plane[tris[:, 2]]).min(axis=1)
+    pts = np.asarray(fitted.points, dtype=np.float64)
+    p0, p1, p2 = pts[tris[:, 0]], pts[tris[:, 1]], pts[tris[:, 2]]
+    ang3 = _angles(p0, p1, p2).min(axis=1)
+    area2 = np.linalg.norm(np.cross(p1 - p0, p2 - p0), axis=1)
+    longest = np.max(np.stack([np.linalg.norm(p1 - p0, axis=1), np.linalg.norm(p2 - p1, axis=1),
+                               np.linalg.norm(p0 - p2, axis=1)], axis=1), axis=1)
+    repeated = (tris[:, 0] == tris[:, 1]) | (tris[:, 1] == tris[:, 2]) | (tris[:, 2] == tris[:, 0])
+    degenerate = np.nonzero(repeated | (area2 <= degenerate_tol * longest**2))[0]
+    k2, k3 = int(np.argmin(ang2)), int(np.argmin(ang3))
+    return {
+        "n_triangles": int(len(tris)),
+        "n_flipped": int(flipped.size),
+        "flipped_ids": [int(i) for i in flipped],
+        "min_angle_plane_deg": float(ang2[k2]),
+        "min_angle_plane_id": k2,
+        "min_angle_3d_deg": float(ang3[k3]),
+        "min_angle_3d_id": k3,
+        "theta_scale_mm": float(theta_scale),
+        "n_degenerate": int(degenerate.size),
+        "degenerate_ids": [int(i) for i in degenerate],
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# the report
+
+
+def _marker_errors(fitted, true_markers: dict) -> dict:
+    markers = np.asarray(_point_array(fitted, "marker"), dtype=np.int64)
+    if "marker_names" not in fitted.field_data:
+        raise InputError("fitted mesh: field data 'marker_names' is missing (needed to match true markers)")
+    names = [str(n) for n in np.asarray(fitted.field_data["marker_names"]).ravel()]
+    pts = np.asarray(fitted.points, dtype=np.float64)
+    per, matched = {}, []
+    nodes = np.nonzero(markers >= 0)[0]
+    unknown = []
+    for node in nodes:
+        idx = int(markers[node])
+        if idx >= len(names):
+            raise InputError(f"fitted mesh: node {int(node)} has marker index {idx} but marker_names has "
+                             f"{len(names)} names")
+        name = names[idx]
+        if name not in true_markers:
+            unknown.append(name)
+            continue
+        truth = np.asarray(true_markers[name], dtype=np.float64).reshape(-1)
+        if truth.shape != (3,) or not np.all(np.isfinite(truth)):
+            raise InputError(f"true marker {name!r}: expected a finite (x, y, z), got {true_markers[name]!r}")
+        offset = pts[node] - truth
+        err = float(np.linalg.norm(offset))
+        per[name] = {"node": int(node), "error_mm": err, "offset_mm": [float(v) for v in offset]}
+        matched.append(err)
+    if not matched:
+        raise InputError(f"fitted mesh: none of its marker nodes ({len(nodes)}, names "
+                         f"{sorted(set(names))[:5]}...) matches a true marker ({sorted(true_markers)[:5]}...)")
+    errs = np.array(matched)
+    return {
+        "n_markers": int(errs.size),
+        "rms_mm": float(np.sqrt(np.mean(errs**2))),
+        "mean_mm": float(errs.mean()),
+        "max_mm": float(errs.max()),
+        "per_marker": per,
+        "not_in_truth": sorted(set(unknown)),
+        "not_on_mesh": sorted(set(true_markers) - set(per) - set(unknown)),
+    }
+
+
+def fit_report(scan: CylindricalScan, fitted, *, true_markers: dict | None = None, crosscheck: bool = True) -> dict:
+    """The fit quality of one fitted mesh against its scan, as a JSON-ready dict.
+
+    Parameters
+    ----------
+    scan : CylindricalScan
+        The scan the mesh was fitted to.
+    fitted : pyvista.PolyData
+        The fitted mesh (see the module docstring).
+    true_markers : dict of str to (3,) array_like, optional
+        Known marker positions in the scan's frame (on the digital speaker:
+        ``truth[shape]["markers"][name]["xyz"]`` of ``truth/scans.json``);
+        the marker nodes of the mesh, matched by ``marker_names``, are
+        measured against them.
+    crosscheck : bool
+        Also measure the distances with pymeshlab (:func:`hausdorff_pymeshlab`).
+
+    Returns
+    -------
+    dict
+        ``scan`` (name), ``n_nodes``, ``n_triangles``;
+        ``face_region``: ``n_samples``, ``theta_range_deg``,
+        ``height_range_mm``;
+        ``distance``: :func:`distance_statistics` of the signed
+        scan-to-mesh distances over the face region (mm; positive where
+        the scan lies outside the mesh);
+        ``triangles``: :func:`triangle_quality`;
+        ``void``: ``n_nodes`` and ``node_ids`` of the nodes with
+        ``in_void`` set (None when the mesh has no ``in_void``);
+        ``markers``: per marker ``node``, ``error_mm`` and ``offset_mm``
+        (mesh minus truth), their ``rms_mm``, ``mean_mm``, ``max_mm``, and
+        the names found on one side only (None without ``true_markers``);
+        ``crosscheck``: pymeshlab's ``rms``, ``mean``, ``max``,
+        ``n_samples``, VTK's unsigned ``rms``, ``mean``, ``max`` beside
+        them, their differences ``rms_diff``, ``mean_diff``, ``max_diff``
+        (VTK minus pymeshlab) and ``max_abs_point_diff`` (None when
+        pymeshlab gave no per-point values); None without ``crosscheck``.
+
+    Raises
+    ------
+    InputError
+        The mesh lacks ``theta``/``height`` (or ``marker``/``marker_names``
+        when ``true_markers`` is given), is not a triangle mesh, or covers
+        no valid scan sample.
+    """
+    fitted = _as_polydata(fitted)
+    region = face_region(scan, fitted)
+    n = int(np.count_nonzero(region))
+    if n == 0:
+        raise InputError(f"scan {scan.name!r}: empty face region: no valid scan sample lies inside the "
+                         f"fitted mesh in (theta, height)")
+    lg, lt = np.nonzero(region)
+    points = cylindrical_to_cartesian(scan.theta[lg], scan.height[lt], np.asarray(scan.radius)[lg, lt])
+    d = scan_to_mesh_distance(points, fitted)
+    quality = triangle_quality(fitted)
+    void = None
+    if "in_void" in fitted.point_data:
+        ids = np.nonzero(np.asarray(fitted.point_data["in_void"]) != 0)[0]
+        void = {"n_nodes": int(ids.size), "node_ids": [int(i) for i in ids]}
+    report = {
+        "scan": scan.name,
+        "n_nodes": int(fitted.n_points),
+        "n_triangles": quality["n_triangles"],
+        "face_region": {
+            "n_samples": n,
+            "theta_range_deg": [float(np.degrees(scan.theta[lg].min())), float(np.degrees(scan.theta[lg].max()))],
+            "height_range_mm": [float(scan.height[lt].min()), float(scan.height[lt].max())],
+        },
+        "distance": distance_statistics(d),
+        "triangles": quality,
+        "void": void,
+        "markers": _marker_errors(fitted, true_markers) if true_markers is not None else None,
+        "crosscheck": None,
+    }
+    if crosscheck:
+        pml = hausdorff_pymeshlab(points, fitted)
+        a = np.abs(d)
+        vtk_stats = {"rms": float(np.sqrt(np.mean(a * a))), "mean": float(a.mean()), "max": float(a.max())}
+        report["crosscheck"] = {
+            "pymeshlab": {k: pml[k] for k in ("rms", "mean", "max", "n_samples")},
+            "vtk": vtk_stats,
+            **{f"{k}_diff": vtk_stats[k] - pml[k] for k in ("rms", "mean", "max")},
+            "max_abs_point_diff": (float(np.max(np.abs(a - pml["distances"])))
+                                   if pml["distances"] is not None else None),
+        }
+    log.debug("fit report %r: %d samples, rms %.3f mm, %d flipped", scan.name, n, report["distance"]["rms"],
+              quality["n_flipped"])
+    return report
+
+
+def _fmt(value, spec: str) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float) and not math.isfinite(value):
+        return "nan"
+    return format(value, spec)
+
+
+def format_report_table(reports: dict) -> str:
+    """A console table of fit reports, one row per scan.
+
+    Parameters
+    ----------
+    reports : dict of str to dict
+        Scan name -> :func:`fit_report`.
+
+    Returns
+    -------
+    str
+        Columns: scan, RMS, mean (signed), p95 and max of ``|d|`` (mm),
+        flipped triangles, the smallest angle in the (theta, height) plane
+        and in 3-D (degrees), nodes in void, marker-node RMS error (mm;
+        ``-`` when not measured).  No trailing newline.
+    """
+    head = ("scan", "rms mm", "mean mm", "p95 mm", "max mm", "flips", "min angle deg", "void", "marker rms mm")
+    rows = []
+    for name, r in reports.items():
+        d, t = r["distance"], r["triangles"]
+        rows.append((
+            str(name), _fmt(d["rms"], ".3f"), _fmt(d["mean"], "+.3f"), _fmt(d["p95"], ".3f"), _fmt(d["max"], ".3f"),
+            str(t["n_flipped"]), f"{t['min_angle_plane_deg']:.1f} / {t['min_angle_3d_deg']:.1f}",
+            "-" if r.get("void") is None else str(r["void"]["n_nodes"]),
+            "-" if r.get("markers") is None else _fmt(r["markers"]["rms_mm"], ".3f"),
+        ))
+    widths = [max(len(h), *(len(row[k]) for row in rows)) if rows else len(h) for k, h in enumerate(head)]
+
+    def line(cells):
+        return "  ".join(c.ljust(w) if k == 0 else c.rjust(w) for k, (c, w) in enumerate(zip(cells, widths)))
+
+    out = [line(head), "  ".join("-" * w for w in widths)] + [line(row) for row in rows]
+    return "\n".join(out) + ("\n(min angle: (theta, height) plane / 3-D)" if rows else "")
+
+
+# ---------------------------------------------------------------------------------------------
+# a reference mesh
+
+
+def subsampled_scan_mesh(scan: CylindricalScan, *, step: int = 4, region: np.ndarray | None = None):
+    """A mesh in the fitted-mesh layout whose nodes are every ``step``-th scan sample.
+
+    A reference for the measures of this module: a "fit" that follows the
+    scan exactly at its nodes, so its distances are the chordal error of a
+    mesh of that resolution.  The benchmark and the tests use it; it is not
+    a fitting method.
+
+    Parameters
+    ----------
+    scan : CylindricalScan
+    step : int
+        Keep samples ``lg, lt`` that are multiples of ``step``.
+    region : ndarray of bool, shape (nlg, nlt), optional
+        Keep only these samples (default: the valid ones).
+
+    Returns
+    -------
+    pyvista.PolyData
+        Triangles of the kept grid (counter-clockwise in (theta, height)),
+        point data ``theta``, ``height``, ``radius``, ``in_void`` (0),
+        ``feature_id`` and ``marker`` (-1), field data ``marker_names``
+        (empty).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from facevis import CylindricalScan
+    >>> scan = CylindricalScan(np.full((9, 9), 100.0), lgincr=0.05, ltincr=1.0)
+    >>> subsampled_scan_mesh(scan, step=4).n_points
+    9
+    """
+    import pyvista as pv
+
+    from facevis.io.scans import grid_triangles
+
+    if int(step) < 1:
+        raise InputError(f"subsampled_scan_mesh: step must be >= 1, got {step}")
+    step = int(step)
+    keep = scan.valid if region is None else (np.asarray(region, dtype=bool) & scan.valid)
+    sub = keep[::step, ::step]
+    lg, lt = np.nonzero(sub)
+    tris = grid_triangles(sub)[:, [0, 2, 1]]             # grid_triangles winds clockwise in (theta, height)
+    if len(tris) == 0:
+        raise InputError(f"scan {scan.name!r}: no grid quad of step {step} has three valid corners")
+    lg, lt = lg * step, lt * step
+    theta, height = scan.theta[lg], scan.height[lt]
+    radius = np.asarray(scan.radius, dtype=np.float64)[lg, lt]
+    mesh = pv.PolyData.from_regular_faces(cylindrical_to_cartesian(theta, height, radius), tris)
+    mesh.point_data["theta"] = theta
+    mesh.point_data["height"] = height
+    mesh.point_data["radius"] = radius
+    mesh.point_data["in_void"] = np.zeros(len(lg), dtype=np.uint8)
+    mesh.point_data["feature_id"] = np.full(len(lg), -1, dtype=np.int32)
+    mesh.point_data["marker"] = np.full(len(lg), -1, dtype=np.int32)
+    mesh.field_data["marker_names"] = np.array([], dtype=str)
+    return mesh

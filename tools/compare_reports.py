@@ -1,0 +1,86 @@
+"""Compare the numbers of a run's report.json with a stored reference (docs: architecture).
+
+    python tools/compare_reports.py out/demo/report.json [--reference tests/data/demo_report_before_redesign.json]
+
+Every number of the report (timings aside) is compared by its JSON path; the tool prints how many
+were compared, the largest difference, and every path that is missing, new or differs by more than
+``--tol`` (absolute, and relative to the reference value; default 1e-9).  Exit status 1 when any does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+REFERENCE = ROOT / "tests" / "data" / "demo_report_before_redesign.json"
+IGNORED = ("/timing", "/facevis_version")
+
+
+def report_numbers(report) -> dict[str, float]:
+    """Every number of a report by its JSON path (``/solve/marker_rms_mm``), timings left out."""
+    out: dict[str, float] = {}
+
+    def walk(x, path):
+        if isinstance(x, dict):
+            for k, v in x.items():
+                walk(v, f"{path}/{k}")
+        elif isinstance(x, list):
+            for i, v in enumerate(x):
+                walk(v, f"{path}/{i}")
+        elif isinstance(x, int | float) and not isinstance(x, bool) and not path.startswith(IGNORED):
+            out[path] = float(x)
+
+    walk(report, "")
+    return out
+
+
+def compare(reference: dict[str, float], numbers: dict[str, float], tol: float = 1e-9) -> dict:
+    """The comparison of two path -> number maps: counts, the largest difference and what fails."""
+    common = sorted(set(reference) & set(numbers))
+    worst, worst_path, bad = 0.0, None, []
+    for p in common:
+        a, b = reference[p], numbers[p]
+        if math.isnan(a) and math.isnan(b):
+            continue
+        d = abs(a - b)
+        if not math.isfinite(d) and a != b:
+            d = math.inf
+        elif a == b:
+            d = 0.0
+        if d > worst:
+            worst, worst_path = d, p
+        if d > tol * max(1.0, abs(a)):
+            bad.append((p, a, b))
+    return {"compared": len(common), "max_abs_difference": worst, "max_at": worst_path,
+            "missing": sorted(set(reference) - set(numbers)), "new": sorted(set(numbers) - set(reference)),
+            "differ": bad, "tolerance": tol}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("report", type=Path, help="a run's report.json")
+    ap.add_argument("--reference", type=Path, default=REFERENCE, help="stored numbers (default: %(default)s)")
+    ap.add_argument("--tol", type=float, default=1e-9, help="absolute and relative tolerance (default: 1e-9)")
+    args = ap.parse_args(argv)
+    ref = json.loads(args.reference.read_text())
+    res = compare(ref["numbers"], report_numbers(json.loads(args.report.read_text())), args.tol)
+    print(f"reference: {args.reference.name} (commit {ref.get('commit', '?')}, {ref.get('command', '')})")
+    print(f"compared {res['compared']} numbers: largest difference {res['max_abs_difference']:.3g}"
+          + (f" at {res['max_at']}" if res["max_at"] else ""))
+    for p in res["missing"]:
+        print(f"missing: {p}")
+    for p in res["new"]:
+        print(f"new: {p}")
+    for p, a, b in res["differ"]:
+        print(f"differs: {p}: {a!r} -> {b!r}")
+    ok = not (res["missing"] or res["new"] or res["differ"])
+    print("same numbers" if ok else "the numbers changed")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
