@@ -1,4 +1,4 @@
-"""What the verbs share: the inputs and the output folder of a call, and the argparse type of number options.
+"""What the verbs share: their parser, the session/--out/--progress options, the inputs and the output folder.
 
 Every verb that writes a folder checks it first
 (:func:`facevis.files.check_output_folder`, before the slower
@@ -11,6 +11,38 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+
+#: The help of the positional session argument of every verb that reads a session.
+SESSION_HELP = "a session folder or its session.toml"
+
+
+def add_verb(subparsers, name: str, *, help: str, description: str, session: bool = False,  # noqa: A002
+             out: str | None = None, progress: str | None = None, **kwargs):
+    """Add verb ``name`` with the options every verb spells the same way; return its parser.
+
+    ``session``: the positional ``SESSION``. ``out``: the help of ``--out DIR``
+    (default None: :func:`default_out` resolves it to ``out/<session name>``).
+    ``progress``: the help of ``--progress``.  Other keywords go to ``add_parser`` (``epilog``).
+    """
+    parser = subparsers.add_parser(name, help=help, description=description, **kwargs)
+    if session:
+        parser.add_argument("session", type=Path, metavar="SESSION", help=SESSION_HELP)
+    if out is not None:
+        parser.add_argument("--out", type=Path, default=None, metavar="DIR", help=out)
+    if progress is not None:
+        add_progress(parser, progress)
+    return parser
+
+
+def add_progress(parser, help: str = "show progress bars") -> None:  # noqa: A002
+    """``--progress``: progress bars even when standard error is not a terminal (None: only on a terminal)."""
+    parser.add_argument("--progress", action="store_true", default=None, help=help)
+
+
+def add_subverbs(subparsers, name: str, *, help: str, description: str):  # noqa: A002
+    """Add verb ``name`` whose work is done by sub-verbs (``facevis scan info``); return their subparsers."""
+    parser = subparsers.add_parser(name, help=help, description=description)
+    return parser.add_subparsers(dest=f"{name}_verb", metavar="SUBVERB", required=True)
 
 
 def run_inputs(session, *extra) -> list[Path]:

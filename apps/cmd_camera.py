@@ -10,7 +10,7 @@ from pathlib import Path
 from facevis import InputError
 from facevis.files import check_not_input, check_output_file
 
-from ._common import number
+from ._common import add_subverbs, number
 
 log = logging.getLogger("facevis")
 
@@ -28,10 +28,9 @@ _frame = number("video frame index", integer=True, minimum=0, maximum=MAX_FRAME_
 
 def register(subparsers) -> None:
     """Add the ``camera`` verb and its sub-verb ``calibrate``."""
-    parser = subparsers.add_parser(
+    sub = add_subverbs(subparsers,
         "camera", help="estimate the video camera from 3D-2D marker correspondences",
         description="Pinhole cameras of the video (OpenCV convention, camera JSON of docs/video_camera).")
-    sub = parser.add_subparsers(dest="camera_verb", metavar="SUBVERB", required=True)
     cal = sub.add_parser(
         "calibrate", help="DLT + nonlinear refinement from 2D marker positions in video frames",
         description="Estimate the camera from a CSV of 2D marker positions in video frames (columns frame, "

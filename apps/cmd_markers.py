@@ -7,16 +7,17 @@ import json
 
 from facevis.io.markers import markers_info, read_markers
 
+from ._common import add_subverbs
+
 #: Gap runs listed per marker in the table before "... and N more".
 MAX_RUNS_SHOWN = 6
 
 
 def register(subparsers) -> None:
     """Add the ``markers`` verb and its sub-verbs to the ``facevis`` parser."""
-    parser = subparsers.add_parser(
+    sub = add_subverbs(subparsers,
         "markers", help="inspect marker trajectory files (C3D, TRC, CSV)",
         description="Inspect marker trajectory files: C3D (through ezc3d), TRC and the facevis CSV.")
-    sub = parser.add_subparsers(dest="markers_verb", metavar="SUBVERB", required=True)
     info = sub.add_parser(
         "info", help="marker names, rate, frames, duration, units and gaps of a marker file",
         description="Print the marker names, frame rate, frame count, duration, units of the file and the "

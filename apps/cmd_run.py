@@ -8,7 +8,7 @@ import logging
 import time
 from pathlib import Path
 
-from ._common import number, run_inputs
+from ._common import add_verb, default_out, number, run_inputs
 from .cmd_compress import components, tolerance_mm
 from .cmd_session import format_text
 from .cmd_solve import add_solve_options, solve_options
@@ -17,15 +17,14 @@ log = logging.getLogger("facevis")
 
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser(
-        "run", help="the whole pipeline: fit, solve, animate, compare, figures, report",
+    parser = add_verb(
+        subparsers, "run", help="the whole pipeline: fit, solve, animate, compare, figures, report",
         description="Run every stage on a session into DIR: DIR/session.json and DIR/scans.png (the session and its "
                     "basis scans), DIR/fit/ (as 'facevis fit'), DIR/solve/ (as 'facevis solve'), DIR/animation.mp4 "
                     "(the synthesized face with the audio, at the marker rate), DIR/compare.mp4 ([video | synthesized "
                     "| error] side by side, when the session has a video and a camera), DIR/figures/ (as 'facevis "
-                    "figures'), DIR/report.json (every number) and DIR/report.html (one self-contained page).")
-    parser.add_argument("session", type=Path, metavar="SESSION", help="a session folder or its session.toml")
-    parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+                    "figures'), DIR/report.json (every number) and DIR/report.html (one self-contained page).",
+        session=True, out="output folder (default: out/<session name>)", progress="show progress bars")
     parser.add_argument("--fit-method", dest="fit_method", choices=("beier-neely", "tps"), default="beier-neely",
                         help="fitting warp (see 'facevis fit')")
     add_solve_options(parser)
@@ -47,7 +46,6 @@ def register(subparsers) -> None:
     parser.add_argument("--compress-components", type=components, default=None, metavar="K|auto",
                         help="with --compress: in K principal components (auto: the fewest leaving half the "
                              "tolerance)")
-    parser.add_argument("--progress", action="store_true", default=None, help="show progress bars")
     parser.set_defaults(func=run)
 
 
@@ -68,6 +66,7 @@ def run(args) -> int:
     t0 = time.perf_counter()
     options = solve_options(args)
     session = load_session(args.session)
+    args.out = default_out(args, session)
     inputs = run_inputs(session, args.markers)
     check_output_folder(args.out, inputs)  # the cheap check first
     stages = session_stages(session, markers=args.markers)

@@ -6,16 +6,15 @@ import logging
 import time
 from pathlib import Path
 
-from ._common import number
+from ._common import add_subverbs, number
 
 log = logging.getLogger("facevis")
 
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser(
+    sub = add_subverbs(subparsers,
         "sample", help="build the digital-speaker sample session",
         description="Sample data: the digital speaker, a procedural articulated head that knows the truth.")
-    sub = parser.add_subparsers(dest="sample_verb", metavar="SUBVERB", required=True)
     build = sub.add_parser(
         "build", help="generate the digital speaker's session (scans, marks, generic mesh, recording, truth)",
         description="Generate the digital speaker's complete session into DIR: 8 echo scans with textures, "

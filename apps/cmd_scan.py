@@ -20,6 +20,8 @@ from facevis.io.scans import (
     write_scan,
 )
 
+from ._common import add_subverbs
+
 log = logging.getLogger("facevis")
 
 _OUT_EXTENSIONS = MESH_EXTENSIONS + RANGE_IMAGE_EXTENSIONS + (".echo",)
@@ -27,11 +29,10 @@ _OUT_EXTENSIONS = MESH_EXTENSIONS + RANGE_IMAGE_EXTENSIONS + (".echo",)
 
 def register(subparsers) -> None:
     """Add the ``scan`` verb and its sub-verbs ``info`` and ``convert``."""
-    parser = subparsers.add_parser(
+    sub = add_subverbs(subparsers,
         "scan", help="inspect and convert scan files (Cyberware echo, float range images)",
         description="Inspect and convert cylindrical scan files: Cyberware echo (.echo) and float range "
                     "images with a JSON sidecar (.exr, .tif, .tiff).")
-    sub = parser.add_subparsers(dest="scan_verb", metavar="SUBVERB", required=True)
 
     info = sub.add_parser("info", help="print the header, grid, valid window, void fraction and radius range",
                           description="Print a scan's header, grid, data window, valid samples, void fraction "

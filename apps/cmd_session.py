@@ -5,11 +5,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ._common import add_subverbs
+
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser("session", help="inspect a session (session.toml)",
+    sub = add_subverbs(subparsers, "session", help="inspect a session (session.toml)",
                                    description="Inspect a session: its manifest and the files it names.")
-    sub = parser.add_subparsers(dest="session_verb", metavar="SUBVERB", required=True)
     info = sub.add_parser("info", help="print the session's shapes, scans, markers, audio and video",
                           description="Read and validate a session manifest and every file it names, as a run "
                                       "would before its first stage (scans, marks against the generic mesh, markers "

@@ -6,7 +6,7 @@ import logging
 import time
 from pathlib import Path
 
-from ._common import default_out, number, run_inputs
+from ._common import add_verb, default_out, number, run_inputs
 
 log = logging.getLogger("facevis")
 
@@ -23,19 +23,16 @@ def solve_options(args) -> dict:
 
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser(
-        "solve", help="head-motion removal, registration, per-frame blend weights and the animation",
+    parser = add_verb(
+        subparsers, "solve", help="head-motion removal, registration, per-frame blend weights and the animation",
         description="The paper's section 5: remove head motion from the markers, register every fitted basis mesh "
                     "to the mean markers (6-DOF, the session's registration exclusions left out), solve the blend "
                     "weights of every frame, and blend the moving face. Writes DIR/solve/weights.csv, "
                     "DIR/solve/report.json, DIR/solve/basis/<shape>.vtp, DIR/solve/markers_head.trc and the "
                     "animation as a ParaView time series (DIR/solve/face.pvd). Runs the fit stage first when DIR "
-                    "holds no fit.")
+                    "holds no fit.",
+        session=True, out="output folder (default: out/<session name>)", progress="show progress bars")
     add_solve_options(parser)
-    parser.add_argument("session", type=Path, metavar="SESSION", help="a session folder or its session.toml")
-    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
-                        help="output folder (default: out/<session name>)")
-    parser.add_argument("--progress", action="store_true", default=None, help="show progress bars")
     parser.set_defaults(func=run)
 
 

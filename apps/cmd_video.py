@@ -10,13 +10,14 @@ from pathlib import Path
 
 from facevis.errors import FacevisError, FileFormatError
 
+from ._common import add_subverbs
+
 
 def register(subparsers) -> None:
     """Add the ``video`` verb and its sub-verb ``info``."""
-    parser = subparsers.add_parser(
+    sub = add_subverbs(subparsers,
         "video", help="inspect video files (frame rate, frames, size, codec, audio)",
         description="Inspect video files read through PyAV (FFmpeg): any codec, frame rate and resolution.")
-    sub = parser.add_subparsers(dest="video_verb", metavar="SUBVERB", required=True)
     info = sub.add_parser(
         "info", help="print frame rate, frame count, size, duration, codec and audio track",
         description="Print a video's frame rate, exact frame count (counted by demuxing), size, duration, "

@@ -5,15 +5,16 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from ._common import number
+from ._common import add_verb, number
 
 log = logging.getLogger("facevis")
 
 
 def register(subparsers) -> None:
     """Add the ``view`` verb."""
-    p = subparsers.add_parser(
-        "view", help="inspect a run in the browser: the face, the video, weights and audio in sync; edit marks",
+    p = add_verb(
+        subparsers, "view",
+        help="inspect a run in the browser: the face, the video, weights and audio in sync; edit marks",
         description="Serve the browser viewer of a run: the synthesized face (textured or as the error heatmap, "
                     "markers and error vectors on demand) beside the original video frame, the weights and the "
                     "audio waveform with a time cursor, a timeline with play and pause (the audio plays in the "
@@ -24,13 +25,13 @@ def register(subparsers) -> None:
                "holds no complete run (checked first and staged, as in facevis run: a failure leaves DIR as it "
                "was). "
                "The server binds 127.0.0.1 unless --host says otherwise and serves no file outside "
-               "RUN/view/ (its own media and exports); edited marks are saved to RUN/view/marks/.")
+               "RUN/view/ (its own media and exports); edited marks are saved to RUN/view/marks/.",
+        out="the run folder for a session (default: out/view/<session>)",
+        progress="show progress bars while preparing")
     p.add_argument("path", type=Path, metavar="SESSION_OR_RUN_DIR")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR", help="the run folder for a session")
     p.add_argument("--port", type=number("TCP port", integer=True, minimum=0, maximum=65535), default=8080,
                    metavar="P", help="TCP port (default 8080; 0: any free one)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
-    p.add_argument("--progress", action="store_true", default=None, help="show progress bars while preparing")
     p.set_defaults(func=run)
 
 

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from facevis._version import __version__
+from facevis import __version__
 from facevis.errors import FileFormatError, InputError
 from facevis.files import atomic_path
 
