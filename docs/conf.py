@@ -39,7 +39,7 @@ suppress_warnings = ["ref.python"]
 autodoc_member_order = "bysource"
 autodoc_default_options = {"members": True, "show-inheritance": True}
 # No autodoc_mock_imports: the documented modules import no rendering, video or GUI code at
-# import time (DESIGN section 3), so autodoc imports them as they are.
+# import time (docs: architecture), so autodoc imports them as they are.
 
 nitpicky = False
 exclude_patterns = ["_build"]

@@ -9,11 +9,18 @@
     the fixed width ``facevis_cli_width`` (conf.py), whatever the terminal.
     Option ``:width:`` overrides that width for one directive.
 
-``.. facevis-automodule:: MODULE``
-    ``.. automodule:: MODULE`` with ``:members:`` under a section titled with the module
-    name, if ``MODULE`` can be found; nothing otherwise.  For modules that other work adds
-    later (``facevis.io.markers``, ``facevis.io.audio``), so that the API page lists them as soon
-    as they exist and the build does not fail before.
+``.. facevis-api::``
+    The whole Python API, package by package in the order of the layers
+    (tools/architecture.py): a section per package with its docstring, and in it an
+    ``.. automodule::`` with ``:members:`` for every module found in the package's folder, so
+    a module added later appears without editing the page.  A module that fails to import
+    fails the build (with ``-W``) and names the module and the error: the page never
+    silently loses a module.
+
+The architecture diagram
+    ``docs/_generated/architecture.png`` is drawn from the imports of the code
+    (tools/architecture.py) when the build starts, so the architecture page cannot drift
+    from the code.
 
 ``.. facevis-sample-manifest::``
     The digital speaker's ``session.toml`` as a TOML literal block: the shipped
@@ -33,11 +40,8 @@ import sys
 from docutils import nodes
 from docutils.parsers.rst import directives
 from docutils.statemachine import StringList
-from sphinx.util import logging
 from sphinx.util.docutils import SphinxDirective
 from sphinx.util.nodes import nested_parse_with_titles
-
-log = logging.getLogger(__name__)
 
 
 @contextlib.contextmanager
@@ -126,26 +130,59 @@ class FacevisCliDirective(SphinxDirective):
         return result
 
 
-class FacevisAutomoduleDirective(SphinxDirective):
-    required_arguments = 1
+def api_modules() -> list[tuple[str, str, list[str]]]:
+    """``[(package, its docstring, [modules])]`` of facevis in layer order (modules from the folders)."""
+    arch = _architecture()
+    core = [m for m in arch.CORE if m in arch.LIBRARY and m != "facevis._version"]
+    out = [("facevis", "The core modules: what every layer may import.", core)]
+    for layer in arch.LAYERS[1:]:
+        package = f"facevis.{layer}"
+        mods = sorted(m for m in arch.LIBRARY if m.startswith(package + "."))
+        doc = importlib.import_module(package).__doc__ or ""
+        out.append((package, doc, mods))
+    return out
+
+
+def _architecture():
+    spec = importlib.util.spec_from_file_location(
+        "facevis_architecture_tool", os.path.join(os.path.dirname(__file__), "..", "..", "tools", "architecture.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+class FacevisApiDirective(SphinxDirective):
     has_content = False
 
     def run(self):
-        name = self.arguments[0]
         try:
-            found = importlib.util.find_spec(name) is not None
-        except ModuleNotFoundError:
-            found = False
-        if not found:
-            log.info("facevis-automodule: %s does not exist (yet); left out", name)
-            return []
-        underline = "-" * (len(name) + 4)
-        rst = StringList([f"``{name}``", underline, "", f".. automodule:: {name}", "   :members:", ""],
-                         source=self.get_source_info()[0])
+            packages = api_modules()
+        except Exception as exc:
+            raise self.error(f"facevis-api: cannot list the modules: {type(exc).__name__}: {exc}") from exc
+        lines = []
+        for package, doc, mods in packages:
+            title = f"``{package}``"
+            lines += [title, "-" * len(title), ""]
+            lines += [ln.strip() for ln in doc.strip().splitlines()] + [""]
+            for m in mods:
+                try:
+                    importlib.import_module(m)
+                except Exception as exc:  # report which module, and let -W fail the build
+                    raise self.error(f"facevis-api: {m} does not import: {type(exc).__name__}: {exc}") from exc
+                sub = f"``{m}``"
+                lines += [sub, "~" * len(sub), "", f".. automodule:: {m}", "   :members:", ""]
+        rst = StringList(lines, source=self.get_source_info()[0])
         container = nodes.section()
         container.document = self.state.document
         nested_parse_with_titles(self.state, rst, container)
         return container.children
+
+
+def draw_architecture(app) -> None:
+    """Draw docs/_generated/architecture.png from the code's imports (at ``builder-inited``)."""
+    out = os.path.join(app.srcdir, "_generated")
+    os.makedirs(out, exist_ok=True)
+    _architecture().draw(os.path.join(out, "architecture.png"))
 
 
 def sample_manifest() -> tuple[str, str]:
@@ -180,6 +217,7 @@ class FacevisSampleManifestDirective(SphinxDirective):
 def setup(app):
     app.add_config_value("facevis_cli_width", 100, "env")
     app.add_directive("facevis-cli", FacevisCliDirective)
-    app.add_directive("facevis-automodule", FacevisAutomoduleDirective)
+    app.add_directive("facevis-api", FacevisApiDirective)
+    app.connect("builder-inited", draw_architecture)
     app.add_directive("facevis-sample-manifest", FacevisSampleManifestDirective)
     return {"version": "1", "parallel_read_safe": True, "parallel_write_safe": True}
