@@ -34,6 +34,13 @@ def add_verb(subparsers, name: str, *, help: str, description: str, session: boo
     return parser
 
 
+def add_frame_times(parser) -> None:
+    """``--times S ...``: the marker-clock times of the frame-grid figure."""
+    parser.add_argument("--times", type=number("time in seconds"), nargs="+", default=None, metavar="S",
+                        help="marker-clock times of the frame grid figure (default 0.00 1.17 2.43 3.20, the "
+                             "paper's, when the recording spans them, else four frames spread over it)")
+
+
 def add_progress(parser, help: str = "show progress bars") -> None:  # noqa: A002
     """``--progress``: progress bars even when standard error is not a terminal (None: only on a terminal)."""
     parser.add_argument("--progress", action="store_true", default=None, help=help)

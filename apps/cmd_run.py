@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import time
 from pathlib import Path
 
-from ._common import add_verb, default_out, number, run_inputs
+from ._common import add_frame_times, add_verb, default_out, number, run_inputs
 from .cmd_compress import components, tolerance_mm
 from .cmd_session import format_text
 from .cmd_solve import add_solve_options, solve_options
@@ -31,9 +30,7 @@ def register(subparsers) -> None:
     parser.add_argument("--tolerance", type=number("tolerance", unit="mm", positive=True), default=None, metavar="MM",
                         help="heatmap tolerance band")
     parser.add_argument("--no-crosscheck", action="store_true", help="skip the pymeshlab cross-check of the fit")
-    parser.add_argument("--times", type=number("time in seconds"), nargs="+", default=None, metavar="S",
-                        help="marker-clock times of the frame grid figure (default 0.00 1.17 2.43 3.20 when the "
-                             "recording spans them, else four frames spread over it)")
+    add_frame_times(parser)
     parser.add_argument("--no-video", action="store_true", help="skip animation.mp4 and compare.mp4")
     parser.add_argument("--overlay", action="store_true",
                         help="in compare.mp4, project the synthesized wireframe and markers onto the video frames")
@@ -86,14 +83,13 @@ def run(args) -> int:
 
 def _run(session, summary, stage: Path, args, options, *, fit: bool, solve: bool):
     """Every stage into the staging folder ``stage``; the report, or None when the session allows no solve."""
-    from facevis.files import atomic_path
+    from facevis.files import write_json
     from facevis.fit.quality import format_report_table
     from facevis.io.scans import scan_to_mesh
     from facevis.pipeline.run import run_pipeline
     from facevis.render.scans import render_scan_grid
 
-    with atomic_path(stage / "session.json") as tmp:
-        tmp.write_text(json.dumps(summary, indent=2) + "\n")
+    write_json(stage / "session.json", summary, indent=2)
     items = [(name, scan_to_mesh(session.read_scan(name))) for name in session.shapes]
     render_scan_grid(items, path=stage / "scans.png")
     if not fit:
@@ -108,7 +104,7 @@ def _run(session, summary, stage: Path, args, options, *, fit: bool, solve: bool
     report = run_pipeline(session, stage, fit_method=args.fit_method, crosscheck=not args.no_crosscheck,
                           solve_options=options, times=args.times, video=not args.no_video, overlay=args.overlay,
                           panels=args.panels, compress=args.compress, compress_components=args.compress_components,
-                          check=False, show_progress=args.progress)
+                          check=False, tolerance=args.tolerance, show_progress=args.progress)
     print(format_report_table(report["fit"]["scans"]), flush=True)
     return report
 
@@ -118,9 +114,10 @@ def _log_summary(report: dict, args, t0: float) -> None:
     msg = (f"solve ({s['method']}): marker RMS {s['marker_rms_mm']:.2f} mm, held-out RMS {s['held_out']['rms']:.2f} mm")
     if s.get("truth"):
         tr = s["truth"]
-        msg += (f"; against the truth: surface RMS {tr['surface']['rms_mm']:.2f} mm, lip gap at /b/ /m/ off by "
-                f"{tr['closure_max_abs_difference_mm']['blend']:.2f} mm (blend), "
-                f"{tr['closure_max_abs_difference_mm']['corrected_held_out']:.2f} mm (corrected)")
+        msg += f"; against the truth: surface RMS {tr['surface']['rms_mm']:.2f} mm"
+        if tr["closure_max_abs_difference_mm"]["blend"] is not None:
+            msg += (f", lip gap at the lip closures off by {tr['closure_max_abs_difference_mm']['blend']:.2f} mm "
+                    f"(blend), {tr['closure_max_abs_difference_mm']['corrected_held_out']:.2f} mm (corrected)")
     elif s.get("truth_note"):
         msg += f" ({s['truth_note']})"
     log.info(msg)

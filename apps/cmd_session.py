@@ -45,6 +45,8 @@ def format_text(d: dict) -> str:
         lines.append(f"  markers   {m['file']}: {m.get('n_markers', '?')} markers ({len(m['face'])} face, "
                      f"{len(m['head'])} head), {m.get('n_frames', '?')} frames at {m.get('rate_hz', 0):g} Hz "
                      f"({m.get('duration_s', 0):.2f} s); registration excludes {excluded}")
+        lips = " / ".join(m.get("lips", [])) or "not named"
+        lines.append(f"  lab       up {_direction(m['up'])}, face looks {_direction(m['front'])}; lip markers {lips}")
     a = d["audio"]
     if a["file"]:
         lines.append(f"  audio     {a['file']}: {a.get('rate_hz', 0):g} Hz, {a.get('duration_s', 0):.2f} s, "
@@ -56,9 +58,24 @@ def format_text(d: dict) -> str:
                      f"{v['start_time_s']:+.3f} s, camera {v['camera'] or 'none'}")
     if d["generic"]["mesh"]:
         lines.append(f"  generic   {d['generic']['mesh']} ({d['generic']['contours']})")
-    if d["truth"]:
-        lines.append(f"  truth     {d['truth']}/")
+    phonemes = d.get("annotations", {}).get("phonemes")
+    if phonemes:
+        lines.append(f"  phonemes  {phonemes}")
+    if d["truth"] or d.get("truth_scan_markers") or d.get("truth_surface"):
+        parts = [f"{d['truth']}/" if d["truth"] else None,
+                 f"scan markers {d['truth_scan_markers']}" if d.get("truth_scan_markers") else None,
+                 f"reference surface from {d['truth_surface']}" if d.get("truth_surface") else None]
+        lines.append("  truth     " + ", ".join(p for p in parts if p))
     return "\n".join(lines)
+
+
+def _direction(v) -> str:
+    """A lab direction as text: ``+z`` for an axis, else its three components."""
+    for i, axis in enumerate("xyz"):
+        for sign in (1, -1):
+            if all(abs(c - (sign if j == i else 0)) < 1e-9 for j, c in enumerate(v)):
+                return f"{'+' if sign > 0 else '-'}{axis}"
+    return "(" + ", ".join(f"{c:.3f}" for c in v) + ")"
 
 
 def run_info(args) -> int:

@@ -58,11 +58,13 @@ def add_solve_options(parser) -> None:
 
 def solve(session, out: Path, args, *, fit_dir: Path | None = None) -> dict:
     """Run the solve stage into ``out`` (a staging folder) and log its summary; the caller logs what it wrote."""
+    from facevis.evaluation.reference import evaluate_solution
     from facevis.kinematics.solve import solve_session
 
     t0 = time.perf_counter()
     options = solve_options(args)
-    report = solve_session(session, out, fit_dir=fit_dir, show_progress=args.progress, **options)
+    report = solve_session(session, out, fit_dir=fit_dir, evaluate=evaluate_solution, show_progress=args.progress,
+                           **options)
     ho = report["held_out"]
     msg = (f"solve ({report['method']}): marker RMS {report['marker_rms_mm']:.2f} mm, held-out RMS "
            f"{ho['rms']:.2f} mm, condition number {report['condition_number']:.0f}")
@@ -72,7 +74,7 @@ def solve(session, out: Path, args, *, fit_dir: Path | None = None) -> dict:
                 f"({tr['surface_corrected']['rms_mm']:.2f} with the local correction)")
         worst = tr["closure_max_abs_difference_mm"]
         if worst["blend"] is not None:
-            msg += (f", lip gap at /b/ /m/ off by at most {worst['blend']:.2f} mm "
+            msg += (f", lip gap at the lip closures off by at most {worst['blend']:.2f} mm "
                     f"({worst['corrected_held_out']:.2f} corrected without the lip markers)")
     if report.get("truth_note"):
         msg += f" ({report['truth_note']})"

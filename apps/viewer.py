@@ -147,16 +147,12 @@ def time_plots(times, weights, names, audio=None, audio_rate=None, audio_start=0
     time ``t`` is at ``x0 + (t - t0) / (t1 - t0) * (x1 - x0)`` of the image width, so the page draws
     the cursor without redrawing the plots.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    from facevis.figures.timeseries import figure_style
+    from facevis.figures.style import figure_style, new_figure
 
     t0, t1 = float(times[0]), float(times[-1])
     out = {"t0": t0, "t1": t1}
     with figure_style():
-        fig = Figure(figsize=(width_in, 1.9))
-        FigureCanvasAgg(fig)
+        fig = new_figure((width_in, 1.9), layout=None)
         ax = fig.add_axes((0.08, 0.2, 0.74, 0.72))
         for j, n in enumerate(names):
             ax.plot(times, weights[:, j], label=n)
@@ -169,8 +165,7 @@ def time_plots(times, weights, names, audio=None, audio_rate=None, audio_start=0
         out["x0"], out["x1"] = float(box.x0), float(box.x1)
         out["waveform"] = None
         if audio is not None:
-            fig = Figure(figsize=(width_in, 1.2))
-            FigureCanvasAgg(fig)
+            fig = new_figure((width_in, 1.2), layout=None)
             ax = fig.add_axes((0.08, 0.3, 0.74, 0.62))
             ta = audio_start + np.arange(audio.size) / audio_rate
             keep = (ta >= t0) & (ta <= t1)
@@ -193,7 +188,7 @@ def editor_image(scan, marks, *, margin_rad=0.25, margin_mm=15.0, scale_mm_per_r
     ``X = (theta_max - theta) * sx`` (mm, ``sx`` = ``scale_mm_per_rad``),
     ``Y = height_max - height``.
     """
-    from facevis.render.animation import _fill_void_texture
+    from facevis.render.scene import fill_void_texture
 
     pts = np.concatenate([*marks.contours.values(), *[p[None] for p in marks.markers.values()]])
     th0, th1 = pts[:, 0].min() - margin_rad, pts[:, 0].max() + margin_rad
@@ -203,7 +198,7 @@ def editor_image(scan, marks, *, margin_rad=0.25, margin_mm=15.0, scale_mm_per_r
     if lg.size < 2 or lt.size < 2:
         raise InputError(f"{scan.source}: the marks lie outside the scan")
     tex = scan.texture if scan.texture is not None else np.full(scan.radius.shape + (3,), 128, np.uint8)
-    tex = _fill_void_texture(tex, scan.valid) if scan.texture is not None else tex
+    tex = fill_void_texture(tex, scan.valid) if scan.texture is not None else tex
     img = tex[lg[::-1]][:, lt[::-1]].transpose(1, 0, 2)               # rows: height down; cols: theta down
     theta_max, height_max = float(scan.theta[lg[-1]]), float(scan.height[lt[-1]])
     theta_min, height_min = float(scan.theta[lg[0]]), float(scan.height[lt[0]])
@@ -398,14 +393,14 @@ class FaceViewer:
     def _build_scene(self):
         import pyvista as pv
 
-        from facevis.render.animation import BACKGROUND, _face_actor, _heat_actor, _plotter
+        from facevis.render.animation import front_view
+        from facevis.render.scene import BACKGROUND, face_actor, heat_actor, plotter
 
         d = self.data
-        self.plotter = p = _plotter(VIEW_SIZE)
+        self.plotter = p = plotter(VIEW_SIZE)
         p.set_background(BACKGROUND)
-        self.face = _face_actor(p, d)
-        self.face_actor = p.renderer.actors[list(p.renderer.actors)[-1]]
-        self.heat, self.heat_actor = _heat_actor(p, d, self.vmax0)
+        self.face, self.face_actor = face_actor(p, d.basis_meshes[0], d.texture)
+        self.heat, self.heat_actor = heat_actor(p, d.basis_meshes[0], self.vmax0)
         self.bar = p.scalar_bar
         self.measured = pv.PolyData(np.zeros((len(d.marker_nodes), 3)))
         self.synth = pv.PolyData(np.zeros((len(d.marker_nodes), 3)))
@@ -414,15 +409,14 @@ class FaceViewer:
         self.vectors = pv.PolyData(np.zeros((2 * len(d.marker_nodes), 3)),
                                    lines=np.hstack([[2, 2 * i, 2 * i + 1] for i in range(len(d.marker_nodes))]))
         self.vector_actor = p.add_mesh(self.vectors, color="yellow", line_width=3)
-        c = np.nanmean(d.points(0, frame="head"), axis=0)
-        p.camera_position = [tuple(c + [0.0, -560.0, 0.0]), tuple(c), (0.0, 0.0, 1.0)]
-        p.camera.view_angle = 22.0
-        self.scan_plotter = _plotter(VIEW_SIZE)
+        front_view(p, d, VIEW_SIZE, margin=1.2)  # the session's lab directions: the face from its front
+        self.scan_plotter = plotter(VIEW_SIZE)
         self.scan_plotter.set_background(BACKGROUND)
         self._update_frame()
 
     def _update_frame(self):
-        from facevis.render.animation import _set_points, marker_field
+        from facevis.render.animation import marker_field
+        from facevis.render.scene import set_points
 
         s, d = self.state, self.data
         k = int(np.clip(s.frame, 0, d.times.size - 1))
@@ -433,11 +427,11 @@ class FaceViewer:
         self.bar.SetVisibility(heat)
         if np.all(np.isfinite(pts)):
             if heat:
-                _set_points(self.heat, pts)
+                set_points(self.heat, pts)
                 self.heat.point_data["error_mm"][:] = marker_field(d, k)
                 self.heat.GetPointData().GetArray("error_mm").Modified()
             else:
-                _set_points(self.face, pts)
+                set_points(self.face, pts)
         synth = pts[d.marker_nodes]
         meas = np.asarray(d.markers.positions[k])
         self.measured.points = np.nan_to_num(meas, nan=0.0)
@@ -477,24 +471,18 @@ class FaceViewer:
     # -- scans ------------------------------------------------------------------------------
     def _show_scan(self):
         """The selected scan coloured by its signed distance to its fitted mesh (the fit heatmap), in 3D."""
-        import pyvista as pv
-
-        from facevis.render.fit import _heatmap_tiles, distance_colormap, nice_ceil
-        from facevis.render.scans import _front_camera
+        from facevis.pipeline.figures import read_fitted_mesh
+        from facevis.render.colors import distance_colormap, nice_ceil
+        from facevis.render.fit import fit_heatmap_mesh
+        from facevis.render.scene import front_camera
 
         s = self.state
         s.scan_note = ""
         self.scan_plotter.clear_actors()  # a scan that fails to load leaves no stale picture
         name = self._shape(s.scan)
         if name not in self._scan_cache:
-            path = self.run / "fit" / f"{name}.vtp"
-            try:
-                fitted = pv.read(path)
-                if fitted.n_points == 0 or "marker" not in fitted.point_data:
-                    raise ValueError("no points or no 'marker' array")
-            except Exception as exc:  # noqa: BLE001 - VTK's readers raise many kinds
-                raise InputError(f"{path}: not a readable fitted mesh ({type(exc).__name__}: {exc})") from None
-            (_, mesh, _), = _heatmap_tiles([(name, self.session.read_scan(name), fitted)])
+            fitted = read_fitted_mesh(self.run / "fit" / f"{name}.vtp")
+            mesh, _ = fit_heatmap_mesh(self.session.read_scan(name), fitted, label=name)
             self._scan_cache[name] = (mesh, fitted)
         mesh, fitted = self._scan_cache[name]
         d = np.asarray(mesh.point_data["signed_distance"])
@@ -509,7 +497,7 @@ class FaceViewer:
                                     "fmt": "%.2f"})
         if s.show_fitted:  # the fitted mesh's triangles over the heatmap
             p.add_mesh(fitted.extract_all_edges(), color="black", line_width=0.6, opacity=0.55)
-        _front_camera(p, mesh.bounds, VIEW_SIZE, zoom=0.95)
+        front_camera(p, mesh.bounds, VIEW_SIZE, zoom=0.95)  # the scan frame's front
         rms = float(np.sqrt(np.mean(d ** 2)))
         s.scan_note = (f"{name}: {d.size} face samples, RMS {rms:.3f} mm; warm: scan in front of the mesh, "
                        f"cool: behind; scale +-{vmax:g} mm")
@@ -553,8 +541,9 @@ class FaceViewer:
         """Fit the edited scan again with the edited marks; show its fit heatmap and numbers."""
         import tempfile
 
+        from facevis.fit.generic import read_generic
         from facevis.fit.quality import fit_report
-        from facevis.fit.stage import fit_generic_mesh, read_generic
+        from facevis.fit.stage import fit_generic_mesh
         from facevis.render.fit import render_fit_heatmaps
 
         s = self.state
@@ -577,8 +566,7 @@ class FaceViewer:
     # -- export -----------------------------------------------------------------------------
     def export_png(self):
         """The current 3D view as PNG into ``RUN/view/exports/``; returns the path."""
-        from facevis.render.animation import _grab
-        from facevis.render.scans import write_png
+        from facevis.render.scene import grab, write_png
 
         p = self.scan_plotter if self.state.tab == "scans" else self.plotter
         if self.state.tab == "scans":
@@ -587,7 +575,7 @@ class FaceViewer:
             stamp = f"t{float(self.state.t):.3f}_{self.state.mode}"
         path = self._media_path("exports", f"view_{stamp}.png")
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_png(_grab(p), path)
+        write_png(grab(p), path)
         self._add_exports([{"name": path.name, "url": f"/fv/exports/{path.name}"}])
         return path
 
@@ -600,12 +588,12 @@ class FaceViewer:
 
         Made in a scratch folder that sees the run's ``fit`` and ``solve``, so
         the run's own ``figures/`` stay as they are; the frame grid at the
-        default times of :func:`facevis.pipeline.run.make_figures` (the paper's
+        default times of :func:`facevis.pipeline.figures.make_figures` (the paper's
         when the recording spans them, else four frames spread over it).
         """
         import tempfile
 
-        from facevis.pipeline.run import make_figures
+        from facevis.pipeline.figures import make_figures
 
         dest = self._media_path("exports", "figures")
         dest.mkdir(parents=True, exist_ok=True)

@@ -21,15 +21,8 @@ from facevis.evaluation.camera import read_camera
 from facevis.io.session import load_session
 from facevis.io.video import VideoWriter, read_video_frames
 from facevis.kinematics.solve import solve_session
-from facevis.render.animation import (
-    COMPARE_PANELS,
-    _face_actor,
-    _grab,
-    _plotter,
-    _set_points,
-    load_animation,
-    render_compare,
-)
+from facevis.render.animation import COMPARE_PANELS, load_animation, render_compare
+from facevis.render.scene import face_actor, grab, plotter, set_points
 
 REPO = Path(__file__).resolve().parents[1]
 SESSION = REPO / "sample_data" / "digital_speaker"
@@ -40,19 +33,19 @@ def bare_loop(session, solve_dir, panels, n):
     data = load_animation(session, solve_dir)
     camera = read_camera(session.camera)
     n3d = sum(p != "video" for p in panels)
-    p = _plotter((n3d * camera.width, camera.height), shape=(1, n3d))
+    p = plotter((n3d * camera.width, camera.height), shape=(1, n3d))
     meshes = []
     for c in range(n3d):
         p.subplot(0, c)
-        meshes.append(_face_actor(p, data))
+        meshes.append(face_actor(p, data.basis_meshes[0], data.texture)[0])
         camera.apply_to_plotter(p, clipping_range=(100.0, 1e4))
-    _grab(p)
+    grab(p)
     t0 = time.perf_counter()
     for i in range(n):
         pts = data.points(i % data.times.size, frame="lab")
         for m in meshes:
-            _set_points(m, pts)
-        _grab(p)
+            set_points(m, pts)
+        grab(p)
     dt = time.perf_counter() - t0
     p.close()
     return n / dt

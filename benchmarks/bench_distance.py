@@ -46,7 +46,8 @@ def _seconds(func) -> float:
 def _pairs(scan):
     pairs = []
     try:
-        from facevis.fit.stage import fit_generic_mesh, read_generic
+        from facevis.fit.generic import read_generic
+        from facevis.fit.stage import fit_generic_mesh
 
         generic = read_generic(SPEAKER / "generic" / "generic_mesh.vtp", SPEAKER / "generic" / "contours.json")
         pairs.append(("fitted generic mesh", fit_generic_mesh(scan, SPEAKER / "marks" / "neutral.json",

@@ -13,9 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
+from facevis.fit.generic import read_generic, refine_generic
 from facevis.fit.marks import match_marks, read_marks
 from facevis.fit.morph import BN_A, BN_B, BN_P
-from facevis.fit.stage import fit_generic_mesh, read_generic, refine_generic
+from facevis.fit.stage import fit_generic_mesh
 from facevis.io.session import load_session
 
 REPO = Path(__file__).resolve().parents[1]

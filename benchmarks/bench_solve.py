@@ -28,7 +28,6 @@ import numpy as np
 import scipy.optimize
 
 from facevis.kinematics.weights import condition_number, solve_weights
-from facevis.speaker.layout import FACE_MARKERS
 
 N_FRAMES = 216_000
 RATE_HZ = 60.0
@@ -37,6 +36,12 @@ BASELINE_FRAMES = 2_000
 TARGET_LSTSQ = 1e6
 TARGET_BOUNDED = 2e4
 SHAPES = ("neutral", "a", "i", "u", "e", "o", "open", "close")
+#: The 18 face markers of the layout: material (s, h) in mm (s > 0 on the speaker's right), as the digital speaker's.
+FACE_MARKERS = {"ULC": (0.0, -29.3), "ULR": (12.5, -28.9), "ULL": (-12.5, -28.9), "LLC": (0.0, -36.6),
+                "LLR": (12.5, -35.6), "LLL": (-12.5, -35.6), "LCR": (30.5, -30.0), "LCL": (-30.5, -30.0),
+                "CUR": (44.0, 8.0), "CUL": (-44.0, 8.0), "CMR": (38.0, -14.0), "CML": (-38.0, -14.0),
+                "CLR": (40.0, -38.0), "CLL": (-40.0, -38.0), "JWR": (46.0, -58.0), "JWL": (-46.0, -58.0),
+                "MNT": (0.0, -48.0), "CHN": (0.0, -63.0)}
 
 
 def face_problem(n_frames: int = N_FRAMES, *, seed: int = 0):

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from facevis.fit.stage import fit_generic_mesh, read_generic, refine_generic
+from facevis.fit.generic import marker_nodes, mesh_marker_names, read_generic, refine_generic
+from facevis.fit.stage import fit_generic_mesh
 from facevis.io.session import load_session
 from facevis.kinematics.synthesis import BlendShapes
 from facevis.kinematics.weights import blend
@@ -57,7 +58,7 @@ def _run(label, basis_meshes, n_frames=300):
             algo.update(t)
 
     vtk_fps = _fps(pipeline, n_frames)
-    nodes = np.nonzero(np.asarray(basis_meshes[0].point_data["marker"]) >= 0)[0]
+    nodes = marker_nodes(basis_meshes[0], mesh_marker_names(basis_meshes[0]))
     measured = P[0][nodes][None] + rng.normal(scale=0.5, size=(n_frames, nodes.size, 3))
     algo.SetCorrection(nodes, measured)
     corr_fps = _fps(pipeline, n_frames)

@@ -50,6 +50,8 @@ __all__ = [
     "BILABIALS",
     "LAB_FRONT",
     "LAB_UP",
+    "SCAN_FRONT",
+    "SCAN_UP",
     "axis_vector",
     "cartesian_to_cylindrical",
     "cylindrical_to_cartesian",
@@ -59,6 +61,12 @@ __all__ = [
 
 #: The basis shape names of the paper, in their canonical order.
 BASIS_SHAPES = ("neutral", "a", "i", "u", "e", "o", "open", "close")
+
+#: The direction the face looks in the scan (head) frame: +z.
+SCAN_FRONT = (0.0, 0.0, 1.0)
+
+#: Up in the scan (head) frame: +y.
+SCAN_UP = (0.0, 1.0, 0.0)
 
 #: The phonemes at which the lips close (bilabial stops and nasal).
 BILABIALS = ("p", "b", "m")

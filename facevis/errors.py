@@ -1,4 +1,4 @@
-"""The one exception hierarchy of facevis (DESIGN section 8).
+"""The one exception hierarchy of facevis (docs: errors).
 
 Every error a user can cause with a wrong or damaged input is a subclass of
 :class:`FacevisError`; its message is one line that names the file, what is

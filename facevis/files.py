@@ -21,7 +21,8 @@ from typing import BinaryIO
 from facevis.errors import FileFormatError, InputError
 
 __all__ = ["AtomicFile", "StagedFolder", "atomic_path", "check_not_input", "check_output_file", "check_output_folder",
-           "open_regular_file", "require_regular_file", "staged_folder", "temporary_folder"]
+           "json_ready", "open_regular_file", "read_regular_file", "require_regular_file", "staged_folder",
+           "temporary_folder", "write_json"]
 
 # --------------------------------------------------------------------------------------------- input files
 _FILE_KINDS = ((stat.S_ISFIFO, "a named pipe (FIFO)"), (stat.S_ISSOCK, "a socket"),
@@ -116,6 +117,54 @@ def open_regular_file(path: str | os.PathLike, expected: str, *, missing: str = 
         os.close(fd)
         raise
 
+
+def read_regular_file(path: str | os.PathLike, expected: str, *, missing: str = "no such file",
+                      limit: int | None = None) -> bytes:
+    """The bytes of a regular file (:func:`open_regular_file`), of at most ``limit`` bytes.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    expected : str
+        What the file should be, for the messages (``"a camera file"``).
+    missing : str
+        The message for a path that does not exist.
+    limit : int, optional
+        The largest file accepted, in bytes (checked on the open file before
+        it is read, and again on what is read, should it grow meanwhile).
+
+    Returns
+    -------
+    bytes
+
+    Raises
+    ------
+    FileFormatError
+        As :func:`open_regular_file`; the read fails; or the file is larger
+        than ``limit``.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "big.json"
+    >>> _ = path.write_bytes(b"[]" * 100)
+    >>> read_regular_file(path, "a camera file", limit=64)    # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    facevis.errors.FileFormatError: .../big.json: 200 bytes, larger than the 64 bytes accepted for a camera file
+    """
+    with open_regular_file(path, expected, missing=missing) as fh:
+        try:
+            size = os.fstat(fh.fileno()).st_size
+            if limit is None:
+                return fh.read()
+            data = fh.read(limit + 1) if size <= limit else b""
+        except OSError as exc:
+            raise FileFormatError(path, f"cannot read the file ({exc.strerror or exc})") from None
+    if size > limit or len(data) > limit:
+        raise FileFormatError(path, f"{max(size, len(data))} bytes, larger than the {limit} bytes accepted for "
+                                    f"{expected}")
+    return data
 
 
 # --------------------------------------------------------------------------------------------- outputs
@@ -386,3 +435,106 @@ def atomic_path(path: str | os.PathLike, *, suffix: str | None = None) -> Iterat
     except BaseException:
         f.discard()
         raise
+
+
+# --------------------------------------------------------------------------------------------- JSON outputs
+
+
+def json_ready(value, *, where: str = "report"):
+    """A copy of ``value`` made of dicts, lists, str, int, float, bool and None only (strict JSON).
+
+    Parameters
+    ----------
+    value : object
+        Nested dicts, lists, tuples, numpy arrays and scalars, paths.
+    where : str
+        Where ``value`` sits, for the error message.
+
+    Returns
+    -------
+    object
+        The same structure; NaN and infinite floats become ``None``, numpy
+        scalars Python numbers, tuples and arrays lists, paths strings, dict
+        keys strings.
+
+    Raises
+    ------
+    InputError
+        A value of any other type (say an open file or a mesh).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> json_ready({"a": np.array([1.0, np.nan]), "b": (np.int64(2), np.inf)})
+    {'a': [1.0, None], 'b': [2, None]}
+    """
+    import math
+    from collections.abc import Mapping
+
+    import numpy as np
+
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        v = float(value)
+        return v if math.isfinite(v) else None
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    if isinstance(value, Mapping):
+        return {str(k): json_ready(v, where=f"{where}.{k}") for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        return [json_ready(v, where=f"{where}[]") for v in value.tolist()] if value.ndim else \
+            json_ready(value.item(), where=where)
+    if isinstance(value, (list, tuple)):
+        return [json_ready(v, where=f"{where}[{k}]") for k, v in enumerate(value)]
+    raise InputError(f"{where}: a {type(value).__name__} cannot go into a JSON report")
+
+
+def write_json(path: str | os.PathLike, value, *, indent: int = 1) -> Path:
+    """Write ``value`` as strict JSON (:func:`json_ready`, NaN as ``null``), atomically.
+
+    The layout of every JSON file facevis writes: ``indent`` spaces per
+    level, the default separators, ASCII only, one newline at the end.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file; its folder must exist.
+    value : object
+        Anything :func:`json_ready` takes.
+    indent : int
+        Spaces per nesting level.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+
+    Raises
+    ------
+    InputError
+        A value JSON cannot hold (the message says where it sits).
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> out = write_json(pathlib.Path(tempfile.mkdtemp()) / "r.json", {"rms": float("nan"), "n": (1, 2)})
+    >>> print(out.read_text(), end="")
+    {
+     "rms": null,
+     "n": [
+      1,
+      2
+     ]
+    }
+    """
+    import json
+
+    text = json.dumps(json_ready(value, where=Path(path).name), indent=indent, allow_nan=False) + "\n"
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8", newline="\n")
+    return Path(path)

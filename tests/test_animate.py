@@ -94,3 +94,18 @@ def test_video_panel_labels_are_drawn_and_time_stamped():
     text.draw(img, "original video")
     text.draw(img, "t = 1.000 s", corner="lower_left")
     assert img[:40, :200].max() > 200 and img[-40:, :200].max() > 200 and img[100:380].max() == 0
+
+
+def test_without_a_camera_the_face_is_seen_from_the_front_the_session_states(run):
+    from dataclasses import replace
+
+    from facevis.render.animation import render_frames
+
+    session, out = run
+    front = render_frames(replace(session, camera=None), out / "solve", [1.0], size=(320, 240))[0]
+    centre = front[60:180, 110:210].astype(int)
+    assert front.shape == (240, 320, 3)
+    assert (centre[..., 0] > centre[..., 2] + 30).mean() > 0.5              # the textured face fills the middle
+    behind = render_frames(replace(session, camera=None, lab_front=(0.0, 1.0, 0.0)), out / "solve", [1.0],
+                           size=(320, 240))[0]
+    assert np.abs(front.astype(int) - behind).mean() > 3                     # another front: another view

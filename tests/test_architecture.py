@@ -79,3 +79,14 @@ def test_import_facevis_stays_light(statement):
     code = f"{statement}; import sys; print(sorted({{m.split('.')[0] for m in sys.modules}} & set({HEAVY!r})))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]", f"`{statement}` loads {out}"
+
+
+def test_setup_cfg_installs_every_package():
+    import configparser
+
+    cfg = configparser.ConfigParser()
+    cfg.read(ROOT / "setup.cfg")
+    listed = set(cfg["options"]["packages"].split())
+    folders = {arch.module_name(p.parent) for p in (ROOT / "facevis").rglob("__init__.py")
+               if "__pycache__" not in p.parts}
+    assert folders <= listed, f"packages missing from setup.cfg [options] packages: {sorted(folders - listed)}"

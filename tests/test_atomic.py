@@ -159,3 +159,34 @@ def test_a_symlink_loop_or_a_dangling_link_as_output_folder(tmp_path):
     dangling.symlink_to(tmp_path / "nowhere")
     with pytest.raises(InputError, match="a link to nothing"):
         check_output_folder(dangling)
+
+
+# --- inputs: the one regular-file check of every reader -------------------------------------------
+
+def test_the_regular_file_checks_name_the_file_what_it_is_and_what_was_expected(tmp_path):
+    from _damage import fifo
+
+    from facevis.errors import FileFormatError
+    from facevis.files import open_regular_file, read_regular_file, require_regular_file
+
+    for check in (require_regular_file, open_regular_file, read_regular_file):
+        with pytest.raises(FileFormatError, match=r"none\.c3d: no such marker file"):
+            check(tmp_path / "none.c3d", "a marker file", missing="no such marker file")
+        with pytest.raises(FileFormatError, match=f"^{tmp_path}: is a directory, expected a marker file$"):
+            check(tmp_path, "a marker file")
+        pipe = fifo(tmp_path / f"pipe-{check.__name__}.c3d")
+        with pytest.raises(FileFormatError, match=r"\.c3d: is a named pipe \(FIFO\), not a regular file; expected a "
+                                                  r"marker file$"):
+            check(pipe, "a marker file")
+    if os.path.exists("/dev/zero"):
+        with pytest.raises(FileFormatError, match="/dev/zero: is a character device, not a regular file"):
+            read_regular_file("/dev/zero", "a camera file", limit=10)
+    path = tmp_path / "cam.json"
+    path.write_bytes(b"{}" * 8)
+    assert require_regular_file(path, "a camera file").st_size == 16
+    with open_regular_file(path, "a camera file") as fh:
+        assert fh.read() == b"{}" * 8
+    assert read_regular_file(path, "a camera file", limit=16) == b"{}" * 8
+    with pytest.raises(FileFormatError, match="cam.json: 16 bytes, larger than the 15 bytes accepted for a camera "
+                                              "file"):
+        read_regular_file(path, "a camera file", limit=15)

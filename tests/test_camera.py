@@ -125,7 +125,7 @@ def test_damaged_camera_files_give_one_line(tmp_path, content, message):
 
 
 def test_a_folder_or_a_fifo_is_refused_without_blocking(tmp_path):
-    with pytest.raises(FileFormatError, match="not a regular file"):
+    with pytest.raises(FileFormatError, match="is a directory, expected a camera file"):
         read_camera(tmp_path)
     fifo = tmp_path / "cam.json"
     os.mkfifo(fifo)  # opening it for reading would block until a writer came
@@ -426,7 +426,7 @@ def test_damaged_points2d_files_give_one_line(tmp_path, content, message):
         read_points2d(path)
     except FileFormatError as exc:
         assert message in str(exc) and str(path) in str(exc)
-    with pytest.raises(FileFormatError, match="not a regular file"):
+    with pytest.raises(FileFormatError, match="is a directory, expected a 2D points file"):
         read_points2d(tmp_path)
 
 

@@ -102,12 +102,31 @@ def test_fit_meets_the_targets_on_the_digital_speaker(speaker_dir, tmp_path, cap
     for png in ("heatmaps.png", "histogram.png"):
         img = oiio.ImageBuf(str(fit / png)).get_pixels(oiio.UINT8).astype(int)
         assert img.std() > 20  # not blank
+    # the figures step draws, from the fit folder, the very distances the report measured
+    from facevis.fit.quality import distance_statistics
+    from facevis.io.session import load_session
+    from facevis.pipeline.figures import fit_distances, read_fitted_mesh
+
+    session = load_session(speaker_dir)
+    for name in ("neutral", "open"):
+        d = fit_distances(session.read_scan(name), read_fitted_mesh(fit / f"{name}.vtp"))
+        assert distance_statistics(d) == pytest.approx(report["scans"][name]["distance"], rel=1e-12, abs=1e-12)
 
 
-def test_fit_with_the_thin_plate_spline(speaker_dir, tmp_path):
-    assert main(["fit", str(speaker_dir), "--out", str(tmp_path), "--method", "tps", "--no-crosscheck"]) == 0
+def test_fit_with_the_thin_plate_spline_renders_nothing_without_figures(speaker_dir, tmp_path, monkeypatch):
+    import facevis.figures.fit
+    import facevis.render.fit
+
+    def no_rendering(*args, **kwargs):
+        raise AssertionError("the fit rendered")
+
+    monkeypatch.setattr(facevis.render.fit, "render_fit_heatmaps", no_rendering)
+    monkeypatch.setattr(facevis.figures.fit, "plot_fit_histograms", no_rendering)
+    assert main(["fit", str(speaker_dir), "--out", str(tmp_path), "--method", "tps", "--no-crosscheck",
+                 "--no-figures"]) == 0
     report = json.loads((tmp_path / "fit" / "report.json").read_text())
     assert report["method"] == "tps" and report["summary"]["n_flipped_total"] == 0
+    assert not (tmp_path / "fit" / "heatmaps.png").exists() and not (tmp_path / "fit" / "histogram.png").exists()
 
 
 # ------------------------------------------------------------------------------------------ number options

@@ -92,7 +92,7 @@ def test_a_file_where_the_output_folder_goes(speaker_dir, tmp_path):
 def test_a_late_failure_leaves_the_output_folder_as_it_was(speaker_dir, tmp_path, monkeypatch, capsys):
     """A stage that fails after others wrote their files: nothing of the call lands in --out, and the error names
     the file where the user will look for it, not the hidden staging folder."""
-    import facevis.render.fit
+    import facevis.figures.fit
 
     out = tmp_path / "out"
     out.mkdir()
@@ -101,7 +101,7 @@ def test_a_late_failure_leaves_the_output_folder_as_it_was(speaker_dir, tmp_path
     def full_disk(distances, path, **kw):
         raise OSError(28, "No space left on device", str(path))      # the path the stage really writes
 
-    monkeypatch.setattr(facevis.render.fit, "plot_fit_histograms", full_disk)
+    monkeypatch.setattr(facevis.figures.fit, "plot_fit_histograms", full_disk)
     assert main(["fit", str(speaker_dir), "--out", str(out), "--no-crosscheck"]) == 2
     err = capsys.readouterr().err
     assert f"{out / 'fit' / 'histogram.png'}: No space left on device" in err and ".facevis-" not in err

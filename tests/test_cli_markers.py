@@ -58,7 +58,7 @@ def test_info_json_has_the_documented_keys(marker_file, capsys):
                                   "100000 Hz"),
     ("cut.c3d", "vicon-cut", "truncated C3D file: ezc3d would read 580 frames"),
     ("params.c3d", "vicon-params-cut", "truncated C3D file"),
-    ("pipe.c3d", "fifo", "a FIFO (named pipe), not a regular file"),
+    ("pipe.c3d", "fifo", "is a named pipe (FIFO), not a regular file; expected a marker file"),
 ])
 def test_bad_input_exits_2_with_one_line_naming_the_file(tmp_path, capsys, name, content, says):
     path = tmp_path / name

@@ -1,4 +1,4 @@
-"""Error fields: exactness at the markers, locality, the animation helpers, and the digital speaker's truth."""
+"""Error fields: exactness at the markers, locality and the animation helpers (against a reference: test_reference)."""
 
 from __future__ import annotations
 
@@ -9,12 +9,10 @@ from facevis.errors import InputError
 from facevis.evaluation.fields import (
     error_field_sequence,
     field_correlation,
-    fixed_scale,
     frame_marker_residuals,
     marker_error_field,
-    speaker_error_frames,
-    true_vertex_error,
 )
+from facevis.render.colors import fixed_scale
 
 RNG = np.random.default_rng(7)
 
@@ -189,46 +187,3 @@ def test_field_correlation():
     assert r["pearson"] == pytest.approx(1.0) and r["spearman"] == pytest.approx(1.0) and r["n"] == 300
     with pytest.raises(InputError):
         field_correlation([1.0, 1.0, 1.0], [1.0, 2.0, 3.0])
-
-
-# --------------------------------------------------------------------------------------------
-# The digital speaker
-# --------------------------------------------------------------------------------------------
-
-def test_true_markers_lie_on_the_true_surface():
-    from facevis.speaker.truth import true_markers
-
-    for t in (0.0, 1.17, 3.2):
-        d = true_vertex_error(true_markers([t], frame="lab")[0], t)
-        assert np.max(d) < 0.1
-    shifted = true_vertex_error(true_markers([1.17], frame="lab")[0] + [0.0, -3.0, 0.0], 1.17, signed=True)
-    assert np.median(shifted) > 1.0  # moved toward the camera (-y, in front of the face): outside the skin
-
-
-@pytest.fixture(scope="module")
-def speaker_frames(speaker_dir, tmp_path_factory):
-    from facevis.io.session import load_session
-    from facevis.kinematics.solve import solve_session
-
-    out = tmp_path_factory.mktemp("errorfield")
-    session = load_session(speaker_dir)
-    solve_session(session, out, time_series=False, show_progress=False)
-    return speaker_error_frames(session, out / "solve")
-
-
-def test_on_the_digital_speaker_the_estimate_follows_the_true_error(speaker_frames):
-    est = np.array([f["estimate"] for f in speaker_frames])
-    held = np.array([f["held_out"] for f in speaker_frames])
-    truth = np.array([f["truth"] for f in speaker_frames])
-    assert len(speaker_frames) == 50 and np.isfinite(truth).all()
-    r = field_correlation(est, truth)
-    r_held = field_correlation(held, truth)
-    # pooled over 50 frames (every 6th), radius 20 mm: Pearson 0.62 both, Spearman 0.42 / 0.41
-    assert r["pearson"] > 0.5 and r_held["pearson"] > 0.5
-    assert r["spearman"] > 0.3 and r_held["spearman"] > 0.3
-    # the held-out residuals are the larger, honest ones
-    assert np.nanmean(held) > np.nanmean(est)
-    for f in speaker_frames:   # exact at the synthesized marker nodes
-        nodes = np.asarray(f["mesh"].point_data["marker"]) >= 0
-        assert nodes.sum() >= len(f["names"])
-        assert np.all(np.isfinite(f["estimate"][nodes]))

@@ -7,7 +7,8 @@ import pytest
 import pyvista as pv
 
 from facevis import FacevisError
-from facevis.evaluation.filter import MarkerErrorField, geodesic_distances, mesh_error_field
+from facevis.evaluation.filter import MarkerErrorField, mesh_error_field
+from facevis.evaluation.geodesics import geodesic_distances
 from facevis.kinematics.synthesis import BlendShapes
 
 

@@ -9,7 +9,8 @@ import pyvista as pv
 
 from facevis.errors import InputError
 from facevis.evaluation.camera import Camera
-from facevis.render.errors import plot_error_scatter, render_error_comparison, render_error_heatmap
+from facevis.figures.errors import plot_error_scatter
+from facevis.render.errors import render_error_comparison, render_error_heatmap
 
 
 @pytest.fixture(scope="module")
@@ -92,6 +93,21 @@ def test_heatmap_renders_from_a_camera(face):
     assert _greyish(img[80:150, 175:215]).mean() > 0.9 and _greyish(img[80:150, 105:150]).mean() < 0.05
 
 
+def test_the_front_view_follows_the_lab_directions_it_is_given(face):
+    """The same face in another lab (y up, looking toward +x): the same picture when the view is told so."""
+    plane, field = face
+    R = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]])     # a rotation (det 1)
+    turned = plane.copy()
+    turned.points = np.asarray(plane.points) @ R.T           # -y -> +x (front), +z -> +y (up), +x -> -z
+    assert np.allclose(R @ [0, -1, 0], [1, 0, 0]) and np.allclose(R @ [0, 0, 1], [0, 1, 0])
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    a = render_error_heatmap(plane, field, vmax=2.0)
+    b = render_error_heatmap(turned, field, vmax=2.0, front="+x", up="+y")
+    assert np.abs(a.astype(int) - b).mean() < 2.0
+    c = render_error_heatmap(turned, field, vmax=2.0)        # the default lab directions: the face seen edge-on
+    assert np.abs(a.astype(int) - c).mean() > 10
+
+
 def test_bad_field_is_refused(face):
     plane, field = face
     with pytest.raises(InputError, match="field"):
@@ -104,7 +120,8 @@ def test_comparison_shares_one_scale_and_writes_the_scatter(face, tmp_path):
     plane, field = face
     truth = np.nan_to_num(field, nan=0.5) * 1.1
     img = render_error_comparison(plane, field, field * 1.2, truth, vmax=2.0, tile_size=(300, 360), bar_height=100,
-                                  path=tmp_path / "c.png", scatter_path=tmp_path / "s.png")
+                                  path=tmp_path / "c.png")
+    plot_error_scatter(field, truth, tmp_path / "s.png", held_out=field * 1.2)
     assert img.shape == (460, 900, 3)
     assert (tmp_path / "c.png").stat().st_size > 1000
     tiles = [img[70:300, k * 300 + 30:(k + 1) * 300 - 30] for k in range(3)]
@@ -126,15 +143,11 @@ def test_horizontal_colorbar_title_is_a_text_of_its_own_above_the_bar():
     """vtkScalarBarActor draws a horizontal bar's title over its labels: the helper moves the title out."""
     import pyvista as pv
 
-    from facevis.render.offscreen import ensure_offscreen
-    from facevis.render.scans import add_horizontal_colorbar
+    from facevis.render.scene import add_horizontal_colorbar, plotter
 
-    ensure_offscreen()
     mesh = pv.Sphere()
     mesh["d"] = mesh.points[:, 2]
-    theme = pv.themes.Theme()
-    theme.multi_samples = 0
-    plotter = pv.Plotter(off_screen=True, window_size=(600, 400), shape=(1, 2), theme=theme)
+    plotter = plotter((600, 400), shape=(1, 2))
     try:
         bars = []
         for col in range(2):

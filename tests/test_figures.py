@@ -9,20 +9,18 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from facevis.errors import FacevisError, FileFormatError, InputError
+from facevis.errors import FacevisError, InputError
+from facevis.figures.style import FIGURE_EXTENSIONS, OKABE_ITO, STYLE, figure_style, new_figure, save_figure
 from facevis.figures.timeseries import (
-    FIGURE_EXTENSIONS,
-    OKABE_ITO,
     PAPER_TIMES_S,
-    STYLE,
-    figure_style,
+    default_frame_times,
     frame_grid,
     plot_lip_gap,
     plot_marker_errors,
     plot_waveform,
     plot_weights,
-    read_phonemes,
 )
+from facevis.io.annotations import read_phonemes
 from facevis.io.audio import read_wav
 
 RATE = 60.0
@@ -66,7 +64,8 @@ def make(kind, path, **kw):
         return plot_marker_errors(T, errors(), MARKERS, path, held_out=errors(1.4), phonemes=PHONEMES, **kw)
     if kind == "lip_gap":
         gap = 5 + 4 * np.sin(2 * np.pi * T)
-        return plot_lip_gap(T, gap, gap + 0.5, path, phonemes=PHONEMES, extra={"corrected": gap + 0.1}, **kw)
+        return plot_lip_gap(T, gap, gap + 0.5, path, markers=("ULC", "LLC"), phonemes=PHONEMES,
+                            extra={"corrected": gap + 0.1}, **kw)
     if kind == "frame_grid":
         rng = np.random.default_rng(0)
         ims = [rng.integers(0, 256, (60, 80, 3), dtype=np.uint8) for _ in PAPER_TIMES_S]
@@ -119,7 +118,7 @@ def test_figures_use_the_house_style_and_leave_the_global_rc_alone():
 
 def test_the_real_recording_and_phonemes_make_a_waveform(speaker_dir, tmp_path):
     x, rate = read_wav(speaker_dir / "recording" / "audio.wav")
-    phonemes = read_phonemes(speaker_dir / "truth" / "phonemes.csv")
+    phonemes = read_phonemes(speaker_dir / "recording" / "phonemes.csv")
     assert phonemes[0][0] == "sil" and all(s <= e for _, s, e in phonemes)
     path = plot_waveform(x, rate, tmp_path / "wave.png", phonemes=phonemes)
     assert pixel_std(path) > 0.05
@@ -160,6 +159,7 @@ BAD = [
     ("lip gap length", lambda p: plot_lip_gap(T, T, T[:-1], p)),
     ("lip gap extra", lambda p: plot_lip_gap(T, T, T, p, extra={"c": T[:3]})),
     ("lip gap inf", lambda p: plot_lip_gap(T, T, np.full(T.size, np.inf), p)),
+    ("lip gap markers", lambda p: plot_lip_gap(T, T, T, p, markers=("ULC",))),
     ("grid counts", lambda p: frame_grid([np.zeros((4, 4, 3))], [], [0.0], p)),
     ("grid times", lambda p: frame_grid([np.zeros((4, 4, 3))] * 2, [np.zeros((4, 4, 3))] * 2, [0.0], p)),
     ("grid empty", lambda p: frame_grid([], [], [], p)),
@@ -198,14 +198,31 @@ def test_a_failing_save_leaves_no_file_and_keeps_an_existing_one(tmp_path, monke
     assert [p.name for p in tmp_path.iterdir()] == ["w.png"]
 
 
-def test_read_phonemes_rejects_a_csv_without_the_columns(tmp_path):
-    bad = tmp_path / "p.csv"
-    bad.write_text("label,from,to\na,0,1\n")
-    with pytest.raises(FileFormatError, match="phoneme, start_s, end_s"):
-        read_phonemes(bad)
-    with pytest.raises(FileFormatError):
-        read_phonemes(tmp_path / "missing.csv")
-
-
 def test_figure_extensions_are_png_pdf_svg():
     assert FIGURE_EXTENSIONS == (".png", ".pdf", ".svg")
+
+
+def test_default_frame_times_are_the_papers_when_the_recording_spans_them():
+    assert default_frame_times(np.arange(301) / 60.0) == list(PAPER_TIMES_S)          # 5 s: the paper's times
+    short = np.arange(121) / 60.0                                                   # 2 s: shorter than 3.2 s
+    times = default_frame_times(short)
+    assert times == [0.0, short[40], short[80], 2.0] and all(0.0 <= t <= 2.0 for t in times)
+    assert default_frame_times(short + 10.0, n=3) == [10.0, short[60] + 10.0, 12.0]  # a clock that starts late
+    with pytest.raises(InputError):
+        default_frame_times([])
+
+
+def test_lip_gap_names_its_markers_and_needs_none(tmp_path):
+    gap = 5 + 4 * np.sin(2 * np.pi * T)
+    assert plot_lip_gap(T, gap, gap, tmp_path / "a.svg", markers=("UL", "LL")).read_text().count("UL\u2013LL") == 1
+    assert "lip gap (mm)" in plot_lip_gap(T, gap, gap, tmp_path / "b.svg").read_text()
+
+
+def test_save_figure_checks_the_path_and_dpi_before_writing(tmp_path):
+    fig = new_figure((2.0, 1.0))
+    with pytest.raises(InputError, match="unknown figure extension"):
+        save_figure(fig, tmp_path / "f.jpg", 300)
+    with pytest.raises(InputError, match="dpi"):
+        save_figure(fig, tmp_path / "f.png", 10)
+    assert list(tmp_path.iterdir()) == []
+    assert save_figure(fig, tmp_path / "f.png", 100).read_bytes()[:4] == b"\x89PNG"

@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 
 from facevis import CylindricalScan, FacevisError
+from facevis.fit.filters import FeatureMorphFilter
+from facevis.fit.generic import read_generic
 from facevis.fit.marks import Marks, match_marks, read_marks, write_marks
 from facevis.fit.morph import flipped_triangles
-from facevis.fit.stage import FeatureMorphFilter, fit_generic_mesh, read_generic
+from facevis.fit.stage import fit_generic_mesh
 from facevis.io.session import load_session
 
 
@@ -192,6 +194,7 @@ def test_marks_round_trip(session, tmp_path):
 
 @pytest.mark.parametrize("text, message", [
     ("{not json", "not valid JSON"),
+    ('{"a": ' + "9" * 5000 + "}", "not valid JSON"),             # an integer of more digits than int() takes
     ('{"format": "something-else"}', "not a feature-marks file"),
     ('{"format": "facevis-feature-marks", "contours": {"jaw": [[1, "x"]]}}', "jaw"),
 ])
@@ -204,7 +207,7 @@ def test_damaged_marks_files_name_the_file(tmp_path, text, message):
 
 
 def test_a_refined_generic_mesh_fits_without_folds_and_agrees_with_the_coarse_fit(session, generic, fits):
-    from facevis.fit.stage import refine_generic
+    from facevis.fit.generic import refine_generic
 
     fine = refine_generic(generic, max_edge_mm=2.0)
     assert fine.mesh.n_points > 5 * generic.mesh.n_points

@@ -1,4 +1,5 @@
-"""Fit-quality figures: heatmaps that show the right colours on the right side, one colour bar, histograms on disk."""
+"""Fit-quality figures: heatmaps that show the right colours on the right side, one colour bar, histograms on disk,
+and the fit figures step that draws them from a fit folder."""
 
 from __future__ import annotations
 
@@ -9,8 +10,10 @@ import pytest
 from test_fitquality import HEIGHT_RANGE, cylinder_scan, grid_fitted_mesh, region_points
 
 from facevis.errors import FacevisError, InputError
+from facevis.figures.fit import plot_fit_histograms
 from facevis.fit.quality import face_region, scan_to_mesh_distance
-from facevis.render.fit import distance_colormap, nice_ceil, plot_fit_histograms, render_fit_heatmaps
+from facevis.render.colors import distance_colormap, nice_ceil
+from facevis.render.fit import fit_heatmap_mesh, render_fit_heatmaps
 
 TILE = (200, 240)
 BAR = 130
@@ -160,6 +163,15 @@ def test_histograms_written_in_every_format(items, tmp_path):
     assert plot_fit_histograms(d, tmp_path / "hist.pdf").read_bytes()[:5] == b"%PDF-"
     assert b"<svg" in plot_fit_histograms(d, tmp_path / "hist.svg").read_bytes()[:2000]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["hist.pdf", "hist.png", "hist.svg"]   # nothing else left
+
+
+def test_heatmap_mesh_is_the_face_region_with_its_distances(items):
+    label, scan, fitted = items[0]
+    mesh, d = fit_heatmap_mesh(scan, fitted)
+    region = face_region(scan, fitted)
+    assert mesh.n_points == region.sum() == d.size and "rgb" not in mesh.point_data
+    np.testing.assert_array_equal(mesh.point_data["signed_distance"], d)
+    np.testing.assert_allclose(d, 0.5, atol=0.05)                            # the scan 0.5 mm outside its mesh
 
 
 def test_histograms_bad_input(tmp_path):

@@ -399,13 +399,13 @@ def test_one_frame_csv_is_refused_and_nothing_written(tmp_path):
 def test_failed_c3d_verification_writes_nothing(tmp_path, monkeypatch):
     out = tmp_path / "out"
     out.mkdir()
-    real = fm._read_c3d
+    real = fm.c3d.read_c3d
 
     def corrupt(path):
         data = real(path)
         return MarkerData(data.positions + 1.0, data.names, data.rate_hz)
 
-    monkeypatch.setattr(fm, "_read_c3d", corrupt)
+    monkeypatch.setattr(fm.c3d, "read_c3d", corrupt)       # the read-back check of the C3D writer
     with pytest.raises(FileFormatError, match="does not read back the same"):
         write_markers(_sample(), out / "m.c3d")
     _assert_empty(out)
@@ -1047,12 +1047,12 @@ def test_a_fifo_is_refused_without_blocking(tmp_path, name):
     if worker.is_alive():                                       # unblock it before failing
         os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))
     assert not worker.is_alive(), "read_markers blocked on a FIFO"
-    assert result["error"] == f"{path}: a FIFO (named pipe), not a regular file; expected a marker file"
+    assert result["error"] == f"{path}: is a named pipe (FIFO), not a regular file; expected a marker file"
 
 
 def test_a_directory_is_refused(tmp_path):
     (tmp_path / "rec.c3d").mkdir()
-    with pytest.raises(FileFormatError, match=r"rec\.c3d: a directory, not a regular file"):
+    with pytest.raises(FileFormatError, match=r"rec\.c3d: is a directory, expected a marker file"):
         read_markers(tmp_path / "rec.c3d")
 
 
@@ -1094,3 +1094,71 @@ def test_damaged_bytes_give_marker_data_or_a_file_format_error(tmp_path_factory)
             assert not np.isinf(data.positions).any()
 
     check()
+
+
+# --- the package: one module per format, the shared checks ----------------------------------------
+
+def test_every_extension_has_one_format_module_and_the_package_reexports_its_names():
+    from facevis.io.markers import c3d, core, csv, trc
+
+    assert fm.MARKER_EXTENSIONS == (".c3d", ".trc", ".csv")
+    assert {ext: (f.read, f.write) for ext, f in fm.MARKER_FORMATS.items()} == {
+        ".c3d": (c3d.read_c3d, c3d.write_c3d), ".trc": (trc.read_trc, trc.write_trc),
+        ".csv": (csv.read_csv, csv.write_csv)}
+    assert fm.MarkerData is core.MarkerData and fm.C3D_MAX_FRAMES == c3d.C3D_MAX_FRAMES
+    assert all(hasattr(fm, name) for name in fm.__all__)
+    import csv as stdlib_csv  # the format module facevis.io.markers.csv does not shadow the stdlib's
+
+    assert stdlib_csv is not csv and hasattr(stdlib_csv, "reader") and "facevis" not in stdlib_csv.__file__
+
+
+def test_a_format_module_reads_what_write_markers_wrote(tmp_path):
+    from facevis.io.markers import csv, trc
+
+    data = _sample()
+    back = trc.read_trc(write_markers(data, tmp_path / "m.trc"))
+    np.testing.assert_allclose(back.positions, data.positions, atol=1e-6)
+    assert csv.read_csv(write_markers(data, tmp_path / "m.csv")).names == NAMES
+
+
+def test_the_shared_checks_refuse_what_no_recording_holds():
+    from facevis.io.markers import core
+
+    path = Path("m.trc")
+    assert core.canonical_units(" Metres ") == "m" and core.canonical_units("inch") is None
+    assert core.check_rate(path, 60.0, "DataRate") == 60.0
+    with pytest.raises(FileFormatError, match="m.trc: DataRate is inf Hz"):
+        core.check_rate(path, math.inf, "DataRate")
+    with pytest.raises(FileFormatError, match="70000 markers; expected at most 65535"):
+        core.check_extent(path, 1, 70_000, 60.0, "the file holds")
+    with pytest.raises(FileFormatError, match="expected a recording of at most"):
+        core.check_extent(path, 10**7, 1, 0.01, "the file holds")
+    with pytest.raises(FileFormatError, match="line 3: time nan s"):
+        core.check_time(path, math.nan, "line 3")
+    mask = core.implausible(np.array([0.0, np.nan, -np.inf, 2e6, 9e8]), core.MM_PER_UNIT["m"])
+    assert mask.tolist() == [False, False, True, True, True]
+
+
+def test_the_text_helpers_convert_blocks_and_name_the_bad_field(tmp_path):
+    from facevis.io.markers import text
+
+    table = text.NumericTable(2, tmp_path / "t.csv", first_col=2)
+    for k in range(5000):                                       # more than one block
+        table.add(k + 2, [str(k), ""])
+    values = table.array()
+    assert values.shape == (5000, 2) and np.isnan(values[:, 1]).all() and table.line_numbers[-1] == 5001
+    bad = text.NumericTable(2, tmp_path / "t.csv", first_col=2)
+    bad.add(7, ["1", "x"])
+    with pytest.raises(FileFormatError, match="line 7, column 3: non-numeric value 'x'"):
+        bad.array()
+    with pytest.raises(FileFormatError, match="line 4, column 5: coordinate inf mm"):
+        text.check_coordinates(tmp_path / "t.csv", np.array([[0.0, np.inf]]), 1.0, "mm", [4], first_col=4)
+    with pytest.raises(FileFormatError, match="line 2, the last data line, has no line end"):
+        text.check_last_line_end(tmp_path / "t.csv", "a\n1", 2, 2)
+    assert text.format_rows(np.array([[1.0]]), np.array([[np.nan, 2.0]]), head="%d", decimals=1, sep="\t") \
+        == "1\t\t2.0\n"
+    (tmp_path / "empty.trc").write_bytes(b"  \n")
+    with pytest.raises(FileFormatError, match="the file is empty"):
+        text.read_text(tmp_path / "empty.trc")
+    with pytest.raises(FileFormatError, match="is a directory, expected a marker file"):
+        text.read_text(tmp_path)

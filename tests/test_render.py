@@ -1,4 +1,4 @@
-"""facevis.render.scans.write_png: every OpenImageIO call checked, a failed write leaves nothing behind."""
+"""facevis.render.scene.write_png: every OpenImageIO call checked, a failed write leaves nothing behind."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import facevis.io.texture
-from facevis.render.scans import write_png
+from facevis.render.scene import write_png
 
 
 def _image(h=40, w=30):
@@ -114,7 +114,7 @@ def test_a_file_size_limit_fails_the_write_instead_of_truncating_it(tmp_path):
     script = textwrap.dedent(f"""
         import resource
         import numpy as np
-        from facevis.render.scans import write_png
+        from facevis.render.scene import write_png
         resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, resource.RLIM_INFINITY))
         img = np.random.default_rng(0).integers(0, 256, (400, 400, 3)).astype(np.uint8)
         try:

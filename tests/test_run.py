@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from html.parser import HTMLParser
+from pathlib import Path
 
 import pytest
 
@@ -84,7 +85,7 @@ def test_the_figures_of_every_solve_method(run, speaker_dir, tmp_path, method, b
     import facevis.kinematics.weights
     from facevis.io.session import load_session
     from facevis.kinematics.solve import read_solve, solve_session
-    from facevis.pipeline.run import make_figures
+    from facevis.pipeline.figures import make_figures
 
     session = load_session(speaker_dir)
     out = tmp_path / method
@@ -106,3 +107,44 @@ def test_the_figures_of_every_solve_method(run, speaker_dir, tmp_path, method, b
         assert w.min() >= lo - 1e-9 and w.max() <= hi + 1e-9
     if method == "affine":
         np.testing.assert_allclose(result.weights[result.solved].sum(axis=1), 1.0, atol=1e-9)
+
+
+def test_a_session_without_a_reference_is_solved_and_drawn_without_the_truth(run, session_copy, tmp_path):
+    """No [truth] surface, no scan markers: no truth section, no comparison with the true error; the rest is drawn."""
+    from facevis.evaluation.reference import evaluate_solution
+    from facevis.io.session import load_session
+    from facevis.kinematics.solve import solve_session
+    from facevis.pipeline.figures import make_figures
+
+    report = json.loads((run / "report.json").read_text())
+    assert len(report["solve"]["truth"]["closures"]) == 2 and report["fit"]["summary"]["marker_rms_mm"] is not None
+    session_copy.edit('surface = "facevis.speaker.truth"', "")
+    session_copy.edit('scan_markers = "truth/scans.json"', "")
+    session = load_session(session_copy.path)
+    solved = solve_session(session, tmp_path, fit_dir=run / "fit", time_series=False, evaluate=evaluate_solution)
+    assert solved["truth"] is None and solved["truth_note"] is None
+    names = {p.name for p in make_figures(session, tmp_path).values()}
+    assert "error_comparison.png" not in names and {"lip_gap.png", "error_heatmap.png", "weights.png"} <= names
+
+
+def test_the_demo_gives_the_numbers_it_gave_before_the_redesign(run):
+    """Every number of report.json (timings aside) as before the architecture redesign (docs: architecture).
+
+    The docs show the comparison at 1e-9 on the machine that made it; here 1e-6 relative, so that another
+    machine's floating point (BLAS kernels, iterative solvers) cannot fail it while any real change does.
+    """
+    import importlib.util
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("facevis_compare_reports", root / "tools" / "compare_reports.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    reference = json.loads(tool.REFERENCE.read_text())["numbers"]
+    numbers = tool.report_numbers(json.loads((run / "report.json").read_text()))
+    result = tool.compare(reference, numbers, tol=1e-6)
+    assert result["compared"] == len(reference) > 2000
+    assert not result["missing"] and not result["new"], (result["missing"][:5], result["new"][:5])
+    assert not result["differ"], result["differ"][:5]
+    # the comparison can fail: one changed number is caught
+    changed = dict(numbers, **{"/solve/marker_rms_mm": numbers["/solve/marker_rms_mm"] * (1 + 1e-5)})
+    assert tool.compare(reference, changed, tol=1e-6)["differ"]

@@ -31,7 +31,7 @@ def test_bilinear_is_exact_for_a_field_linear_in_the_grid():
     assert not s.in_void.any()
     np.testing.assert_allclose(s.tcoords[:, 0], lt / 47, atol=1e-12)
     np.testing.assert_allclose(s.tcoords[:, 1], lg / 63, atol=1e-12)
-    # points are on the cylinder of the sampled radius (DESIGN section 4)
+    # points are on the cylinder of the sampled radius (docs: conventions)
     np.testing.assert_allclose(np.hypot(s.points[:, 0], s.points[:, 2]), s.radius, atol=1e-10)
 
 

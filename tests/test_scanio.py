@@ -13,12 +13,16 @@ from facevis import CylindricalScan, FileFormatError, InputError
 from facevis.io.echo import read_echo
 from facevis.io.rangeimage import write_range_image
 from facevis.io.scans import (
+    SCAN_EXTENSIONS,
+    SCAN_FORMATS,
     covers_full_circle,
     grid_triangles,
     read_scan,
+    read_scan_shape,
     scan_summary,
     scan_to_mesh,
     write_mesh,
+    write_scan,
 )
 
 
@@ -209,6 +213,23 @@ def test_read_scan_dispatches_on_extension(fran_dir, tmp_path):
     with pytest.raises(FileFormatError, match="unknown scan file extension"):
         read_scan(tmp_path / "fran.xyz")
 
+
+def test_one_table_of_formats_reads_writes_and_reads_the_shape(fran_dir, tmp_path):
+    echo = read_scan(fran_dir / "fran_cut.echo")
+    assert set(SCAN_FORMATS) == set(SCAN_EXTENSIONS) == {".echo", ".exr", ".tif", ".tiff"}
+    for ext in SCAN_EXTENSIONS:
+        path = write_scan(echo, tmp_path / f"fran{ext}")
+        assert read_scan_shape(path) == (echo.nlg, echo.nlt, echo.lgincr, echo.ltincr)
+        assert SCAN_FORMATS[ext].read_shape(path) == read_scan_shape(path)
+    with pytest.raises(FileFormatError, match=r"fran\.xyz: unknown scan file extension '\.xyz'; expected one of"):
+        read_scan_shape(tmp_path / "fran.xyz")
+    with pytest.raises(InputError, match=r"fran\.xyz: unknown scan file extension '\.xyz'; expected one of"):
+        write_scan(echo, tmp_path / "fran.xyz")
+    with pytest.raises(FileFormatError, match="pipe.echo: is a named pipe"):
+        read_scan_shape(_fifo(tmp_path / "pipe.echo"))
+    (tmp_path / "fran.exr.json").unlink()
+    with pytest.raises(FileFormatError, match="fran.exr: its JSON sidecar fran.exr.json is missing"):
+        read_scan_shape(tmp_path / "fran.exr")
 
 
 @pytest.mark.parametrize("ext", [".echo", ".exr", ".tif", ".tiff"])

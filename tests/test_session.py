@@ -122,6 +122,61 @@ def test_inputs_lists_every_file_the_session_reads(speaker_dir):
     assert all(e.file in inputs and e.marks in inputs for e in s.scans.values())
 
 
+def test_the_shipped_session_names_its_lips_lab_axes_annotations_and_reference(speaker_dir):
+    s = load_session(speaker_dir)
+    assert s.lip_markers == ("ULC", "LLC") and set(s.lip_markers) <= set(s.face_markers)
+    assert s.lab_up == (0.0, 0.0, 1.0) and s.lab_front == (0.0, -1.0, 0.0)
+    assert s.phonemes == (speaker_dir / "recording" / "phonemes.csv").resolve()
+    assert s.truth_scan_markers == (speaker_dir / "truth" / "scans.json").resolve()
+    assert s.truth_surface == "facevis.speaker.truth"
+    assert s.phonemes in s.inputs() and s.truth_scan_markers in s.inputs()
+    d = s.summary()
+    assert d["annotations"]["phonemes"] == "recording/phonemes.csv" and d["markers"]["lips"] == ["ULC", "LLC"]
+
+
+def test_a_session_without_the_new_keys_gets_the_defaults(copy):
+    text = copy.read_text()
+    for line in text.splitlines():
+        if line.startswith(("lips =", "up =", "front =", "phonemes =", "scan_markers =", "surface =")):
+            text = text.replace(line + "\n", "")
+    copy.write_text(text.replace("[annotations]\n", ""))
+    s = load_session(copy.parent)
+    assert s.lip_markers == () and s.phonemes is None and s.truth_scan_markers is None and s.truth_surface is None
+    assert s.lab_up == (0.0, 0.0, 1.0) and s.lab_front == (0.0, -1.0, 0.0)
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ('lips = ["ULC", "LLC"]', 'lips = ["ULC", "HFC"]', r"\[markers\] lips must name two face markers"),
+    ('lips = ["ULC", "LLC"]', 'lips = ["ULC", "NOPE"]', r"\[markers\] lips must name two face markers"),
+    ('lips = ["ULC", "LLC"]', 'lips = ["ULC", "LLC", "MNT"]', r"\[markers\] lips must name two face markers"),
+    ('lips = ["ULC", "LLC"]', 'lips = "ULC"', r"\[markers\] lips must be a list of names"),
+    ('lips = ["ULC", "LLC"]', 'lips = ["ULC", "ULC"]', r"\[markers\] lips has duplicate names"),
+    ('front = "-y"', 'front = "+z"', r"\[markers\] up .* and front .* must be perpendicular"),
+    ('front = "-y"', 'front = [0, 1, 1]', r"must be perpendicular"),
+    ('up = "+z"', 'up = "z+"', r"\[markers\] up: a direction is"),
+    ('up = "+z"', 'up = "upward"', r"\[markers\] up: a direction is"),
+    ('front = "-y"', 'front = "-w"', r"\[markers\] front: a direction is"),
+    ('up = "+z"', 'up = [0, 0, 0]', r"\[markers\] up: a direction must be a finite, non-zero vector"),
+    ('up = "+z"', 'up = [0, 0]', r"\[markers\] up: a direction is"),
+    ('phonemes = "recording/phonemes.csv"', 'phonemes = "recording/missing.csv"',
+     r"\[annotations\] phonemes = 'recording/missing.csv': no such file"),
+    ('phonemes = "recording/phonemes.csv"', 'phonemes = "recording"',
+     r"\[annotations\] phonemes .* not a regular file"),
+    ('scan_markers = "truth/scans.json"', 'scan_markers = "truth/nothing.json"',
+     r"\[truth\] scan_markers = 'truth/nothing.json': no such file"),
+    ('surface = "facevis.speaker.truth"', 'surface = "facevis/speaker/truth.py"', r"\[truth\] surface must name a "
+                                                                                  r"Python module"),
+    ('surface = "facevis.speaker.truth"', "surface = 3", r"\[truth\] surface must name a Python module"),
+])
+def test_bad_lips_lab_axes_annotations_and_reference_are_named(copy, old, new, message):
+    text = copy.read_text()
+    assert old in text, old
+    copy.write_text(text.replace(old, new))
+    with pytest.raises(FacevisError, match=message) as err:
+        load_session(copy.parent)
+    assert str(err.value).startswith(str(copy))
+
+
 def _manifest_mutations():
     from hypothesis import strategies as st
 

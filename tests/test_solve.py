@@ -10,10 +10,11 @@ import pytest
 import pyvista as pv
 
 from facevis import FacevisError
+from facevis.evaluation.reference import evaluate_solution
 from facevis.io.markers import MarkerData, read_markers, write_markers
 from facevis.io.session import load_session
+from facevis.io.tables import read_weights_csv
 from facevis.kinematics.solve import solve_session
-from facevis.kinematics.weights import read_weights_csv
 from facevis_apps.cli import main
 
 
@@ -180,9 +181,28 @@ def test_another_recording_is_not_evaluated_against_the_session_truth(solved, sp
     rec = read_markers(speaker_dir / "recording" / "markers.trc")
     other = write_markers(MarkerData(rec.positions[:120], rec.names, rec.rate_hz), tmp_path / "short.trc")
     report = solve_session(load_session(speaker_dir), tmp_path / "o", markers=other, fit_dir=out / "fit",
-                           time_series=False)
+                           time_series=False, evaluate=evaluate_solution)
     assert report["truth"] is None and "short.trc" in report["truth_note"]
     # the same recording in its other format is the truth's (the manifest lists both)
     same = solve_session(load_session(speaker_dir), tmp_path / "o2", markers=speaker_dir / "recording" / "markers.trc",
-                         fit_dir=out / "fit", time_series=False)
+                         fit_dir=out / "fit", time_series=False, evaluate=evaluate_solution)
     assert same["truth"] is not None and same["truth_note"] is None
+
+
+def test_the_solve_stage_evaluates_only_through_the_evaluation_it_is_given(solved, speaker_dir, tmp_path):
+    """The evaluation is a layer above the solve: without ``evaluate`` nothing is held against the truth."""
+    out, _ = solved
+    session = load_session(speaker_dir)
+    plain = solve_session(session, tmp_path / "o", fit_dir=out / "fit", time_series=False)
+    assert plain["truth"] is None and plain["truth_note"] is None
+    calls = []
+
+    def evaluate(session_, registered, weights, head_motion, face_names, **kw):
+        calls.append((list(registered), np.shape(weights), list(face_names), sorted(kw)))
+        return {"checked": True}
+
+    report = solve_session(session, tmp_path / "o2", fit_dir=out / "fit", time_series=False, evaluate=evaluate)
+    assert report["truth"] == {"checked": True}
+    assert calls == [(list(session.shapes), (300, 8), list(session.face_markers),
+                      ["correction_radius", "show_progress"])]
+    assert json.loads((tmp_path / "o2" / "solve" / "report.json").read_text())["truth"] == {"checked": True}

@@ -6,14 +6,23 @@ import numpy as np
 import pytest
 from matplotlib.path import Path as MplPath
 
-from facevis.conventions import cartesian_to_cylindrical, cylindrical_to_cartesian
-from facevis.speaker.articulation import POSTURES, Articulation, _jaw_angle, deform, side_of
+from facevis.conventions import BILABIALS, cartesian_to_cylindrical, cylindrical_to_cartesian
+from facevis.speaker.articulation import (
+    HINGE,
+    POSTURES,
+    Articulation,
+    deform,
+    jaw_angle,
+    rotate_about_hinge,
+    side_of,
+    smoothstep,
+)
 from facevis.speaker.generic import build_generic_mesh, min_angles_deg
 from facevis.speaker.head import ARC_RADIUS, MOUTH_HALF_WIDTH, mouth_profile, radius0, slit_height
 from facevis.speaker.layout import CONTOURS, FACE_MARKERS, HEAD_MARKERS, marker_points
 from facevis.speaker.scanner import occlusion_mask, rasterize_max_radius
 from facevis.speaker.surface import skin_sheet
-from facevis.speaker.timeline import BILABIALS, RECORDING_S, articulation_at, head_pose_at, phoneme_segments
+from facevis.speaker.timeline import RECORDING_S, articulation_at, head_pose_at, phoneme_segments
 from facevis.speaker.voice import synthesize
 
 
@@ -50,9 +59,20 @@ def test_jaw_moves_the_chin_by_the_jaw_opening():
     p0 = deform([chin_s], [chin_h], [0], Articulation())[0]
     p1 = deform([chin_s], [chin_h], [0], Articulation(jaw=18.0))[0]
     d = np.linalg.norm(p1 - p0)
-    alpha = _jaw_angle(18.0)
+    alpha = jaw_angle(18.0)
     assert d == pytest.approx(2 * 18.0 / alpha * np.sin(alpha / 2), rel=1e-6)  # chord of the 18 mm arc
     assert p0[1] - p1[1] > 0.75 * 18.0  # mostly down (and somewhat back: a rotation about the hinge)
+
+
+def test_the_hinge_rotation_and_the_smoothstep():
+    p = HINGE + np.array([[5.0, 10.0, 0.0], [0.0, 0.0, 20.0]])
+    q = rotate_about_hinge(p, np.array([np.pi / 2, 0.3]))
+    np.testing.assert_allclose(np.linalg.norm(q - HINGE, axis=1), np.linalg.norm(p - HINGE, axis=1))
+    np.testing.assert_allclose(q[0] - HINGE, [5.0, 0.0, 10.0], atol=1e-12)      # a quarter turn about x
+    assert q[1, 0] == p[1, 0]
+    x = np.linspace(-1.0, 2.0, 31)
+    y = smoothstep(x)
+    assert y[0] == 0.0 and y[-1] == 1.0 and np.all(np.diff(y) >= 0) and smoothstep(0.5) == 0.5
 
 
 def test_displacement_is_continuous_away_from_the_slit():

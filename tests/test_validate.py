@@ -9,8 +9,8 @@ import pytest
 
 from facevis import FacevisError
 from facevis.errors import InputError
-from facevis.io.session import load_session
-from facevis.pipeline.validate import check_session, check_solve_options, check_times, session_stages
+from facevis.io.session import check_times, load_session
+from facevis.pipeline.validate import check_session, check_solve_options, session_stages
 
 
 def test_the_digital_speaker_passes_every_check(speaker_dir):
@@ -105,7 +105,17 @@ def test_good_solve_options_pass():
 
 @pytest.mark.parametrize("rel, damage", [("truth/scans.json", '{"neutral": '),
                                          ("truth/scans.json", '{"neutral": {"markers": {"ULC": {"xyz": "x"}}}}'),
-                                         ("truth/phonemes.csv", "phoneme,start_s,end_s\nb,0.1,x\n")])
-def test_damaged_truth_files_are_named_before_any_work(session_copy, rel, damage):
+                                         ("recording/phonemes.csv", "phoneme,start_s,end_s\nb,0.1,x\n"),
+                                         ("recording/phonemes.csv", "label,from,to\nb,0.1,0.2\n")])
+def test_damaged_reference_and_annotation_files_are_named_before_any_work(session_copy, rel, damage):
     session_copy.own(rel).write_text(damage)
     _fails(session_copy, rel.split("/")[1].replace(".", r"\."))
+
+
+@pytest.mark.parametrize("surface, match", [("no_such_reference_module", "no such module can be imported"),
+                                            ("facevis.conventions", "lacks reference_surface and lab_from_head"),
+                                            ("facevis.speaker.layout", "lacks reference_surface and lab_from_head")])
+def test_a_truth_surface_that_is_no_reference_is_named_in_the_manifest(session_copy, surface, match):
+    session_copy.edit('surface = "facevis.speaker.truth"', f'surface = "{surface}"')
+    message = _fails(session_copy, match)
+    assert str(session_copy.manifest.resolve()) in message and surface in message and "[truth] surface" in message

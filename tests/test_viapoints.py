@@ -29,7 +29,7 @@ from facevis_apps.cli import main
 
 def _derivative(times, states, k, side, order):
     """The ``order``-th derivative at via point ``k`` from the segment on ``side``."""
-    from facevis.kinematics.viapoints import _M
+    from facevis.kinematics.viapoints.model import _M
 
     seg = k if side == "right" else k - 1
     T = times[seg + 1] - times[seg]
@@ -73,7 +73,7 @@ def test_velocities_and_accelerations_are_the_minimum_jerk_ones(ends):
     t = np.linspace(0, 1.5, 6001)
 
     def jerk_cost(states):
-        from facevis.kinematics.viapoints import _segment_basis  # noqa: F401
+        from facevis.kinematics.viapoints.model import _segment_basis  # noqa: F401
 
         x = min_jerk_trajectory(times, p, t, states=states)
         j = np.diff(x, 3, axis=0) / (t[1] - t[0]) ** 3
@@ -200,11 +200,11 @@ def test_damaged_via_file_is_named(tmp_path):
         read_via_points(bad)
     with pytest.raises(FileFormatError, match="missing.json: no such file"):
         read_via_points(tmp_path / "missing.json")
-    with pytest.raises(FileFormatError, match="not a regular file"):
+    with pytest.raises(FileFormatError, match="is a directory, expected a via-point file"):
         read_via_points(tmp_path)
     fifo = tmp_path / "fifo.json"
     os.mkfifo(fifo)  # reading would block until a writer came
-    with pytest.raises(FileFormatError, match="fifo.json: not a regular file"):
+    with pytest.raises(FileFormatError, match=r"fifo.json: is a named pipe \(FIFO\), not a regular file"):
         read_via_points(fifo)
 
 

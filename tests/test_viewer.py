@@ -165,7 +165,7 @@ def test_exported_figures_use_the_default_times_of_make_figures(tmp_path, monkey
     """The viewer does not choose its own frame-grid times: make_figures' default (times=None) decides."""
     import types
 
-    import facevis.pipeline.run
+    import facevis.pipeline.figures
     from facevis_apps.viewer import FaceViewer
 
     seen = {}
@@ -177,7 +177,7 @@ def test_exported_figures_use_the_default_times_of_make_figures(tmp_path, monkey
         png.write_bytes(b"png")
         return {"frames": png}
 
-    monkeypatch.setattr(facevis.pipeline.run, "make_figures", fake)
+    monkeypatch.setattr(facevis.pipeline.figures, "make_figures", fake)
     run = tmp_path / "run"
     for part in ("fit", "solve"):
         (run / part).mkdir(parents=True)

@@ -9,6 +9,7 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from facevis import FileFormatError, InputError
+from facevis.io.tables import read_weights_csv, weights_to_csv
 from facevis.kinematics import weights as fw
 from facevis.kinematics.weights import (
     WeightSolution,
@@ -17,9 +18,7 @@ from facevis.kinematics.weights import (
     design_matrix,
     held_out_errors,
     held_out_summary,
-    read_weights_csv,
     solve_weights,
-    weights_to_csv,
 )
 
 N_SHAPES, N_MARKERS = 5, 12

@@ -61,6 +61,7 @@ def compare(reference: dict[str, float], numbers: dict[str, float], tol: float =
 
 
 def main(argv=None) -> int:
+    """Compare a report with the reference; exit status 1 when any number differs, is missing or is new."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("report", type=Path, help="a run's report.json")
     ap.add_argument("--reference", type=Path, default=REFERENCE, help="stored numbers (default: %(default)s)")

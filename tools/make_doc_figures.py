@@ -24,7 +24,8 @@ sys.path.insert(0, str(ROOT))
 from facevis.io.scans import scan_to_mesh  # noqa: E402
 from facevis.io.session import load_session  # noqa: E402
 from facevis.io.video import probe_video, read_video_frames  # noqa: E402
-from facevis.render.scans import render_scan_grid, write_png  # noqa: E402
+from facevis.render.scans import render_scan_grid  # noqa: E402
+from facevis.render.scene import write_png  # noqa: E402
 
 
 def scans_grid(session):
@@ -100,27 +101,26 @@ def _fitted_view(scan, fitted, size=(420, 520)):
     import pyvista as pv
 
     from facevis.io.texture import texture_to_image
-    from facevis.render.offscreen import ensure_offscreen
-    from facevis.render.scans import _front_camera
+    from facevis.render.scene import front_camera, plotter, screenshot
 
-    ensure_offscreen()
-    p = pv.Plotter(off_screen=True, window_size=list(size))
+    p = plotter(size, multi_samples=None)
     p.set_background((0.74, 0.77, 0.82))
     tex = pv.Texture(texture_to_image(scan.texture))
     tex.interpolate = True
     p.add_mesh(fitted, texture=tex, smooth_shading=True, ambient=0.25)
     p.add_mesh(fitted.extract_all_edges(), color="black", line_width=0.6, opacity=0.5)
-    _front_camera(p, fitted.bounds, size)
-    img = np.asarray(p.screenshot(return_img=True))[:, :, :3]
+    front_camera(p, fitted.bounds, size)
+    img = screenshot(p)
     p.close()
     return img
 
 
 def fitting(session):
     """Beier-Neely beside the thin-plate spline on scan /open/, in (theta, height) and in 3-D."""
+    from facevis.fit.generic import read_generic
     from facevis.fit.marks import read_marks
     from facevis.fit.quality import fit_report
-    from facevis.fit.stage import fit_generic_mesh, read_generic
+    from facevis.fit.stage import fit_generic_mesh
 
     generic = read_generic(session.generic_mesh, session.generic_contours)
     scan = session.read_scan("open")
@@ -153,7 +153,8 @@ def fitting(session):
 
 def fran(root):
     """Fran fitted: the textured scan, the fitted mesh, the heatmap."""
-    from facevis.fit.stage import fit_generic_mesh, read_generic
+    from facevis.fit.generic import read_generic
+    from facevis.fit.stage import fit_generic_mesh
     from facevis.render.fit import render_fit_heatmaps
     from facevis.render.scans import render_front
 
@@ -179,15 +180,18 @@ def fran(root):
 
 def lip_closures(session):
     """The lip gap over the sentence: measured, plain blend, and corrected without the lip markers."""
-    import csv
     import tempfile
 
     import pyvista as pv
 
+    from facevis.conventions import BILABIALS
+    from facevis.fit.generic import marker_nodes
+    from facevis.io.annotations import read_phonemes
     from facevis.io.markers import read_markers
+    from facevis.io.tables import read_weights_csv
     from facevis.kinematics.solve import solve_session
     from facevis.kinematics.synthesis import local_correction
-    from facevis.kinematics.weights import blend, read_weights_csv
+    from facevis.kinematics.weights import blend
 
     with tempfile.TemporaryDirectory() as tmp:
         solve_session(session, tmp, time_series=False)
@@ -195,9 +199,8 @@ def lip_closures(session):
         head = read_markers(Path(tmp) / "solve" / "markers_head.trc")
         meshes = [pv.read(Path(tmp) / "solve" / "basis" / f"{s}.vtp") for s in shapes]
     names = list(head.names)
-    u, lo = names.index("ULC"), names.index("LLC")
-    mesh_names = list(meshes[0].field_data["marker_names"])
-    nodes = np.array([int(np.nonzero(meshes[0].point_data["marker"] == mesh_names.index(n))[0][0]) for n in names])
+    u, lo = (names.index(n) for n in session.lip_markers)
+    nodes = marker_nodes(meshes[0], names)
     basis = np.stack([np.asarray(m.points) for m in meshes])
     meas = np.asarray(head.positions)
     others = np.ones(len(names), bool)
@@ -209,11 +212,10 @@ def lip_closures(session):
         c = local_correction(p, nodes[others], meas[f][others])
         corr.append(np.linalg.norm(c[nodes[u]] - c[nodes[lo]]))
     mgap = np.linalg.norm(meas[:, u] - meas[:, lo], axis=1)
-    with open(session.truth / "phonemes.csv", newline="") as fh:
-        phon = [(r["phoneme"], float(r["start_s"]), float(r["end_s"])) for r in csv.DictReader(fh)]
+    phon = read_phonemes(session.phonemes)
     fig, ax = plt.subplots(figsize=(10, 4.0), dpi=150)
     for ph, a, b in phon:
-        if ph in ("b", "m"):
+        if ph in BILABIALS:
             ax.axvspan(a, b, color="0.88")
             ax.text((a + b) / 2, 0.6, f"/{ph}/", ha="center", fontsize=9)
     ax.plot(times, mgap, color="black", lw=1.6, label="measured (markers)")
@@ -288,10 +290,12 @@ def fit_heatmaps(session):
     import pyvista as pv
 
     from facevis.fit.stage import fit_session
+    from facevis.pipeline.figures import fit_figures
     from facevis.render.fit import render_fit_heatmaps
 
     with tempfile.TemporaryDirectory() as tmp:
         fit_session(session, tmp, crosscheck=False)
+        fit_figures(session, tmp)
         _shrink(Path(tmp) / "fit" / "heatmaps.png", STATIC / "fit_heatmaps.png", 0.6)
         shutil.copy(Path(tmp) / "fit" / "histogram.png", STATIC / "fit_histogram.png")
         items = [(name, session.read_scan(name), pv.read(Path(tmp) / "fit" / f"{name}.vtp")) for name in session.scans]
@@ -302,7 +306,7 @@ def error_figures(session, time_s=1.17):
     """The error field pages' heatmap and comparison: the digital speaker solved, the frame nearest ``time_s``."""
     import tempfile
 
-    from facevis.evaluation.fields import speaker_error_frames
+    from facevis.evaluation.reference import reference_error_frames
     from facevis.fit.stage import fit_session
     from facevis.io.markers import read_markers
     from facevis.kinematics.solve import solve_session
@@ -313,12 +317,14 @@ def error_figures(session, time_s=1.17):
         solve_session(session, tmp, fit_dir=Path(tmp) / "fit")
         rec = read_markers(session.markers)
         k = int(np.argmin(np.abs(np.asarray(rec.times) - time_s)))
-        e = speaker_error_frames(session, Path(tmp) / "solve", frames=[k])[0]
+        e = reference_error_frames(session, Path(tmp) / "solve", frames=[k])[0]
     render_error_heatmap(e["mesh"], e["held_out"], markers_measured=e["markers_measured"],
-                         markers_synth=e["markers_synth"], labels=e["names"], vmax=2.5,
-                         title=f"held-out error estimate, t = {e['time_s']:.2f} s", path=STATIC / "error_heatmap.png")
+                         markers_synth=e["markers_synth"], labels=e["names"], vmax=2.5, front=session.lab_front,
+                         up=session.lab_up, title=f"held-out error estimate, t = {e['time_s']:.2f} s",
+                         path=STATIC / "error_heatmap.png")
     render_error_comparison(e["mesh"], e["estimate"], e["held_out"], e["truth"],
                             markers_measured=e["markers_measured"], markers_synth=e["markers_synth"], vmax=2.5,
+                            front=session.lab_front, up=session.lab_up,
                             title=f"digital speaker, t = {e['time_s']:.2f} s, radius 20 mm, reach 2",
                             path=STATIC / "error_comparison.png")
 

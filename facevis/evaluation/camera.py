@@ -23,14 +23,13 @@ import json
 import math
 import numbers
 import os
-import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from facevis.errors import FileFormatError, InputError
-from facevis.files import atomic_path
+from facevis.files import atomic_path, read_regular_file
 
 __all__ = ["MAX_CAMERA_FILE_BYTES", "MAX_IMAGE_SIZE", "MAX_POINTS2D_BYTES", "Camera", "calibrate_dlt",
            "camera_from_json", "check_camera", "marker_correspondences", "read_camera", "read_points2d",
@@ -53,23 +52,10 @@ _ROTATION_ATOL = 1e-6
 def _read_text(path: Path, what: str, limit: int) -> str:
     """The text of a regular UTF-8 file of at most ``limit`` bytes, or a FileFormatError naming it.
 
-    A FIFO or a device (``/dev/zero``) is refused before it is opened, so a read never blocks or runs on.
+    A FIFO or a device (``/dev/zero``) is refused before it is opened (:func:`facevis.files.read_regular_file`),
+    so a read never blocks or runs on.
     """
-    try:
-        st = path.stat()
-    except FileNotFoundError:
-        raise FileFormatError(path, f"{what} not found") from None
-    except OSError as exc:
-        raise FileFormatError(path, f"{what} cannot be read ({exc.strerror or exc})") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise FileFormatError(path, f"{what} is not a regular file" + (" (a folder)" if stat.S_ISDIR(st.st_mode)
-                                                                       else ""))
-    if st.st_size > limit:
-        raise FileFormatError(path, f"{what} of {st.st_size} bytes is larger than the {limit} bytes accepted")
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise FileFormatError(path, f"{what} cannot be read ({exc.strerror or exc})") from None
+    data = read_regular_file(path, f"a {what}", missing=f"{what} not found", limit=limit)
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:

@@ -52,8 +52,9 @@ solve without marker ``i``) say how wrong the face is *where nothing pins
 it*, which is what the field should show between the markers.
 
 All functions here are numpy kernels (arrays in, new arrays out, the inputs
-are never modified), except :func:`true_vertex_error`, which asks VTK for the
-distance to the digital speaker's true surface.
+are never modified).  The true error, the distance to a session's reference
+surface, and the comparison of the estimate with it are in
+:mod:`facevis.evaluation.reference`.
 """
 
 from __future__ import annotations
@@ -64,8 +65,8 @@ import numpy as np
 
 from facevis.errors import InputError
 
-__all__ = ["METHODS", "error_field_sequence", "field_correlation", "fixed_scale", "frame_marker_residuals",
-           "marker_error_field", "speaker_error_frames", "true_vertex_error"]
+__all__ = ["METHODS", "error_field_sequence", "field_correlation", "frame_marker_residuals",
+           "marker_error_field"]
 
 #: Interpolation methods of :func:`marker_error_field`.
 METHODS = ("shepard", "gaussian")
@@ -160,7 +161,7 @@ def marker_error_field(vertices, marker_positions, residuals, *, radius: float =
         skin; then ``marker_positions`` only mark missing markers by NaN.
         ``inf`` (or NaN) marks a vertex the marker does not reach (for
         example beyond the cut-off of
-        :func:`facevis.evaluation.filter.geodesic_distances`).
+        :func:`facevis.evaluation.geodesics.geodesic_distances`).
 
     Returns
     -------
@@ -326,101 +327,6 @@ def error_field_sequence(vertices, marker_positions, residuals, *, radius: float
     return field, evidence
 
 
-def fixed_scale(values, *, percentile: float = 99.0, vmax: float | None = None, nice: bool = True) -> float:
-    """One colour-scale maximum for a whole animation.
-
-    Parameters
-    ----------
-    values : array_like
-        Every value that will be drawn (all frames); NaN is ignored and the
-        absolute value is taken, so signed fields get a symmetric scale.
-    percentile : float
-        The scale is this percentile of ``|values|`` (0 < p <= 100) ...
-    vmax : float, optional
-        ... unless the user gives the scale (then returned as given).
-    nice : bool
-        Round the percentile up to 1, 2, 2.5 or 5 times a power of ten
-        (:func:`facevis.render.fit.nice_ceil`).
-
-    Returns
-    -------
-    float
-        A positive scale in the units of ``values``.
-
-    Raises
-    ------
-    InputError
-        A non-positive ``vmax``, a percentile outside ``(0, 100]``, or no
-        finite value.
-
-    Examples
-    --------
-    >>> fixed_scale([0.1, 0.5, 1.7, float("nan")], percentile=100)
-    2.0
-    >>> fixed_scale([0.1, 0.5], vmax=3.0)
-    3.0
-    """
-    if vmax is not None:
-        vmax = float(vmax)
-        if not (math.isfinite(vmax) and vmax > 0):
-            raise InputError(f"fixed_scale: vmax must be a positive number, got {vmax}")
-        return vmax
-    percentile = float(percentile)
-    if not 0 < percentile <= 100:
-        raise InputError(f"fixed_scale: percentile must be in (0, 100], got {percentile}")
-    a = np.abs(np.asarray(values, dtype=np.float64))
-    a = a[np.isfinite(a)]
-    if a.size == 0:
-        raise InputError("fixed_scale: no finite value to scale by")
-    p = float(np.percentile(a, percentile))
-    if p <= 0:
-        p = float(a.max()) if a.max() > 0 else 1.0
-    if not nice:
-        return p
-    from facevis.render.fit import nice_ceil
-
-    return nice_ceil(p)
-
-
-def true_vertex_error(points, time: float, *, signed: bool = False, resolution: float = 2.0,
-                      surface=None) -> np.ndarray:
-    """Distance (mm) of synthesized vertices to the digital speaker's true skin at ``time``.
-
-    Parameters
-    ----------
-    points : array_like, shape (n, 3)
-        The synthesized mesh in the **lab** (marker) frame: the blended mesh
-        of the head frame carried by the estimated head pose
-        (``p_lab = R p_head + t`` of :class:`facevis.kinematics.headmotion.HeadMotion`).
-    time : float
-        Recording time (s) of the frame.
-    signed : bool
-        Positive where a vertex lies outside the true skin, negative inside.
-        The points are carried into the speaker model's head frame (by the
-        inverse of :func:`facevis.speaker.truth.lab_from_head`), where the
-        skin is wound around its vertical axis and the sign is defined.
-    resolution : float
-        Grid scale of the true surface (1.0: 0.5 x 0.4 mm; 2.0 is four
-        times coarser and within 0.01 mm for distances).
-    surface : pyvista.PolyData, optional
-        The true surface at ``time`` in the model's head frame
-        (``true_surface(time, frame="head")``), if already built.
-
-    Returns
-    -------
-    ndarray, shape (n,)
-    """
-    from facevis.fit.quality import scan_to_mesh_distance
-    from facevis.speaker.truth import lab_from_head, true_surface
-
-    p = _points(points, "points", "true_vertex_error")
-    R, t = lab_from_head(float(time))
-    head = (p - t[0]) @ R[0]                                  # p_head = R^T (p_lab - t)
-    if surface is None:
-        surface = true_surface(float(time), frame="head", resolution=resolution)
-    return scan_to_mesh_distance(head, surface, signed=signed)
-
-
 def field_correlation(estimate, truth) -> dict:
     """How well an estimated error field follows the true one, over the vertices where both are finite.
 
@@ -455,89 +361,3 @@ def field_correlation(estimate, truth) -> dict:
     spearman = float(np.corrcoef(rankdata(a), rankdata(b))[0, 1])
     return {"pearson": pearson, "spearman": spearman, "n": int(a.size), "mean_estimate": float(a.mean()),
             "mean_truth": float(b.mean())}
-
-
-def speaker_error_frames(session, solve_dir, *, frames=None, radius: float = 20.0, reach: float = 2.0,
-                         method: str = "shepard", resolution: float = 2.0, distance: str = "euclidean") -> list[dict]:
-    """The estimated, held-out and true error fields of chosen frames of a solved digital-speaker session.
-
-    Reads what ``facevis solve`` wrote (:func:`facevis.kinematics.solve.read_solve`: the
-    registered basis, the weights, the head poses, the head-frame markers and
-    the held-out errors; nothing is solved again) and, for every frame asked
-    for, builds the synthesized face, spreads the solve's marker residuals and
-    the leave-one-marker-out errors over it (:func:`marker_error_field`) and
-    measures the true per-vertex error (:func:`true_vertex_error`).
-
-    Parameters
-    ----------
-    session : Session
-        The digital speaker's session (with ``truth/``).
-    solve_dir : path-like or SolveResult
-        The ``solve`` folder of ``facevis solve SESSION --out DIR`` (``DIR/solve``), or it read.
-    frames : sequence of int, optional
-        Marker frames; default every 6th solved frame.
-    radius, reach, method
-        As for :func:`marker_error_field`.
-    resolution : float
-        Of the true surface (:func:`true_vertex_error`).
-    distance : {"euclidean", "geodesic"}
-        Straight lines, or along the synthesized mesh
-        (:func:`facevis.evaluation.filter.geodesic_distances`).
-
-    Returns
-    -------
-    list of dict
-        Per frame: ``frame``, ``time_s``, ``mesh`` (the synthesized face in
-        the lab frame, a :class:`pyvista.PolyData`), ``estimate``,
-        ``held_out`` and ``truth`` (per vertex, mm), ``evidence``,
-        ``markers_synth`` and ``markers_measured`` (lab frame, ``(m, 3)``),
-        ``residuals`` and ``held_out_residuals`` (``(m,)``) and ``names``.
-    """
-    from facevis.kinematics.rigid import apply_rigid
-    from facevis.kinematics.solve import SolveResult, read_solve
-    from facevis.kinematics.weights import blend
-
-    if session.truth is None:
-        raise InputError(f"{session.manifest}: the session has no truth/ folder (only the digital speaker has)")
-    result = solve_dir if isinstance(solve_dir, SolveResult) else read_solve(solve_dir, session=session)
-    if not session.truth_applies(result.recording):
-        raise InputError(f"{result.folder}: this solve is of {result.recording}, which the session's truth does not "
-                         f"describe ({session.manifest} [truth] recordings)")
-    times, weights, registered = result.times, result.weights, result.basis_meshes
-    face = list(result.names)
-    measured = np.asarray(result.markers.positions)
-    basis = result.basis
-    basis_markers = result.basis_markers
-    held = result.held_out
-    synth = blend(basis_markers, np.nan_to_num(weights))
-    residuals = frame_marker_residuals(synth, measured)
-    ok = result.solved & np.isfinite(result.R).all(axis=(1, 2))
-    if distance not in ("euclidean", "geodesic"):
-        raise InputError(f"speaker_error_frames: unknown distance {distance!r}; expected euclidean or geodesic")
-    nodes = result.marker_nodes
-    if frames is None:
-        frames = np.nonzero(ok)[0][::6]
-    out = []
-    for f in np.asarray(frames, dtype=int).ravel():
-        if not 0 <= f < len(times) or not ok[f]:
-            raise InputError(f"{solve_dir}: frame {f} is not a solved frame (0..{len(times) - 1})")
-        pts = blend(basis, weights[f])
-        opts = {"radius": radius, "reach": reach, "method": method}
-        if distance == "geodesic":
-            from facevis.evaluation.filter import geodesic_distances
-
-            opts["distances"] = geodesic_distances(pts, registered[0].regular_faces, nodes, limit=reach * radius)
-        est, evidence = marker_error_field(pts, synth[f], residuals[f], **opts)
-        hld, _ = marker_error_field(pts, synth[f], held[f], **opts)
-        R, t = result.R[f], result.t[f]
-        mesh = registered[0].copy(deep=True)
-        mesh.points = apply_rigid(R, t, pts)
-        for key in list(mesh.point_data):
-            if key not in ("feature_id", "marker"):
-                del mesh.point_data[key]
-        out.append({"frame": int(f), "time_s": float(times[f]), "mesh": mesh, "estimate": est, "held_out": hld,
-                    "truth": true_vertex_error(mesh.points, float(times[f]), resolution=resolution),
-                    "evidence": evidence, "markers_synth": apply_rigid(R, t, synth[f]),
-                    "markers_measured": apply_rigid(R, t, measured[f]), "residuals": residuals[f],
-                    "held_out_residuals": held[f], "names": face})
-    return out

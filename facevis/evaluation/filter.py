@@ -1,4 +1,4 @@
-"""The error field as a VTK algorithm, and geodesic distances along the face.
+"""The error field as a VTK algorithm.
 
 :class:`MarkerErrorField` is the pipeline layer of :mod:`facevis.evaluation.fields`:
 it takes a synthesized mesh (for example the output of
@@ -24,7 +24,7 @@ Distances
 ---------
 ``distance="euclidean"`` (the default) measures straight lines;
 ``distance="geodesic"`` measures along the mesh: the shortest path over its
-edges from each marker node (:func:`geodesic_distances`, Dijkstra on the
+edges from each marker node (:func:`facevis.evaluation.geodesics.geodesic_distances`, Dijkstra on the
 edge graph, cut off at the window's reach).  Along the skin an upper-lip
 marker is far from the lower lip (the path goes round the mouth corner), so
 an error at one lip no longer leaks onto the other across the mouth slit.
@@ -41,124 +41,17 @@ from vtkmodules.vtkCommonDataModel import vtkPolyData
 
 from facevis.errors import InputError
 from facevis.evaluation.fields import METHODS, marker_error_field
-from facevis.fit.stage import _Algorithm
+from facevis.evaluation.geodesics import geodesic_distances
+from facevis.fit.generic import marker_nodes
+from facevis.vtkfilter import FacevisFilter
 
-__all__ = ["DISTANCES", "MarkerErrorField", "geodesic_distances", "mesh_error_field"]
+__all__ = ["DISTANCES", "MarkerErrorField", "mesh_error_field"]
 
 #: Distance measures of :class:`MarkerErrorField`.
 DISTANCES = ("euclidean", "geodesic")
 
 
-def geodesic_distances(points, triangles, sources, *, limit: float = np.inf) -> np.ndarray:
-    """Shortest-path distances along a triangle mesh's edges from ``sources`` to every vertex.
-
-    Parameters
-    ----------
-    points : array_like, shape (n, 3)
-    triangles : array_like of int, shape (t, 3)
-    sources : array_like of int, shape (m,)
-        Vertex indices (the marker nodes).
-    limit : float
-        Paths longer than this are not followed (their distance is ``inf``);
-        a cut-off at the reach of a window keeps the search local and fast.
-
-    Returns
-    -------
-    ndarray, shape (n, m)
-        Distance (mm) from source ``j`` to vertex ``i``; ``inf`` where the
-        vertex is not connected to the source or farther than ``limit``.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> pts = np.array([[0.0, 0, 0], [3.0, 0, 0], [3.0, 4.0, 0]])
-    >>> geodesic_distances(pts, [[0, 1, 2]], [0]).ravel()
-    array([0., 3., 5.])
-    """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import dijkstra
-
-    p = np.asarray(points, dtype=np.float64)
-    tri = np.asarray(triangles, dtype=np.int64)
-    src = np.asarray(sources, dtype=np.int64).ravel()
-    n = p.shape[0]
-    if p.ndim != 2 or p.shape[1] != 3 or not np.isfinite(p).all():
-        raise InputError(f"geodesic_distances: points must be finite (n, 3), got shape {p.shape}")
-    if tri.ndim != 2 or tri.shape[1] != 3 or (tri.size and (tri.min() < 0 or tri.max() >= n)):
-        raise InputError(f"geodesic_distances: triangles must be (t, 3) indices into the {n} points")
-    if src.size and (src.min() < 0 or src.max() >= n):
-        raise InputError(f"geodesic_distances: source nodes must index the {n} points")
-    i, j, w = _geodesic_edges(p, tri)
-    graph = coo_matrix((w, (i, j)), shape=(n, n)).tocsr()
-    if src.size == 0:
-        return np.empty((n, 0))
-    d = dijkstra(graph, directed=False, indices=src, limit=float(limit))
-    return np.ascontiguousarray(d.T)
-
-
-def _geodesic_edges(p: np.ndarray, tri: np.ndarray):
-    """The mesh's edges plus, across every interior edge, the straight line of its two unfolded triangles.
-
-    For triangles ``(a, b, c)`` and ``(b, a, d)`` that share the edge
-    ``ab``, laid flat into one plane, the segment ``cd`` is a shortest path
-    on the surface when it crosses ``ab`` (a convex quadrilateral); it is
-    added as an edge of that length.  With these shortcuts Dijkstra's paths
-    run in 8 or more directions instead of the 3 of a triangle fan, so they
-    overestimate a geodesic by at most about 8 % instead of up to 41 %.
-    """
-    e = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
-    opp = np.concatenate([tri[:, 2], tri[:, 0], tri[:, 1]])
-    key = np.sort(e, axis=1)
-    order = np.lexsort((key[:, 1], key[:, 0]))
-    key, e, opp = key[order], e[order], opp[order]
-    same = np.all(key[1:] == key[:-1], axis=1)
-    first = np.nonzero(same)[0]                                       # pairs (first, first + 1) share an edge
-    uniq = np.concatenate([[True], ~same])
-    edges = key[uniq]
-    length = np.linalg.norm(p[edges[:, 0]] - p[edges[:, 1]], axis=1)
-    a, b = key[first, 0], key[first, 1]
-    c, d = opp[first], opp[first + 1]
-    ab = p[b] - p[a]
-    lab = np.linalg.norm(ab, axis=1)
-    ok = lab > 0
-    u = ab / np.where(ok, lab, 1.0)[:, None]
-
-    def planar(q):                                                    # (x along ab, distance from the line ab)
-        v = p[q] - p[a]
-        x = np.einsum("ij,ij->i", v, u)
-        y = np.linalg.norm(v - x[:, None] * u, axis=1)
-        return x, y
-
-    xc, yc = planar(c)
-    xd, yd = planar(d)
-    den = yc + yd
-    ok &= (den > 0) & (c != d)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        xcross = xc + (xd - xc) * yc / den                              # where cd (unfolded) crosses the line ab
-    ok &= (xcross > 0) & (xcross < lab)
-    short = np.hypot(xd - xc, yd + yc)
-    i = np.concatenate([edges[:, 0], c[ok]])
-    j = np.concatenate([edges[:, 1], d[ok]])
-    w = np.concatenate([length, short[ok]])
-    # one weight per node pair, the shortest (a sparse matrix would add duplicates up)
-    a_, b_ = np.minimum(i, j), np.maximum(i, j)
-    order = np.lexsort((w, b_, a_))
-    a_, b_, w = a_[order], b_[order], w[order]
-    first = np.concatenate([[True], (a_[1:] != a_[:-1]) | (b_[1:] != b_[:-1])])
-    a_, b_, w = a_[first], b_[first], w[first]
-    return a_, b_, np.where(w > 0, w, 1e-12)  # csgraph drops explicit zeros: coincident nodes stay joined
-
-
-def _names(obj, who: str) -> list[str]:
-    import pyvista as pv
-
-    mesh = pv.wrap(obj)
-    if "marker_names" not in mesh.field_data:
-        raise InputError(f"{who}: the input carries no 'marker_names' field data")
-    return [str(n) for n in np.asarray(mesh.field_data["marker_names"]).ravel()]
-
-
-class MarkerErrorField(_Algorithm):
+class MarkerErrorField(FacevisFilter):
     """Spread the marker residuals of a synthesized mesh over its vertices (a VTK filter).
 
     Input: a vtkPolyData with the point array ``marker`` (index into its
@@ -181,28 +74,28 @@ class MarkerErrorField(_Algorithm):
 
     def SetRadius(self, radius: float):  # noqa: N802 - VTK's style
         """Width (mm) of the Gaussian window."""
-        self._set("radius", float(radius))
+        self.set_parameter("radius", float(radius))
 
     def SetReach(self, reach: float):  # noqa: N802
         """Cut-off of the window, in radii."""
-        self._set("reach", float(reach))
+        self.set_parameter("reach", float(reach))
 
     def SetMethod(self, method: str):  # noqa: N802
         """``"shepard"`` (exact at the markers) or ``"gaussian"``."""
         if method not in METHODS:
             raise InputError(f"MarkerErrorField: unknown method {method!r}; expected one of {', '.join(METHODS)}")
-        self._set("method", method)
+        self.set_parameter("method", method)
 
     def SetPower(self, power: float):  # noqa: N802
         """Shepard exponent."""
-        self._set("power", float(power))
+        self.set_parameter("power", float(power))
 
     def SetDistance(self, distance: str):  # noqa: N802
         """``"euclidean"`` or ``"geodesic"`` (along the mesh's edges)."""
         if distance not in DISTANCES:
             raise InputError(f"MarkerErrorField: unknown distance {distance!r}; expected one of "
                              f"{', '.join(DISTANCES)}")
-        self._set("distance", distance)
+        self.set_parameter("distance", distance)
 
     def SetMarkers(self, names, positions, times=None):  # noqa: N802
         """Measured markers: ``names`` (m), ``positions`` (m, 3) or (n_frames, m, 3) in the mesh's frame (mm).
@@ -228,7 +121,8 @@ class MarkerErrorField(_Algorithm):
             self.markers = new
             self.Modified()
 
-    def _request_data(self, request, inInfo, outInfo):
+    def execute(self, request, inInfo, outInfo):
+        """Spread the residuals of the measured markers over a copy of the input mesh."""
         import pyvista as pv
 
         who = "MarkerErrorField"
@@ -237,8 +131,8 @@ class MarkerErrorField(_Algorithm):
             raise InputError(f"{who}: no measured markers; call SetMarkers")
         if "marker" not in src.point_data:
             raise InputError(f"{who}: the input mesh has no 'marker' point array")
-        mesh_names = _names(src, who)
         times, names, positions = self.markers
+        nodes = marker_nodes(src, names, who=who)
         if positions.shape[0] > 1:
             if "time" not in src.field_data:
                 raise InputError(f"{who}: markers of {positions.shape[0]} frames need the input's 'time' field")
@@ -246,16 +140,6 @@ class MarkerErrorField(_Algorithm):
             k = int(np.argmin(np.abs(times - t)))
         else:
             k = 0
-        missing = [n for n in names if n not in mesh_names]
-        if missing:
-            raise InputError(f"{who}: markers {', '.join(missing)} have no node on the mesh")
-        marker = np.asarray(src.point_data["marker"])
-        nodes = np.empty(len(names), dtype=np.int64)
-        for j, n in enumerate(names):
-            hit = np.nonzero(marker == mesh_names.index(n))[0]
-            if hit.size == 0:
-                raise InputError(f"{who}: marker {n} has no node on the mesh")
-            nodes[j] = hit[0]
         pts = np.asarray(src.points, dtype=np.float64)
         synth = pts[nodes]
         vec = positions[k] - synth

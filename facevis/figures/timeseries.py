@@ -1,17 +1,15 @@
-"""Figures for papers: waveform, weights, marker errors, lip gap and frame grids, in one style.
+"""Figures for papers: waveform, weights, marker errors, lip gap and frame grids.
 
 Every function takes arrays (no files are read here), draws one matplotlib
-figure in the house style (:data:`STYLE`: small serif-free fonts, thin
-lines, the colour-blind safe Okabe-Ito colour cycle, a light grid, labelled
-axes with units) and writes it atomically: PNG at ``dpi`` (300 by default),
-PDF or SVG when the extension says so (:data:`FIGURE_EXTENSIONS`).  Time axes
+figure in the style of :mod:`facevis.figures.style` (labelled axes with
+units) and writes it with :func:`facevis.figures.style.save_figure`: PNG at
+``dpi`` (300 by default), PDF or SVG when the extension says so.  Time axes
 are in seconds on the marker clock; phoneme intervals (``(label, start_s,
-end_s)``, e.g. from :func:`read_phonemes`) are drawn along the top of a time
-axis when given.
+end_s)``, e.g. from :func:`facevis.io.annotations.read_phonemes`) are drawn
+along the top of a time axis when given.
 
-matplotlib is imported only when a function is called, and always with the
-Agg canvas (the pyplot state and the user's backend are left alone).  All
-checks happen before anything is drawn, so bad input raises
+matplotlib is imported only when a function is called.  All checks happen
+before anything is drawn, so bad input raises
 :class:`~facevis.errors.InputError` and writes nothing.
 
 Examples
@@ -25,122 +23,87 @@ Examples
 
 from __future__ import annotations
 
-import contextlib
-import csv
 import logging
 import math
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from facevis.errors import FileFormatError, InputError
-from facevis.files import atomic_path
+from facevis.conventions import BILABIALS
+from facevis.errors import InputError
+from facevis.figures.style import (
+    OKABE_ITO,
+    WIDTH_IN,
+    check_dpi,
+    check_figure_path,
+    figure_style,
+    new_figure,
+    save_figure,
+    time_axis,
+)
+from facevis.render.colors import nice_ceil
 
 __all__ = [
-    "BILABIALS",
-    "FIGURE_EXTENSIONS",
-    "OKABE_ITO",
     "PAPER_TIMES_S",
-    "STYLE",
-    "figure_style",
+    "default_frame_times",
     "frame_grid",
     "plot_lip_gap",
     "plot_marker_errors",
     "plot_waveform",
     "plot_weights",
-    "read_phonemes",
 ]
 
 log = logging.getLogger(__name__)
 
-#: Extensions every figure function writes (the format follows the extension).
-FIGURE_EXTENSIONS = (".png", ".pdf", ".svg")
-
 #: The times of the paper's Fig. 11 (s).
 PAPER_TIMES_S = (0.0, 1.17, 2.43, 3.20)
 
-#: Phonemes whose intervals :func:`plot_lip_gap` shades as lip closures.
-BILABIALS = ("b", "m", "p")
-
-#: The Okabe-Ito palette (Okabe & Ito 2008), distinguishable with every common colour-vision deficiency.
-OKABE_ITO = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#000000", "#F0E442")
-
-#: matplotlib rc settings shared by every figure of this module (see :func:`figure_style`).
-STYLE = {
-    "font.family": "sans-serif",
-    "font.size": 8.0,
-    "axes.titlesize": 9.0,
-    "axes.labelsize": 8.0,
-    "xtick.labelsize": 7.0,
-    "ytick.labelsize": 7.0,
-    "legend.fontsize": 7.0,
-    "figure.titlesize": 10.0,
-    "lines.linewidth": 1.0,
-    "axes.linewidth": 0.6,
-    "xtick.major.width": 0.6,
-    "ytick.major.width": 0.6,
-    "xtick.major.size": 2.5,
-    "ytick.major.size": 2.5,
-    "axes.grid": True,
-    "grid.color": "0.88",
-    "grid.linewidth": 0.5,
-    "grid.linestyle": "-",
-    "axes.axisbelow": True,
-    "axes.spines.top": False,
-    "axes.spines.right": False,
-    "legend.frameon": False,
-    "image.cmap": "viridis",
-    "savefig.facecolor": "white",
-    "figure.facecolor": "white",
-    "svg.fonttype": "none",
-    "pdf.fonttype": 42,
-}
-
-_WIDTH_IN = 7.0          # a two-column figure of a paper
 _ERROR_CMAP = "viridis"  # perceptually uniform, for unsigned errors
 _MISSING_COLOR = "0.80"  # NaN cells (no evidence)
 
 
-@contextlib.contextmanager
-def figure_style() -> Iterator[None]:
-    """Context in which matplotlib uses :data:`STYLE` and the Okabe-Ito colour cycle.
+def default_frame_times(times, n: int = 4) -> list[float]:
+    """The frame-grid times of a recording: the paper's when they all lie in it, else ``n`` frames spread over it.
 
-    The cycle runs through the eight colours with solid lines, then again
-    dashed, so up to 16 lines stay distinct.
+    Parameters
+    ----------
+    times : array_like, shape (n_frames,)
+        The recording's frame times (s, marker clock), increasing.
+    n : int
+        How many frames without the paper's times: the first, the last and
+        evenly spaced ones between.
+
+    Returns
+    -------
+    list of float
+        :data:`PAPER_TIMES_S` when every one lies within
+        ``[times[0], times[-1]]``, else the times of ``n`` frames.
+
+    Raises
+    ------
+    InputError
+        No frame time.
+
+    Examples
+    --------
+    >>> default_frame_times([0.0, 1.0, 2.0, 3.0, 4.0])
+    [0.0, 1.17, 2.43, 3.2]
+    >>> default_frame_times([0.0, 0.5, 1.0, 1.5, 2.0])
+    [0.0, 0.5, 1.5, 2.0]
     """
-    import matplotlib as mpl
-    from cycler import cycler
-
-    rc = dict(STYLE)
-    rc["axes.prop_cycle"] = cycler(linestyle=["-", "--"]) * cycler(color=list(OKABE_ITO))
-    with mpl.rc_context(rc):
-        yield
+    t = np.asarray(times, dtype=np.float64).ravel()
+    if t.size == 0:
+        raise InputError("default_frame_times: the recording has no frame")
+    if all(t[0] - 1e-9 <= tt <= t[-1] + 1e-9 for tt in PAPER_TIMES_S):
+        return list(PAPER_TIMES_S)
+    return [float(t[k]) for k in np.linspace(0, t.size - 1, int(n)).round().astype(int)]
 
 
 # --------------------------------------------------------------------------------------------
 # Checks
 # --------------------------------------------------------------------------------------------
-
-def _check_path(path, who: str) -> tuple[Path, str]:
-    path = Path(path)
-    ext = path.suffix.lower()
-    if ext not in FIGURE_EXTENSIONS:
-        raise InputError(f"{who}: {path}: unknown figure extension {path.suffix!r}; expected one of "
-                         f"{', '.join(FIGURE_EXTENSIONS)}")
-    return path, ext
-
-
-def _check_dpi(dpi, who: str) -> int:
-    try:
-        value = int(dpi)
-    except (TypeError, ValueError):
-        raise InputError(f"{who}: dpi must be an integer, got {dpi!r}") from None
-    if value < 50:
-        raise InputError(f"{who}: dpi must be at least 50, got {value}")
-    return value
-
 
 def _check_times(times, who: str, *, name: str = "times") -> np.ndarray:
     t = np.asarray(times, dtype=np.float64)
@@ -185,61 +148,9 @@ def _check_phonemes(phonemes, who: str) -> list[tuple[str, float, float]] | None
     return out
 
 
-def read_phonemes(path: str | os.PathLike) -> list[tuple[str, float, float]]:
-    """Read phoneme intervals from a CSV with columns ``phoneme, start_s, end_s``.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        A CSV such as ``sample_data/digital_speaker/truth/phonemes.csv``.
-
-    Returns
-    -------
-    list of (str, float, float)
-        ``(label, start_s, end_s)`` in file order.
-
-    Raises
-    ------
-    FileFormatError
-        Missing file, missing columns or a value that is not a number.
-    """
-    path = Path(path)
-    try:
-        with open(path, newline="", encoding="utf-8") as f:
-            rows = list(csv.DictReader(f))
-    except OSError as exc:
-        raise FileFormatError(path, f"cannot read the phoneme CSV ({exc.strerror})") from None
-    out = []
-    for k, row in enumerate(rows, start=2):
-        try:
-            out.append((row["phoneme"], float(row["start_s"]), float(row["end_s"])))
-        except KeyError:
-            raise FileFormatError(path, "expected the columns phoneme, start_s, end_s") from None
-        except (TypeError, ValueError):
-            raise FileFormatError(path, f"line {k}: start_s and end_s must be numbers") from None
-    return out
-
-
 # --------------------------------------------------------------------------------------------
 # Drawing helpers
 # --------------------------------------------------------------------------------------------
-
-def _new_figure(size: tuple[float, float]):
-    """A matplotlib Figure on an Agg canvas (no pyplot, no global backend change)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _save(fig, path: Path, ext: str, dpi: int) -> Path:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format=ext[1:], dpi=dpi)
-    log.debug("wrote %s", path)
-    return path
-
 
 def _draw_phonemes(ax, phonemes, *, shade: Sequence[str] = (), shade_label: str | None = None,
                    lines: bool = True, text: bool = True) -> None:
@@ -268,12 +179,6 @@ def _draw_phonemes(ax, phonemes, *, shade: Sequence[str] = (), shade_label: str 
     ax.set_xlim(lo, hi)
 
 
-def _time_axis(ax, t0: float, t1: float, *, label: bool = True) -> None:
-    ax.set_xlim(t0, t1)
-    if label:
-        ax.set_xlabel("time (s)")
-
-
 def _finite_rms(errors: np.ndarray, axis: int) -> np.ndarray:
     """RMS over ``axis`` of the finite values; NaN where there are none (no warnings)."""
     ok = np.isfinite(errors)
@@ -283,21 +188,13 @@ def _finite_rms(errors: np.ndarray, axis: int) -> np.ndarray:
         return np.where(n > 0, np.sqrt(sq.sum(axis=axis) / np.maximum(n, 1)), np.nan)
 
 
-def _nice_ceil(value: float) -> float:
-    exp = math.floor(math.log10(value))
-    for m in (1.0, 2.0, 2.5, 5.0, 10.0):
-        if m * 10.0**exp >= value * (1 - 1e-12):
-            return float(f"{m * 10.0**exp:.12g}")
-    return float(f"{10.0 ** (exp + 1):.12g}")  # pragma: no cover
-
-
 # --------------------------------------------------------------------------------------------
 # Figures
 # --------------------------------------------------------------------------------------------
 
 def plot_waveform(samples, rate_hz: float, path: str | os.PathLike, *, start_time_s: float = 0.0,
                   phonemes=None, title: str | None = None, dpi: int = 300,
-                  size: tuple[float, float] = (_WIDTH_IN, 1.8)) -> Path:
+                  size: tuple[float, float] = (WIDTH_IN, 1.8)) -> Path:
     """The audio waveform over a time axis in seconds (the paper's Fig. 9).
 
     Parameters
@@ -319,7 +216,7 @@ def plot_waveform(samples, rate_hz: float, path: str | os.PathLike, *, start_tim
     dpi : int
         Resolution of a PNG (and of raster parts of a PDF/SVG).
     size : tuple of float
-        Figure ``(width, height)`` in inches.
+        Figure ``(width, height)`` in inches (default 7 x 1.8).
 
     Returns
     -------
@@ -338,8 +235,8 @@ def plot_waveform(samples, rate_hz: float, path: str | os.PathLike, *, start_tim
     columns (exact at any print resolution, and small as PDF/SVG).
     """
     who = "plot_waveform"
-    path, ext = _check_path(path, who)
-    dpi = _check_dpi(dpi, who)
+    path = check_figure_path(path, who)
+    dpi = check_dpi(dpi, who)
     x = np.asarray(samples, dtype=np.float64)
     if x.ndim == 2:
         x = x.mean(axis=1)
@@ -358,7 +255,7 @@ def plot_waveform(samples, rate_hz: float, path: str | os.PathLike, *, start_tim
     n = x.size
     t1 = t0 + (n - 1) / rate
     with figure_style():
-        fig = _new_figure(size)
+        fig = new_figure(size)
         ax = fig.add_subplot()
         columns = 4000
         if n > 2 * columns:
@@ -372,16 +269,16 @@ def plot_waveform(samples, rate_hz: float, path: str | os.PathLike, *, start_tim
         peak = float(np.max(np.abs(x)))
         ax.set_ylim(-1.05 * peak if peak > 0 else -1, 1.05 * peak if peak > 0 else 1)
         ax.axhline(0.0, color="0.4", lw=0.4)
-        _time_axis(ax, t0, t1)
+        time_axis(ax, t0, t1)
         ax.set_ylabel("amplitude (full scale)")
         _draw_phonemes(ax, phonemes)
         if title:
             ax.set_title(title, pad=12 if phonemes else 4)
-        return _save(fig, path, ext, dpi)
+        return save_figure(fig, path, dpi, who=who)
 
 
 def plot_weights(times, weights, names, path: str | os.PathLike, *, phonemes=None, title: str | None = None,
-                 dpi: int = 300, size: tuple[float, float] = (_WIDTH_IN, 2.6)) -> Path:
+                 dpi: int = 300, size: tuple[float, float] = (WIDTH_IN, 2.6)) -> Path:
     """The weights of all basis shapes over time, one line per shape (the paper's Fig. 10).
 
     Parameters
@@ -403,7 +300,7 @@ def plot_weights(times, weights, names, path: str | os.PathLike, *, phonemes=Non
     dpi : int
         Resolution of a PNG.
     size : tuple of float
-        Figure ``(width, height)`` in inches.
+        Figure ``(width, height)`` in inches (default 7 x 2.6).
 
     Returns
     -------
@@ -418,8 +315,8 @@ def plot_weights(times, weights, names, path: str | os.PathLike, *, phonemes=Non
         extension.
     """
     who = "plot_weights"
-    path, ext = _check_path(path, who)
-    dpi = _check_dpi(dpi, who)
+    path = check_figure_path(path, who)
+    dpi = check_dpi(dpi, who)
     t = _check_times(times, who)
     w = np.asarray(weights, dtype=np.float64)
     if w.ndim == 1:
@@ -432,18 +329,18 @@ def plot_weights(times, weights, names, path: str | os.PathLike, *, phonemes=Non
     phonemes = _check_phonemes(phonemes, who)
 
     with figure_style():
-        fig = _new_figure(size)
+        fig = new_figure(size)
         ax = fig.add_subplot()
         ax.axhline(0.0, color="0.3", lw=0.6, zorder=1)
         for j, name in enumerate(names):
             ax.plot(t, w[:, j], label=name, zorder=2)
-        _time_axis(ax, float(t[0]), float(t[-1]))
+        time_axis(ax, float(t[0]), float(t[-1]))
         ax.set_ylabel("weight (dimensionless)")
         _draw_phonemes(ax, phonemes)
         fig.legend(loc="outside right upper", title="shape", title_fontsize=7)
         if title:
             ax.set_title(title, pad=12 if phonemes else 4)
-        return _save(fig, path, ext, dpi)
+        return save_figure(fig, path, dpi, who=who)
 
 
 def plot_marker_errors(times, errors, names, path: str | os.PathLike, *, held_out=None, phonemes=None,
@@ -499,8 +396,8 @@ def plot_marker_errors(times, errors, names, path: str | os.PathLike, *, held_ou
     from matplotlib.colors import Normalize
 
     who = "plot_marker_errors"
-    path, ext = _check_path(path, who)
-    dpi = _check_dpi(dpi, who)
+    path = check_figure_path(path, who)
+    dpi = check_dpi(dpi, who)
     t = _check_times(times, who)
     step = np.diff(t)
     if np.ptp(step) > 1e-3 * float(np.mean(step)):
@@ -524,7 +421,7 @@ def plot_marker_errors(times, errors, names, path: str | os.PathLike, *, held_ou
         raise InputError(f"{who}: no finite error to plot")
     if vmax is None:
         p99 = float(np.percentile(finite, 99.0))
-        vmax = _nice_ceil(p99) if p99 > 0 else 1.0
+        vmax = nice_ceil(p99) if p99 > 0 else 1.0
     vmax = float(vmax)
     if not (math.isfinite(vmax) and vmax > 0):
         raise InputError(f"{who}: vmax must be positive, got {vmax}")
@@ -533,7 +430,7 @@ def plot_marker_errors(times, errors, names, path: str | os.PathLike, *, held_ou
     m = arrays[0].shape[1]
     ncols = len(arrays)
     if size is None:
-        size = (_WIDTH_IN, 1.4 + 0.13 * m + 1.1)
+        size = (WIDTH_IN, 1.4 + 0.13 * m + 1.1)
     half = 0.5 * float(np.mean(step))
     extent = (float(t[0]) - half, float(t[-1]) + half, m - 0.5, -0.5)
     rms = [_finite_rms(e, axis=1) for e in arrays]
@@ -543,7 +440,7 @@ def plot_marker_errors(times, errors, names, path: str | os.PathLike, *, held_ou
     cmap = mpl.colormaps[_ERROR_CMAP].with_extremes(bad=_MISSING_COLOR)
     norm = Normalize(0.0, vmax)
     with figure_style():
-        fig = _new_figure(size)
+        fig = new_figure(size)
         axes = fig.subplots(2, ncols, squeeze=False, sharex=True, height_ratios=[max(m, 4) * 0.13, 0.9])
         image = None
         for c, ((label, _), e, r) in enumerate(zip(panels, arrays, rms)):
@@ -560,7 +457,7 @@ def plot_marker_errors(times, errors, names, path: str | os.PathLike, *, held_ou
                 bottom.plot(t, rms[0], color="0.5", ls="--", lw=0.7, label="marker error")
             bottom.plot(t, r, color=OKABE_ITO[1] if c else OKABE_ITO[0], label="held out" if c else "RMS over markers")
             bottom.set_ylim(0.0, 1.35 * rms_max if rms_max > 0 else 1.0)
-            _time_axis(bottom, extent[0], extent[1])
+            time_axis(bottom, extent[0], extent[1])
             _draw_phonemes(bottom, phonemes, text=False)
             if c == 0:
                 bottom.set_ylabel("RMS (mm)")
@@ -569,27 +466,30 @@ def plot_marker_errors(times, errors, names, path: str | os.PathLike, *, held_ou
         fig.colorbar(image, ax=axes[0].tolist(), label="error (mm)", extend="max", fraction=0.03, pad=0.01)
         if title:
             fig.suptitle(title)
-        return _save(fig, path, ext, dpi)
+        return save_figure(fig, path, dpi, who=who)
 
 
-def plot_lip_gap(times, measured, synthesized, path: str | os.PathLike, *, phonemes=None, extra=None,
-                 title: str | None = None, dpi: int = 300,
-                 size: tuple[float, float] = (_WIDTH_IN, 2.2)) -> Path:
-    """The lip gap (distance ULC-LLC) over time, measured against synthesized, lip closures shaded.
+def plot_lip_gap(times, measured, synthesized, path: str | os.PathLike, *, markers: Sequence[str] | None = None,
+                 phonemes=None, extra=None, title: str | None = None, dpi: int = 300,
+                 size: tuple[float, float] = (WIDTH_IN, 2.2)) -> Path:
+    """The lip gap (distance of two lip markers) over time, measured against synthesized, lip closures shaded.
 
     Parameters
     ----------
     times : array_like, shape (n_frames,)
         Strictly increasing frame times (s).
     measured : array_like, shape (n_frames,)
-        The measured distance between the upper and lower lip centre markers
-        (mm; NaN where a marker is missing).
+        The measured distance between the upper and lower lip markers
+        (mm; NaN where a marker is missing), e.g. the pair of a session's
+        ``[markers] lips`` (``session.lip_markers``).
     synthesized : array_like, shape (n_frames,)
         The same distance on the synthesized face (mm).
     path : str or os.PathLike
         ``.png``, ``.pdf`` or ``.svg``; written atomically.
+    markers : sequence of 2 str, optional
+        The names of the two markers, for the axis label.
     phonemes : sequence of (str, float, float), optional
-        Phoneme intervals; those of :data:`BILABIALS` (/b/ /m/ /p/, where
+        Phoneme intervals; those of :data:`facevis.conventions.BILABIALS` (/p/ /b/ /m/, where
         the lips close) are shaded, all are labelled along the top.
     extra : dict of str to array_like, optional
         More curves of shape ``(n_frames,)`` by label (for instance the
@@ -599,7 +499,7 @@ def plot_lip_gap(times, measured, synthesized, path: str | os.PathLike, *, phone
     dpi : int
         Resolution of a PNG.
     size : tuple of float
-        Figure ``(width, height)`` in inches.
+        Figure ``(width, height)`` in inches (default a strip of 7 x 2.2).
 
     Returns
     -------
@@ -609,13 +509,15 @@ def plot_lip_gap(times, measured, synthesized, path: str | os.PathLike, *, phone
     Raises
     ------
     InputError
-        Series whose length differs from the times, infinite values, bad
-        phonemes or an unknown extension.
+        Series whose length differs from the times, infinite values, not
+        two marker names, bad phonemes or an unknown extension.
     """
     who = "plot_lip_gap"
-    path, ext = _check_path(path, who)
-    dpi = _check_dpi(dpi, who)
+    path = check_figure_path(path, who)
+    dpi = check_dpi(dpi, who)
     t = _check_times(times, who)
+    if markers is not None:
+        markers = _check_names(markers, 2, who, "lip marker")
     curves = [("measured", _check_series(measured, t.size, who, "measured")),
               ("synthesized", _check_series(synthesized, t.size, who, "synthesized"))]
     if extra is not None:
@@ -630,19 +532,20 @@ def plot_lip_gap(times, measured, synthesized, path: str | os.PathLike, *, phone
 
     styles = [{"color": "0.1", "lw": 1.3}, {"color": OKABE_ITO[1], "lw": 1.0}]
     with figure_style():
-        fig = _new_figure(size)
+        fig = new_figure(size)
         ax = fig.add_subplot()
         for k, (label, v) in enumerate(curves):
             style = styles[k] if k < 2 else {"color": OKABE_ITO[(k - 2) % 6 + 2 if k < 8 else 0], "ls": "--"}
             ax.plot(t, v, label=label, **style)
-        _time_axis(ax, float(t[0]), float(t[-1]))
-        ax.set_ylabel("lip gap ULC\u2013LLC (mm)")
+        time_axis(ax, float(t[0]), float(t[-1]))
+        ax.set_ylabel("lip gap " + ("\u2013".join(markers) + " " if markers else "") + "(mm)")
         ax.set_ylim(bottom=min(0.0, ax.get_ylim()[0]))
-        _draw_phonemes(ax, phonemes, shade=BILABIALS, shade_label="lip closure (/b/ /m/ /p/)")
+        closures = " ".join(f"/{ph}/" for ph in BILABIALS)
+        _draw_phonemes(ax, phonemes, shade=BILABIALS, shade_label=f"lip closure ({closures})")
         fig.legend(loc="outside right upper")
         if title:
             ax.set_title(title, pad=12 if phonemes else 4)
-        return _save(fig, path, ext, dpi)
+        return save_figure(fig, path, dpi, who=who)
 
 
 def _check_image(image, who: str, what: str) -> np.ndarray:
@@ -664,7 +567,7 @@ def _check_image(image, who: str, what: str) -> np.ndarray:
 
 def frame_grid(originals, synthesized, times, path: str | os.PathLike, *,
                labels: tuple[str, str] = ("original video", "synthesized"), dpi: int = 300,
-               width_in: float = _WIDTH_IN, time_format: str = "t = {:.2f} s") -> Path:
+               width_in: float = WIDTH_IN, time_format: str = "t = {:.2f} s") -> Path:
     """Original video frames over synthesized ones at chosen times, in one labelled grid (the paper's Fig. 11).
 
     Row 0 holds ``originals``, row 1 ``synthesized``, one column per time,
@@ -703,8 +606,8 @@ def frame_grid(originals, synthesized, times, path: str | os.PathLike, *,
         RGB(A) or grey, two labels not given, or an unknown extension.
     """
     who = "frame_grid"
-    path, ext = _check_path(path, who)
-    dpi = _check_dpi(dpi, who)
+    path = check_figure_path(path, who)
+    dpi = check_dpi(dpi, who)
     originals, synthesized = list(originals), list(synthesized)
     t = np.asarray(times, dtype=np.float64).ravel()
     if not originals:
@@ -725,11 +628,7 @@ def frame_grid(originals, synthesized, times, path: str | os.PathLike, *,
     cell_w = (float(width_in) - label_w) / n
     height = top_h + 2 * cell_w * aspect
     with figure_style():
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-
-        fig = Figure(figsize=(float(width_in), height))
-        FigureCanvasAgg(fig)
+        fig = new_figure((float(width_in), height), layout=None)
         for r, row in enumerate(rows):
             for c, im in enumerate(row):
                 x0 = (label_w + c * cell_w) / width_in
@@ -742,4 +641,4 @@ def frame_grid(originals, synthesized, times, path: str | os.PathLike, *,
                     ax.set_title(time_format.format(float(t[c])), fontsize=8, pad=3)
             fig.text(0.5 * label_w / width_in, (height - top_h - (r + 0.5) * cell_w * aspect) / height,
                      str(labels[r]), rotation=90, ha="center", va="center", fontsize=8)
-        return _save(fig, path, ext, dpi)
+        return save_figure(fig, path, dpi, who=who)

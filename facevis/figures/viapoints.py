@@ -1,7 +1,7 @@
 """Figures of the via-point analysis: the tolerance sweep and a trajectory with its via points.
 
-Both in the style of :mod:`facevis.figures.timeseries` (PNG at 300 dpi, PDF or SVG),
-written atomically.
+Both in the style of :mod:`facevis.figures.style` (PNG at 300 dpi, PDF or SVG),
+written atomically by :func:`facevis.figures.style.save_figure`.
 """
 
 from __future__ import annotations
@@ -13,15 +13,15 @@ from pathlib import Path
 import numpy as np
 
 from facevis.errors import InputError
-from facevis.figures.timeseries import (
-    _WIDTH_IN,
+from facevis.figures.style import (
     OKABE_ITO,
-    _check_dpi,
-    _check_path,
-    _new_figure,
-    _save,
-    _time_axis,
+    WIDTH_IN,
+    check_dpi,
+    check_figure_path,
     figure_style,
+    new_figure,
+    save_figure,
+    time_axis,
 )
 
 __all__ = ["FINE_POINTS", "SWEEP_MM", "plot_tolerance_sweep", "plot_via_trajectory", "write_compression_figures"]
@@ -33,7 +33,7 @@ FINE_POINTS = 20_001
 
 
 def plot_tolerance_sweep(sweeps: dict, path: str | os.PathLike, *, target=None, title: str | None = None,
-                         dpi: int = 300, size=(_WIDTH_IN * 0.55, 2.6)) -> Path:
+                         dpi: int = 300, size=(WIDTH_IN * 0.55, 2.6)) -> Path:
     """Compression ratio against the RMS error reached, one line per mode, over a tolerance sweep.
 
     Parameters
@@ -45,12 +45,12 @@ def plot_tolerance_sweep(sweeps: dict, path: str | os.PathLike, *, target=None, 
         ratio line and left of the error line.
     """
     who = "plot_tolerance_sweep"
-    path, ext = _check_path(path, who)
-    dpi = _check_dpi(dpi, who)
+    path = check_figure_path(path, who)
+    dpi = check_dpi(dpi, who)
     if not sweeps or not all(rows for rows in sweeps.values()):
         raise InputError(f"{who}: no sweep to draw")
     with figure_style():
-        fig = _new_figure(size)
+        fig = new_figure(size)
         ax = fig.add_subplot()
         for (label, rows), color in zip(sweeps.items(), OKABE_ITO):
             e = np.array([r["rms_mm"] for r in rows])
@@ -68,11 +68,11 @@ def plot_tolerance_sweep(sweeps: dict, path: str | os.PathLike, *, target=None, 
         ax.legend(loc="upper left")
         if title:
             ax.set_title(title)
-        return _save(fig, path, ext, dpi)
+        return save_figure(fig, path, dpi, who=who)
 
 
 def plot_via_trajectory(markers, via, marker: str, path: str | os.PathLike, *, title: str | None = None,
-                        dpi: int = 300, size=(_WIDTH_IN, 3.6)) -> Path:
+                        dpi: int = 300, size=(WIDTH_IN, 3.6)) -> Path:
     """One marker's x, y and z over time: the recording, the reconstruction and the via points.
 
     ``markers`` is the :class:`~facevis.io.markers.MarkerData` that was
@@ -83,8 +83,8 @@ def plot_via_trajectory(markers, via, marker: str, path: str | os.PathLike, *, t
     they need not sit on a sample).
     """
     who = "plot_via_trajectory"
-    path, ext = _check_path(path, who)
-    dpi = _check_dpi(dpi, who)
+    path = check_figure_path(path, who)
+    dpi = check_dpi(dpi, who)
     if marker not in markers.names:
         raise InputError(f"{who}: no marker {marker!r} among {', '.join(markers.names)}")
     j = markers.names.index(marker)
@@ -97,12 +97,12 @@ def plot_via_trajectory(markers, via, marker: str, path: str | os.PathLike, *, t
         rate = (FINE_POINTS - 1) / span
     k = int(np.floor(span * rate + 1e-9)) + 1
     fine_t = via.start_time_s + np.arange(k) / rate
-    fine = via._evaluate(track, fine_t)[:, track.markers.index(marker)]
-    at_via = via._evaluate(track, track.times)[:, track.markers.index(marker)]
+    fine = via.evaluate_track(track, fine_t)[:, track.markers.index(marker)]
+    at_via = via.evaluate_track(track, track.times)[:, track.markers.index(marker)]
     y = np.asarray(markers.positions)[:, j]
     t = markers.times
     with figure_style():
-        fig = _new_figure(size)
+        fig = new_figure(size)
         axes = fig.subplots(3, 1, sharex=True)
         for c, (ax, axis) in enumerate(zip(axes, "xyz")):
             ax.plot(t, y[:, c], ".", ms=1.8, color="0.55", label="recording (frames)")
@@ -110,14 +110,14 @@ def plot_via_trajectory(markers, via, marker: str, path: str | os.PathLike, *, t
                     label="minimum-jerk reconstruction")
             ax.plot(track.times, at_via[:, c], "o", ms=2.6, color=OKABE_ITO[1], label="via points")
             ax.set_ylabel(f"{axis} (mm)")
-        _time_axis(axes[-1], float(t[0]), float(t[-1]))
+        time_axis(axes[-1], float(t[0]), float(t[-1]))
         s = via.stats
         axes[0].legend(loc="lower left", bbox_to_anchor=(0.0, 1.02), ncol=3)
         ratio, rms = s.get("ratio"), s.get("rms_mm")
         head = f"{marker}: {track.times.size} via points, ratio {_fmt(ratio, '.1f')}x, " \
                f"RMS {_fmt(rms, '.2f')} mm (all markers)"
         fig.suptitle(title or head)
-        return _save(fig, path, ext, dpi)
+        return save_figure(fig, path, dpi, who=who)
 
 
 def _fmt(value, spec: str) -> str:

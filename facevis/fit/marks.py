@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import json
 import os
-import stat
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from facevis.errors import FileFormatError, InputError
-from facevis.files import atomic_path
+from facevis.files import atomic_path, read_regular_file
 
 __all__ = ["FeatureCorrespondence", "GenericContours", "Marks", "match_marks", "read_generic_contours",
            "read_marks", "write_marks"]
@@ -68,23 +67,15 @@ MAX_JSON_BYTES = 16 << 20
 
 
 def _load_json(path, what):
+    """The JSON of a regular file of at most :data:`MAX_JSON_BYTES` (:func:`facevis.files.read_regular_file`)."""
     path = Path(path)
+    raw = read_regular_file(path, f"a {what} JSON file", missing=f"{what} file not found", limit=MAX_JSON_BYTES)
     try:
-        st = os.stat(path)
-        if not stat.S_ISREG(st.st_mode):
-            raise FileFormatError(path, f"not a regular file (expected a {what} JSON file)")
-        if st.st_size > MAX_JSON_BYTES:
-            raise FileFormatError(path, f"{st.st_size:,} bytes: too large for a {what} file "
-                                        f"(at most {MAX_JSON_BYTES:,})")
-        return json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FileFormatError(path, f"{what} file not found") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise FileFormatError(path, f"not valid JSON ({exc})") from None
+        return json.loads(raw.decode("utf-8"))
     except RecursionError:
         raise FileFormatError(path, f"not a {what} file: nested too deeply") from None
-    except OSError as exc:
-        raise FileFormatError(path, f"cannot be read ({exc.strerror})") from None
+    except ValueError as exc:       # json.JSONDecodeError, UnicodeDecodeError, an integer of too many digits
+        raise FileFormatError(path, f"not valid JSON ({exc})") from None
 
 
 #: The versions of the marks and contours formats this facevis reads.

@@ -1,9 +1,8 @@
 """Feature-based warps of the (theta, height) plane: Beier-Neely line pairs and thin-plate splines.
 
-These are the kernels of :class:`facevis.fit.stage.FeatureMorphFilter` (DESIGN
-section 3, layer 1): arrays in, new arrays out.  Both work in a plane with
-isotropic millimetre units; the callers convert theta (radians) to arc
-length with a nominal radius.
+These are the kernels of :class:`facevis.fit.filters.FeatureMorphFilter` (docs: conventions): arrays
+in, new arrays out. Both work in a plane with isotropic millimetre units; the callers convert theta
+(radians) to arc length with a nominal radius.
 
 Beier-Neely (1992), as used here
     Every contour segment ``PQ`` of the source (the generic mesh) and its

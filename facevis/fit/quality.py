@@ -38,6 +38,7 @@ import numpy as np
 
 from facevis.conventions import cylindrical_to_cartesian
 from facevis.errors import InputError
+from facevis.fit.generic import marker_nodes, mesh_marker_names
 from facevis.io.scan import CylindricalScan
 
 __all__ = [
@@ -510,20 +511,15 @@ def triangle_quality(fitted, *, theta_scale: float = THETA_SCALE_MM, degenerate_
 
 
 def _marker_errors(fitted, true_markers: dict) -> dict:
-    markers = np.asarray(_point_array(fitted, "marker"), dtype=np.int64)
-    if "marker_names" not in fitted.field_data:
-        raise InputError("fitted mesh: field data 'marker_names' is missing (needed to match true markers)")
-    names = [str(n) for n in np.asarray(fitted.field_data["marker_names"]).ravel()]
+    _point_array(fitted, "marker")
+    names = mesh_marker_names(fitted, who="fitted mesh")
+    found = marker_nodes(fitted, names, missing="skip", who="fitted mesh")
     pts = np.asarray(fitted.points, dtype=np.float64)
     per, matched = {}, []
-    nodes = np.nonzero(markers >= 0)[0]
+    nodes = np.sort(found[found >= 0])                                # in node order, as the report lists them
     unknown = []
     for node in nodes:
-        idx = int(markers[node])
-        if idx >= len(names):
-            raise InputError(f"fitted mesh: node {int(node)} has marker index {idx} but marker_names has "
-                             f"{len(names)} names")
-        name = names[idx]
+        name = names[int(np.flatnonzero(found == node)[0])]
         if name not in true_markers:
             unknown.append(name)
             continue

@@ -1,4 +1,4 @@
-"""Sampling a cylindrical scan at arbitrary (theta, height): the kernel of :class:`facevis.fit.stage.ScanSampler`.
+"""Sampling a cylindrical scan at arbitrary (theta, height): the kernel of :class:`facevis.fit.filters.ScanSampler`.
 
 Bilinear interpolation between the four grid samples around a point,
 wrapping in longitude when the scan covers the whole circle.  Void-aware:

@@ -10,6 +10,8 @@ Integer codes map to floats by the full scale ``2**(bits - 1)``:
 (clipped to the integer range) on writing, so a read/write round trip is exact
 and a write/read round trip is within half a quantization step.  8-bit WAV is
 unsigned (offset 128), as the format defines.
+
+The format and what is refused are described in ``docs/formats/audio.rst``.
 """
 
 from __future__ import annotations

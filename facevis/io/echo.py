@@ -1,4 +1,4 @@
-"""Cyberware echo files: the cylindrical range scans of the paper (DESIGN section 5).
+"""Cyberware echo files: the cylindrical range scans of the paper (docs: formats/echo).
 
 An echo file is an ASCII header followed at once by the radius table::
 
@@ -22,7 +22,8 @@ micrometres; ``-32768`` marks a void sample (NaN in memory).  The colour map
 Reading keeps every header field verbatim, in file order, in
 :attr:`CylindricalScan.header`, and :func:`write_echo` reproduces a file it
 read byte for byte.  Old files with the binary (non-portable) header are
-recognized and refused.
+recognized and refused.  The format and what is refused are described in
+``docs/formats/echo.rst``.
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ __all__ = [
     "encode_radius",
     "parse_echo_header",
     "read_echo",
+    "read_echo_shape",
     "write_echo",
 ]
 
@@ -272,6 +274,48 @@ def _grid_from_header(header: dict, path) -> dict:
 
 # --------------------------------------------------------------------------------------------- read
 
+def _read_head(fh, path: Path) -> tuple[dict, int, dict]:
+    """``(header, data offset, grid)`` of an open echo file, from its first bytes."""
+    head = fh.read(MAX_HEADER_BYTES + len(_HEADER_END))
+    header, offset = parse_echo_header(head, path)
+    return header, offset, _grid_from_header(header, path)
+
+
+def read_echo_shape(path: str | os.PathLike) -> tuple[int, int, float, float]:
+    """The grid of an echo file from its header alone (the radius table is not read).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+
+    Returns
+    -------
+    tuple of (int, int, float, float)
+        ``(nlg, nlt, lgincr, ltincr)``: samples in longitude and latitude,
+        and the steps in radians and mm, as :func:`read_echo` gives them.
+
+    Raises
+    ------
+    FileFormatError
+        As :func:`read_echo` for the header (missing file, not a regular
+        file, binary or damaged header, an implausible grid).
+
+    Examples
+    --------
+    >>> from pathlib import Path
+    >>> import facevis
+    >>> read_echo_shape(Path(facevis.__file__).parents[1] / "sample_data" / "fran" / "fran_cut.echo")
+    (512, 512, 0.012272, 0.8)
+    """
+    path = Path(path)
+    with open_regular_file(path, "an echo file") as fh:
+        try:
+            _, _, grid = _read_head(fh, path)
+        except OSError as exc:
+            raise FileFormatError(path, f"cannot read the file ({exc.strerror or exc})") from None
+    return grid["nlg"], grid["nlt"], grid["lgincr"], grid["ltincr"]
+
+
 def read_echo(path: str | os.PathLike, *, texture: str | os.PathLike | None = None,
               trailing: str = "error") -> CylindricalScan:
     """Read a Cyberware echo file.
@@ -319,9 +363,7 @@ def read_echo(path: str | os.PathLike, *, texture: str | os.PathLike | None = No
     with open_regular_file(path, "an echo file") as fh:
         try:
             size = os.fstat(fh.fileno()).st_size
-            head = fh.read(MAX_HEADER_BYTES + len(_HEADER_END))
-            header, offset = parse_echo_header(head, path)
-            grid = _grid_from_header(header, path)
+            header, offset, grid = _read_head(fh, path)
             nlg, nlt = grid["nlg"], grid["nlt"]
             need = nlg * nlt * 2
             have = size - offset

@@ -14,6 +14,8 @@ The sidecar ``<image>.json`` (e.g. ``neutral.exr.json``) holds the grid::
      "name": "fran_cut", "header": {...every echo header field...},
      "units": {"radius": "mm", "lgincr": "rad", "ltincr": "mm"},
      "layout": "..."}
+
+The format and what is refused are described in ``docs/formats/range_image.rst``.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ __all__ = [
     "RANGE_IMAGE_VERSION",
     "MAX_SIDECAR_BYTES",
     "read_range_image",
+    "read_range_image_shape",
     "sidecar_path",
     "write_range_image",
 ]
@@ -103,6 +106,8 @@ def write_range_image(scan: CylindricalScan, path: str | os.PathLike) -> Path:
     >>> out = write_range_image(scan, pathlib.Path(tempfile.mkdtemp()) / "demo.exr")
     >>> float(read_range_image(out).radius[3, 2]), sidecar_path(out).name
     (100.25, 'demo.exr.json')
+    >>> read_range_image_shape(out)
+    (8, 4, 0.7853981633974483, 0.8)
     """
     path = Path(path)
     _check_extension(path)
@@ -272,6 +277,41 @@ def _kind_name(kind) -> str:
     return "number" if isinstance(kind, tuple) else names[kind]
 
 
+def _read_meta(path: Path) -> tuple[Path, dict]:
+    """``(sidecar, its checked content)`` of a range image that is a regular file."""
+    _check_extension(path)
+    require_regular_file(path, "a range image", missing="no such range image file")
+    sidecar = sidecar_path(path)
+    return sidecar, _load_sidecar(sidecar, path)
+
+
+def read_range_image_shape(path: str | os.PathLike) -> tuple[int, int, float, float]:
+    """The grid of a range image from its JSON sidecar alone (no pixel is read).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The ``.exr``/``.tif``/``.tiff`` image.
+
+    Returns
+    -------
+    tuple of (int, int, float, float)
+        ``(nlg, nlt, lgincr, ltincr)``: samples in longitude and latitude,
+        and the steps in radians and mm, as :func:`read_range_image` gives them.
+
+    Raises
+    ------
+    FileFormatError
+        As :func:`read_range_image` for the image path and the sidecar.
+
+    Examples
+    --------
+    See :func:`write_range_image`.
+    """
+    _, meta = _read_meta(Path(path))
+    return meta["nlg"], meta["nlt"], float(meta["lgincr_rad"]), float(meta["ltincr_mm"])
+
+
 def read_range_image(path: str | os.PathLike, *, texture: str | os.PathLike | None = None) -> CylindricalScan:
     """Read a float range image and its JSON sidecar.
 
@@ -307,10 +347,7 @@ def read_range_image(path: str | os.PathLike, *, texture: str | os.PathLike | No
     See :func:`write_range_image`.
     """
     path = Path(path)
-    _check_extension(path)
-    require_regular_file(path, "a range image", missing="no such range image file")
-    sidecar = sidecar_path(path)
-    meta = _load_sidecar(sidecar, path)
+    sidecar, meta = _read_meta(path)
     nlg, nlt = meta["nlg"], meta["nlt"]
     try:
         with CapturedStderrFd() as noise:

@@ -1,4 +1,4 @@
-"""Scan files as VTK pipeline sources and PyVista datasets (DESIGN section 3, layers 2 and 3).
+"""Scan files as VTK pipeline sources and PyVista datasets (docs: conventions).
 
 :class:`CylindricalScanReader` is a VTK source for the scan files that
 :func:`facevis.io.scans.read_scan` reads (``.echo``, and ``.exr``/``.tif``/
@@ -24,7 +24,9 @@ is registered with PyVista's ``pyvista.readers`` entry point for ``.echo``,
 so ``pyvista.read("scan.echo")`` returns the scan surface.  Range images are
 not registered: PyVista already reads ``.exr`` and ``.tif`` as ordinary
 images, so read them with :func:`read_scan_grid` or
-:func:`facevis.io.scans.read_scan`.
+:func:`facevis.io.scans.read_scan`.  The files are described in
+``docs/formats/echo.rst`` and ``docs/formats/range_image.rst``; the scan grid
+as the fitting stage samples it in ``docs/fitting.rst``.
 
 Examples
 --------
@@ -47,7 +49,6 @@ from __future__ import annotations
 
 import logging
 import os
-from pathlib import Path
 
 import numpy as np
 from vtkmodules.util.numpy_support import numpy_to_vtk
@@ -57,7 +58,6 @@ from vtkmodules.vtkCommonDataModel import vtkDataObject, vtkImageData, vtkPolyDa
 from vtkmodules.vtkCommonExecutionModel import vtkStreamingDemandDrivenPipeline
 
 from facevis.errors import FacevisError, FileFormatError, InputError
-from facevis.files import open_regular_file, require_regular_file
 from facevis.io.scan import CylindricalScan
 
 __all__ = ["CylindricalScanReader", "grid_to_scan", "pyvista_read_scan", "read_scan_grid", "scan_to_grid"]
@@ -69,29 +69,6 @@ TCOORDS_NAME = "Texture Coordinates"
 
 
 # --------------------------------------------------------------------------------------------- kernels
-
-def _grid_shape(path: Path) -> tuple[int, int, float, float]:
-    """``(nlg, nlt, lgincr, ltincr)`` of a scan file from its header (or sidecar) alone."""
-    from facevis.io import echo, rangeimage
-    from facevis.io.scans import SCAN_EXTENSIONS
-
-    ext = path.suffix.lower()
-    if ext == ".echo":
-        with open_regular_file(path, "an echo file") as fh:
-            try:
-                buf = fh.read(echo.MAX_HEADER_BYTES + len("\nDATA=\n"))
-            except OSError as exc:
-                raise FileFormatError(path, f"cannot read the file ({exc.strerror or exc})") from None
-        header, _ = echo.parse_echo_header(buf, path)
-        grid = echo._grid_from_header(header, path)
-        return grid["nlg"], grid["nlt"], grid["lgincr"], grid["ltincr"]
-    if ext in rangeimage.RANGE_IMAGE_EXTENSIONS:
-        require_regular_file(path, "a range image", missing="no such range image file")
-        meta = rangeimage._load_sidecar(rangeimage.sidecar_path(path), path)
-        return meta["nlg"], meta["nlt"], float(meta["lgincr_rad"]), float(meta["ltincr_mm"])
-    raise FileFormatError(path, f"unknown scan file extension {path.suffix!r}; expected one of "
-                                f"{', '.join(SCAN_EXTENSIONS)}")
-
 
 def _string_array(name: str, values) -> vtkStringArray:
     arr = vtkStringArray()
@@ -229,13 +206,15 @@ class CylindricalScanReader(VTKPythonAlgorithmBase):
 
     def RequestInformation(self, request, inInfo, outInfo):  # noqa: N802, N803
         """Set port 0's whole extent, spacing and origin from the file's header."""
+        from facevis.io.scans import read_scan_shape  # loads OpenImageIO: only when a file is read
+
         self.error = None
         info = outInfo.GetInformationObject(0)
         extent, spacing, origin = (0, -1, 0, -1, 0, -1), (1.0, 1.0, 1.0), (0.0, 0.0, 0.0)
         try:
             if self._file_name is None:
                 raise InputError("CylindricalScanReader: no file name set (SetFileName)")
-            nlg, nlt, lgincr, ltincr = _grid_shape(Path(self._file_name))
+            nlg, nlt, lgincr, ltincr = read_scan_shape(self._file_name)
             extent = (0, nlg - 1, 0, nlt - 1, 0, 0)
             spacing = (lgincr, ltincr, 1.0)
             origin = (0.0, -(nlt // 2) * ltincr, 0.0)

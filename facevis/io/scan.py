@@ -6,8 +6,11 @@ The readers of scan files (:mod:`facevis.io.echo`, :mod:`facevis.io.rangeimage`)
 share the plausibility rules of this module, so a damaged file is refused the
 same way whatever its format (:func:`grid_problem`, :func:`radius_problem`),
 and every reader of facevis refuses what is not a regular file before opening
-it (:func:`require_regular_file`, :func:`open_regular_file`): a named pipe
-would block the reader forever, a device could feed it without end.
+it (:func:`facevis.files.require_regular_file`, :func:`facevis.files.open_regular_file`):
+a named pipe would block the reader forever, a device could feed it without end.
+No file format here: the scan files are :mod:`facevis.io.echo`
+(``docs/formats/echo.rst``) and :mod:`facevis.io.rangeimage`
+(``docs/formats/range_image.rst``), chosen by :mod:`facevis.io.scans`.
 """
 
 from __future__ import annotations
@@ -143,7 +146,7 @@ def radius_problem(radius: np.ndarray) -> str | None:
 
 @dataclass(frozen=True, eq=False)
 class CylindricalScan:
-    """A cylindrical range scan (DESIGN sections 4 and 5).
+    """A cylindrical range scan (docs: conventions and formats/echo).
 
     Parameters
     ----------

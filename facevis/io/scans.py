@@ -1,9 +1,11 @@
 """Scan files by extension, scans as textured meshes, and mesh files.
 
-One table maps scan extensions to readers (:data:`SCAN_READERS`):
-``.echo`` (Cyberware, :mod:`facevis.io.echo`) and ``.exr``/``.tif``/``.tiff``
-(float range images, :mod:`facevis.io.rangeimage`).  :func:`scan_to_mesh` turns
-the valid samples of a scan into a triangle mesh in the Cartesian frame of
+One table maps scan extensions to their format (:data:`SCAN_FORMATS`):
+``.echo`` (Cyberware, :mod:`facevis.io.echo`, ``docs/formats/echo.rst``) and
+``.exr``/``.tif``/``.tiff`` (float range images, :mod:`facevis.io.rangeimage`,
+``docs/formats/range_image.rst``); :func:`read_scan`, :func:`read_scan_shape`
+and :func:`write_scan` choose by it.  :func:`scan_to_mesh` turns the valid
+samples of a scan into a triangle mesh in the Cartesian frame of
 :mod:`facevis.conventions`; :func:`write_mesh` writes it as VTP, VTK, PLY or
 OBJ.
 """
@@ -13,6 +15,8 @@ from __future__ import annotations
 import logging
 import math
 import os
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -20,17 +24,19 @@ import numpy as np
 from facevis.conventions import cylindrical_to_cartesian
 from facevis.errors import FileFormatError, InputError
 from facevis.files import atomic_path
-from facevis.io.echo import read_echo, write_echo
-from facevis.io.rangeimage import RANGE_IMAGE_EXTENSIONS, read_range_image, write_range_image
+from facevis.io.echo import read_echo, read_echo_shape, write_echo
+from facevis.io.rangeimage import RANGE_IMAGE_EXTENSIONS, read_range_image, read_range_image_shape, write_range_image
 from facevis.io.scan import CylindricalScan
 
 __all__ = [
     "MESH_EXTENSIONS",
     "SCAN_EXTENSIONS",
-    "SCAN_READERS",
+    "SCAN_FORMATS",
+    "ScanFormat",
     "covers_full_circle",
     "grid_triangles",
     "read_scan",
+    "read_scan_shape",
     "scan_summary",
     "scan_to_mesh",
     "write_mesh",
@@ -39,12 +45,48 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: Scan file extension -> reader ``f(path, *, texture=None) -> CylindricalScan``.
-SCAN_READERS = {".echo": read_echo, **{ext: read_range_image for ext in RANGE_IMAGE_EXTENSIONS}}
+
+@dataclass(frozen=True)
+class ScanFormat:
+    """One scan file format: the functions of its module that read and write it.
+
+    Attributes
+    ----------
+    name : str
+        The format's name (``"echo"``, ``"range image"``).
+    read : callable
+        ``read(path, *, texture=None) -> CylindricalScan``.
+    read_shape : callable
+        ``read_shape(path) -> (nlg, nlt, lgincr, ltincr)``, from the header alone.
+    write : callable
+        ``write(scan, path) -> Path``, atomically.
+    """
+
+    name: str
+    read: Callable[..., CylindricalScan]
+    read_shape: Callable[[Path], tuple[int, int, float, float]]
+    write: Callable[[CylindricalScan, Path], Path]
+
+
+_ECHO = ScanFormat("echo", read_echo, read_echo_shape, write_echo)
+_RANGE_IMAGE = ScanFormat("range image", read_range_image, read_range_image_shape, write_range_image)
+#: Scan file extension -> its format.
+SCAN_FORMATS = {".echo": _ECHO, **{ext: _RANGE_IMAGE for ext in RANGE_IMAGE_EXTENSIONS}}
 #: Extensions :func:`read_scan` and :func:`write_scan` know.
-SCAN_EXTENSIONS = tuple(SCAN_READERS)
+SCAN_EXTENSIONS = tuple(SCAN_FORMATS)
 #: Extensions :func:`write_mesh` writes.
 MESH_EXTENSIONS = (".vtp", ".vtk", ".ply", ".obj")
+
+
+def _scan_format(path: Path, *, writing: bool = False) -> ScanFormat:
+    """The format of ``path`` by its extension; an unknown one is a FileFormatError to read, an InputError to write."""
+    fmt = SCAN_FORMATS.get(path.suffix.lower())
+    if fmt is None:
+        problem = f"unknown scan file extension {path.suffix!r}; expected one of {', '.join(SCAN_EXTENSIONS)}"
+        if writing:
+            raise InputError(f"{path}: {problem}")
+        raise FileFormatError(path, problem)
+    return fmt
 
 
 def read_scan(path: str | os.PathLike, *, texture: str | os.PathLike | None = None) -> CylindricalScan:
@@ -78,11 +120,36 @@ def read_scan(path: str | os.PathLike, *, texture: str | os.PathLike | None = No
     (512, 512, 3)
     """
     path = Path(path)
-    reader = SCAN_READERS.get(path.suffix.lower())
-    if reader is None:
-        raise FileFormatError(path, f"unknown scan file extension {path.suffix!r}; expected one of "
-                                    f"{', '.join(SCAN_EXTENSIONS)}")
-    return reader(path, texture=texture)
+    return _scan_format(path).read(path, texture=texture)
+
+
+def read_scan_shape(path: str | os.PathLike) -> tuple[int, int, float, float]:
+    """The grid of a scan file from its header (or sidecar) alone, choosing the format by extension.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        As :func:`read_scan`.
+
+    Returns
+    -------
+    tuple of (int, int, float, float)
+        ``(nlg, nlt, lgincr, ltincr)``, as :func:`read_scan` would give them.
+
+    Raises
+    ------
+    FileFormatError
+        Unknown extension, or whatever the format refuses in the header.
+
+    Examples
+    --------
+    >>> from pathlib import Path
+    >>> import facevis
+    >>> read_scan_shape(Path(facevis.__file__).parents[1] / "sample_data" / "fran" / "fran_cut.echo")[:2]
+    (512, 512)
+    """
+    path = Path(path)
+    return _scan_format(path).read_shape(path)
 
 
 def write_scan(scan: CylindricalScan, path: str | os.PathLike) -> Path:
@@ -97,13 +164,7 @@ def write_scan(scan: CylindricalScan, path: str | os.PathLike) -> Path:
     '.tif'
     """
     path = Path(path)
-    ext = path.suffix.lower()
-    if ext == ".echo":
-        return write_echo(scan, path)
-    if ext in RANGE_IMAGE_EXTENSIONS:
-        return write_range_image(scan, path)
-    raise InputError(f"{path}: unknown scan file extension {path.suffix!r}; expected one of "
-                     f"{', '.join(SCAN_EXTENSIONS)}")
+    return _scan_format(path, writing=True).write(scan, path)
 
 
 def covers_full_circle(nlg: int, lgincr: float) -> bool:

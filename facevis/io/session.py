@@ -19,12 +19,13 @@ from pathlib import Path
 import numpy as np
 
 from facevis.conventions import LAB_FRONT, LAB_UP, axis_vector
-from facevis.errors import FileFormatError
+from facevis.errors import FileFormatError, InputError
+from facevis.files import read_regular_file
 
 #: The largest manifest read, in bytes (a real one is a few kilobytes).
 MAX_MANIFEST_BYTES = 1 << 20
 
-__all__ = ["MAX_CLOCK_OFFSET_S", "SAFE_NAME", "ScanEntry", "Session", "is_safe_name", "load_session"]
+__all__ = ["MAX_CLOCK_OFFSET_S", "SAFE_NAME", "ScanEntry", "Session", "check_times", "is_safe_name", "load_session"]
 
 #: A name that facevis turns into a file or folder name (a shape, the session): letters, digits and
 #: ``_ - . +``, starting with a letter, digit or underscore, at most 64 characters.  No path
@@ -246,15 +247,10 @@ def load_session(path: str | os.PathLike) -> Session:
     """
     p = Path(path)
     manifest = p / "session.toml" if p.is_dir() else p
-    if manifest.exists() and not manifest.is_file():
-        raise FileFormatError(manifest, "not a regular file (expected a session.toml or its folder)")
-    if not manifest.is_file():
-        raise FileFormatError(manifest, "no session manifest here (expected a session.toml or its folder)")
-    if manifest.stat().st_size > MAX_MANIFEST_BYTES:
-        raise FileFormatError(manifest, f"{manifest.stat().st_size:,} bytes: too large for a session manifest "
-                                        f"(at most {MAX_MANIFEST_BYTES:,})")
+    data = read_regular_file(manifest, "a session.toml or its folder", limit=MAX_MANIFEST_BYTES,
+                             missing="no session manifest here (expected a session.toml or its folder)")
     try:
-        raw = tomllib.loads(manifest.read_text(encoding="utf-8"))
+        raw = tomllib.loads(data.decode("utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise FileFormatError(manifest, f"not valid TOML ({exc})") from None
     except UnicodeDecodeError:
@@ -346,3 +342,20 @@ def load_session(path: str | os.PathLike) -> Session:
         truth_scan_markers=_path(root, manifest, "truth", tr, "scan_markers"), truth_surface=surface,
         raw=raw,
     )
+
+
+def check_times(times, t0: float, t1: float, *, what: str = "--times") -> list[float] | None:
+    """``times`` as floats, each finite and within the recording ``[t0, t1]`` (half a millisecond of slack)."""
+    if times is None:
+        return None
+    out = []
+    for t in np.atleast_1d(np.asarray(times, dtype=object)).tolist():
+        if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t):
+            raise InputError(f"{what}: {t!r} is not a finite time in seconds")
+        if not t0 - 5e-4 <= t <= t1 + 5e-4:
+            raise InputError(f"{what}: {t:g} s lies outside the recording ({t0:.3f} .. {t1:.3f} s on the marker "
+                             f"clock)")
+        out.append(float(t))
+    if not out:
+        raise InputError(f"{what}: give at least one time")
+    return out

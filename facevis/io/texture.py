@@ -7,6 +7,9 @@ and column ``lt``: the image is NLT pixels wide and NLG pixels high, in the
 bottom-up SGI layout of the Cyberware colour map and of Fran's
 ``fran_cut.ppm`` (see :mod:`facevis.conventions`).  Because rows run along
 longitude, a face appears rotated by 90 degrees in an image viewer.
+
+Read: any image OpenImageIO reads (PPM, PNG, TIFF, SGI, ...); written: PNG, PPM
+and TIFF (:data:`TEXTURE_EXTENSIONS`).  Described in ``docs/formats/texture.rst``.
 """
 
 from __future__ import annotations

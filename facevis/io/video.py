@@ -11,6 +11,9 @@ Frame ``n`` of a video written here (:class:`VideoWriter`) is shown at
 ``n / fps`` seconds of the video's own clock; the audio track starts at 0 on
 the same clock.  Audio is resampled to an AAC rate (48 kHz by default) with a
 polyphase filter.
+
+Read: any video FFmpeg decodes; written: H.264 (+ AAC) MP4.  Described in
+``docs/video_camera.rst`` (there is no page under ``docs/formats`` for video).
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from facevis.errors import FacevisError, FileFormatError, InputError
-from facevis.files import AtomicFile, require_regular_file
+from facevis.files import AtomicFile, open_regular_file, require_regular_file
 from facevis.io.audio import MAX_RATE_HZ, MIN_RATE_HZ
 
 __all__ = ["MAX_FPS", "MAX_FRAME_SIDE", "MIN_FPS", "VideoSource", "VideoWriter", "probe_video", "read_video_audio",
@@ -86,9 +89,9 @@ def _check_iso_boxes(path) -> None:
     boxes lack a four-letter type or run past its end is damaged, so it is
     refused here.  A tail of zero bytes shorter than a box header is allowed.
     """
-    size = os.path.getsize(path)
     pos = 0
-    with open(path, "rb") as fh:
+    with open_regular_file(path, "a video file", missing="video file not found") as fh:
+        size = os.fstat(fh.fileno()).st_size
         while pos < size:
             fh.seek(pos)
             head = fh.read(16)

@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from facevis.errors import InputError
+from facevis.fit.generic import marker_nodes
 from facevis.io.markers import MarkerData
 from facevis.kinematics.rigid import ROBUST_METHODS, apply_rigid, robust_rigid, rotation_angle
 
@@ -207,7 +208,7 @@ def basis_marker_positions(mesh, names: Sequence[str]) -> np.ndarray:
     Parameters
     ----------
     mesh : pyvista.PolyData
-        A fitted mesh (DESIGN section 4): point data ``marker`` (index into
+        A fitted mesh (docs: conventions): point data ``marker`` (index into
         the field data ``marker_names``, -1 for none).
     names : sequence of str
         The markers wanted (e.g. the session's face markers).
@@ -215,8 +216,9 @@ def basis_marker_positions(mesh, names: Sequence[str]) -> np.ndarray:
     Returns
     -------
     numpy.ndarray, shape (len(names), 3)
-        The node position of each named marker in the mesh's (scan) frame;
-        NaN for a name without a node on the mesh.
+        The node position of each named marker in the mesh's (scan) frame
+        (:func:`facevis.fit.generic.marker_nodes`); NaN for a name without a
+        node on the mesh.
 
     Raises
     ------
@@ -226,28 +228,10 @@ def basis_marker_positions(mesh, names: Sequence[str]) -> np.ndarray:
     """
     import pyvista as pv
 
-    if not isinstance(mesh, pv.DataSet):
-        if hasattr(mesh, "IsA") and mesh.IsA("vtkDataSet"):
-            mesh = pv.wrap(mesh)
-        else:
-            raise InputError(f"basis mesh: expected a pyvista.PolyData, got {type(mesh).__name__}")
-    if "marker" not in mesh.point_data or "marker_names" not in mesh.field_data:
-        raise InputError("basis mesh: point data 'marker' and field data 'marker_names' are needed to find its "
-                         "marker nodes")
-    idx = np.asarray(mesh.point_data["marker"], dtype=np.int64).ravel()
-    mesh_names = [str(n) for n in np.asarray(mesh.field_data["marker_names"]).ravel()]
-    if idx.size and idx.max() >= len(mesh_names):
-        raise InputError(f"basis mesh: marker index {int(idx.max())} but only {len(mesh_names)} marker_names")
-    pts = np.asarray(mesh.points, dtype=np.float64)
-    out = np.full((len(names), 3), np.nan)
-    where = {n: i for i, n in enumerate(names)}
-    for node in np.flatnonzero(idx >= 0):
-        name = mesh_names[idx[node]]
-        if name in where:
-            j = where[name]
-            if np.isfinite(out[j, 0]):
-                raise InputError(f"basis mesh: marker {name!r} is on two nodes")
-            out[j] = pts[node]
+    nodes = marker_nodes(mesh, names, missing="skip", who="basis mesh")
+    pts = np.asarray(pv.wrap(mesh).points, dtype=np.float64)
+    out = np.full((len(nodes), 3), np.nan)
+    out[nodes >= 0] = pts[nodes[nodes >= 0]]
     return out
 
 

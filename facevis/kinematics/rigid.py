@@ -1,6 +1,6 @@
 """Rigid (6-DOF) transforms between point sets: Kabsch least squares, batched and robust.
 
-Every function here is a numpy kernel (DESIGN section 3, layer 1): arrays in,
+Every function here is a numpy kernel (docs: conventions): arrays in,
 new arrays out, inputs never modified.
 
 Convention

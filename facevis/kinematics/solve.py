@@ -20,8 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from facevis.errors import FileFormatError, InputError
+from facevis.fit.generic import marker_nodes
 
-__all__ = ["SOLVE_FILES", "SolveResult", "read_head_poses", "read_solve", "solve_session", "write_head_poses"]
+__all__ = ["SOLVE_FILES", "SolveResult", "read_solve", "solve_session"]
 
 #: The files of a solve folder that :func:`read_solve` needs (besides ``basis/<shape>.vtp``).
 SOLVE_FILES = ("report.json", "weights.csv", "head_pose.csv", "markers_head.trc", "held_out.csv")
@@ -31,78 +32,7 @@ log = logging.getLogger(__name__)
 
 def _basis_markers(mesh, names, path) -> np.ndarray:
     """Marker-node positions of a basis mesh; every face marker must have its node."""
-    from facevis.kinematics.registration import basis_marker_positions
-
-    pts = basis_marker_positions(mesh, names)
-    missing = [n for n, p in zip(names, pts) if not np.all(np.isfinite(p))]
-    if missing:
-        raise InputError(f"{path}: markers {missing} have no node on the basis mesh")
-    return pts
-
-
-def write_head_poses(path, times, R, t) -> Path:
-    """Write per-frame lab-from-head poses (``p_lab = R p_head + t``) as CSV: time, rotation vector, translation."""
-    from scipy.spatial.transform import Rotation
-
-    from facevis.files import atomic_path
-
-    R = np.asarray(R, dtype=np.float64)
-    ok = np.isfinite(R).all(axis=(1, 2))
-    rv = np.full((len(R), 3), np.nan)
-    if ok.any():
-        rv[ok] = Rotation.from_matrix(R[ok]).as_rotvec()
-    lines = ["time_s,rx,ry,rz,tx_mm,ty_mm,tz_mm"]
-    for k in range(len(R)):
-        vals = [times[k], *rv[k], *np.asarray(t[k], dtype=np.float64)]
-        lines.append(",".join("" if not np.isfinite(v) else f"{v:.9g}" for v in vals))
-    with atomic_path(path) as tmp:
-        tmp.write_text("\n".join(lines) + "\n")
-    return Path(path)
-
-
-def read_head_poses(path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Read :func:`write_head_poses`: ``(times, R (n, 3, 3), t (n, 3))``, NaN where no pose.
-
-    Raises
-    ------
-    FileFormatError
-        When the file is missing or not a head-pose CSV (header, 7 numbers a
-        row, finite times).
-    """
-    import math
-
-    from scipy.spatial.transform import Rotation
-
-    path = Path(path)
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except OSError as exc:
-        raise FileFormatError(path, f"cannot read the file ({exc.strerror or exc})") from None
-    except UnicodeDecodeError:
-        raise FileFormatError(path, "not a text file; expected a head-pose CSV") from None
-    header = "time_s,rx,ry,rz,tx_mm,ty_mm,tz_mm"
-    if not lines or lines[0].strip() != header:
-        raise FileFormatError(path, f"not a head-pose CSV (expected the header {header})")
-    rows = []
-    for number, line in enumerate(lines[1:], start=2):
-        if not line.strip():
-            continue
-        fields = line.split(",")
-        try:
-            row = [float(f) if f.strip() else math.nan for f in fields]
-        except ValueError:
-            raise FileFormatError(path, f"line {number}: a field is not a number") from None
-        if len(row) != 7 or not math.isfinite(row[0]) or np.isinf(row).any():
-            raise FileFormatError(path, f"line {number}: expected a finite time and 6 numbers or empty fields")
-        rows.append(row)
-    data = np.array(rows, dtype=np.float64).reshape(-1, 7)
-    R = np.full((len(data), 3, 3), np.nan)
-    ok = np.isfinite(data[:, 1:7]).all(axis=1)
-    if ok.any():
-        R[ok] = Rotation.from_rotvec(data[ok, 1:4]).as_matrix()
-    t = data[:, 4:7].copy()
-    t[~ok] = np.nan
-    return data[:, 0].copy(), R, t
+    return np.asarray(mesh.points, dtype=np.float64)[marker_nodes(mesh, names, who=str(path))]
 
 
 @dataclass(frozen=True)
@@ -163,7 +93,7 @@ class SolveResult:
     @property
     def marker_nodes(self) -> np.ndarray:
         """The node of each face marker on the basis meshes ``(n_markers,)``."""
-        return _marker_nodes(self.basis_meshes[0], self.names)
+        return marker_nodes(self.basis_meshes[0], self.names, who="the registered basis")
 
     @property
     def basis_markers(self) -> np.ndarray:
@@ -206,7 +136,7 @@ def read_solve(folder: str | os.PathLike, *, session=None) -> SolveResult:
 
     from facevis.io.markers import read_markers
     from facevis.io.session import is_safe_name
-    from facevis.kinematics.weights import read_weights_csv
+    from facevis.io.tables import read_head_poses, read_weights_csv
 
     folder = Path(folder)
     if not folder.is_dir():
@@ -263,33 +193,12 @@ def read_solve(folder: str | os.PathLike, *, session=None) -> SolveResult:
             raise FileFormatError(path, f"{mesh.n_points} points, but {shapes[0]}.vtp has {meshes[0].n_points}")
         meshes.append(mesh)
     try:
-        _marker_nodes(meshes[0], markers.names)
-    except (ValueError, IndexError):
+        marker_nodes(meshes[0], markers.names, who="the mesh")
+    except InputError as exc:
         raise FileFormatError(folder / "basis" / f"{shapes[0]}.vtp", f"has no node for some of the markers "
-                                                                     f"{list(markers.names)}") from None
+                                                                     f"{list(markers.names)} ({exc})") from None
     return SolveResult(folder=folder, report=report, times=times, weights=weights, shapes=tuple(shapes), R=R, t=t,
                        markers=markers, held_out=held, basis_meshes=meshes)
-
-
-def _json_ready(obj):
-    """``obj`` with every non-finite float replaced by None (strict JSON has no NaN)."""
-    if isinstance(obj, dict):
-        return {k: _json_ready(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_json_ready(v) for v in obj]
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    if isinstance(obj, np.floating | np.integer):
-        return _json_ready(obj.item())
-    if isinstance(obj, np.ndarray):
-        return _json_ready(obj.tolist())
-    return obj
-
-
-def _marker_nodes(mesh, names):
-    mesh_names = [str(n) for n in np.asarray(mesh.field_data["marker_names"]).ravel()]
-    marker = np.asarray(mesh.point_data["marker"])
-    return np.array([int(np.nonzero(marker == mesh_names.index(n))[0][0]) for n in names])
 
 
 def _load_fits(session, fit_dir: Path):
@@ -324,7 +233,7 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
                   smooth_order: int = 2, registration: str = "lstsq", fill_gaps: int = 5, smooth_pose: int = 0,
                   correction: bool = False, correction_radius: float | None = None,
                   time_series: bool = True, fit_dir: str | os.PathLike | None = None,
-                  truth_of: str | os.PathLike | None = None, show_progress=None) -> dict:
+                  truth_of: str | os.PathLike | None = None, evaluate=None, show_progress=None) -> dict:
     """Solve a session's blend weights from its markers and synthesize the moving face.
 
     Runs the fit stage first when ``out/fit/`` holds no fitted meshes.
@@ -357,26 +266,32 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
     truth_of : path-like, optional
         The recording ``markers`` was derived from (a compressed copy of it,
         say): the session's truth is applied when it belongs to that one.
+    evaluate : callable, optional
+        The evaluation against the session's reference, called as
+        ``evaluate(session, registered, weights, head_motion, face_names,
+        correction_radius=..., show_progress=...)`` when the session names a
+        reference surface (``[truth] surface``) and its truth describes the
+        recording; what it returns is the report's ``truth`` section.  The
+        callers pass :func:`facevis.evaluation.reference.evaluate_solution`
+        (``facevis solve``, ``facevis run``).  It is handed in rather than
+        imported because the evaluation is a layer above the solve; so the
+        report is still written once, whole, with the evaluation in it.
+        Without it ``truth`` is None and nothing is evaluated.
 
     Returns
     -------
     dict
         The report (as written to ``out/solve/report.json``).
     """
-    from facevis.files import atomic_path
+    from facevis.files import atomic_path, write_json
     from facevis.fit.stage import fit_session
     from facevis.io.markers import read_markers, write_markers
+    from facevis.io.tables import weights_to_csv, write_head_poses
     from facevis.kinematics.headmotion import remove_head_motion
     from facevis.kinematics.registration import mean_marker_positions, register_basis, registration_report
     from facevis.kinematics.rigid import apply_rigid
     from facevis.kinematics.synthesis import CORRECTION_RADIUS_MM, BlendShapes, write_time_series
-    from facevis.kinematics.weights import (
-        condition_number,
-        held_out_errors,
-        held_out_summary,
-        solve_weights,
-        weights_to_csv,
-    )
+    from facevis.kinematics.weights import condition_number, held_out_errors, held_out_summary, solve_weights
 
     out = Path(out)
     if fit_dir is not None:
@@ -452,7 +367,7 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
     solved = np.asarray(sol.solved)
     blend.SetWeights(times, np.where(solved[:, None], sol.weights, np.nan_to_num(sol.weights)))
     if correction:
-        nodes = _marker_nodes(registered[session.shapes[0]], face_names)
+        nodes = marker_nodes(registered[session.shapes[0]], face_names, who="the registered basis")
         blend.SetCorrection(nodes, measured, radius=correction_radius or CORRECTION_RADIUS_MM)
     if time_series:
         write_time_series(blend, solve_dir, name="face", show_progress=show_progress)
@@ -481,16 +396,14 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
     }
     recording = marker_path if truth_of is None else Path(truth_of)
     report["truth_of"] = None if truth_of is None else _stored_path(recording, solve_dir)
-    if session.truth is not None and not session.truth_applies(recording):
-        report["truth_note"] = (f"not evaluated against the session's truth: it belongs to "
-                                f"{', '.join(p.name for p in session.truth_recordings) or 'no recording'}, "
-                                f"this solve used {Path(recording).name}")
-        log.info("%s", report["truth_note"])
-    elif session.truth is not None and (session.truth / "model.json").is_file():
-        from facevis.speaker.evaluate import evaluate_solution
-
-        report["truth"] = evaluate_solution(session, registered, sol.weights, hm, face_names,
-                                            correction_radius=correction_radius, show_progress=show_progress)
-    with atomic_path(solve_dir / "report.json") as tmp:
-        tmp.write_text(json.dumps(_json_ready(report), indent=1, allow_nan=False) + "\n")
+    if evaluate is not None and session.truth_surface is not None:
+        if not session.truth_applies(recording):
+            report["truth_note"] = (f"not evaluated against the session's truth: it belongs to "
+                                    f"{', '.join(p.name for p in session.truth_recordings) or 'no recording'}, "
+                                    f"this solve used {Path(recording).name}")
+            log.info("%s", report["truth_note"])
+        else:
+            report["truth"] = evaluate(session, registered, sol.weights, hm, face_names,
+                                       correction_radius=correction_radius, show_progress=show_progress)
+    write_json(solve_dir / "report.json", report)
     return report

@@ -23,12 +23,12 @@ from pathlib import Path
 
 import numpy as np
 from scipy.interpolate import RBFInterpolator
-from vtkmodules.util.vtkAlgorithm import VTKPythonAlgorithmBase
 from vtkmodules.vtkCommonDataModel import vtkPolyData
 from vtkmodules.vtkCommonExecutionModel import vtkAlgorithm, vtkStreamingDemandDrivenPipeline
 
 from facevis.errors import InputError
 from facevis.kinematics.weights import blend
+from facevis.vtkfilter import FacevisFilter
 
 __all__ = ["BlendShapes", "local_correction", "write_time_series"]
 
@@ -58,7 +58,7 @@ def local_correction(points, marker_nodes, measured, *, radius: float = CORRECTI
     return points + f(points)
 
 
-class BlendShapes(VTKPythonAlgorithmBase):
+class BlendShapes(FacevisFilter):
     """Blend registered basis meshes by per-frame weights; a time-aware VTK algorithm.
 
     Connect every basis mesh to input port 0 (``AddInputConnection(0, ...)``
@@ -76,7 +76,6 @@ class BlendShapes(VTKPythonAlgorithmBase):
         self._weights = None
         self._correction = None
         self._basis_cache = None
-        self.error = None
 
     def FillInputPortInformation(self, port, info):  # noqa: N802 - VTK's name
         """One repeatable port of vtkPolyData."""
@@ -125,16 +124,8 @@ class BlendShapes(VTKPythonAlgorithmBase):
             info.Set(vtkStreamingDemandDrivenPipeline.TIME_RANGE(), [self._times[0], self._times[-1]], 2)
         return 1
 
-    def RequestData(self, request, inInfo, outInfo):  # noqa: N802
-        """Blend the frame nearest the requested time; keep an exception for :meth:`update`."""
-        self.error = None
-        try:
-            self._request_data(inInfo, outInfo)
-        except BaseException as exc:  # noqa: BLE001 - re-raised by update(); an interrupt too, or VTK prints it
-            self.error = exc
-        return 1
-
-    def _request_data(self, inInfo, outInfo):
+    def execute(self, request, inInfo, outInfo):
+        """Blend the frame nearest the requested time (a failure is raised by :meth:`update`)."""
         import pyvista as pv
 
         if self._weights is None:
@@ -174,15 +165,10 @@ class BlendShapes(VTKPythonAlgorithmBase):
 
     def update(self, time: float | None = None):
         """Update at ``time`` (s; default the first frame) and re-raise a failure's exception."""
-        if time is None:
-            self.Update()
-        else:
+        if time is not None:
             self.UpdateInformation()
             self.GetOutputInformation(0).Set(vtkStreamingDemandDrivenPipeline.UPDATE_TIME_STEP(), float(time))
-            self.Update()
-        if self.error is not None:
-            raise self.error
-        return self
+        return super().update()
 
 
 def write_time_series(blend: BlendShapes, folder: str | os.PathLike, *, name: str = "face",

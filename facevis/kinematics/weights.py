@@ -1,8 +1,8 @@
 """Blend weights of the basis shapes from measured markers (the paper's weight solve).
 
-The kernels of the weight stage (DESIGN section 3, layer 1): numpy / scipy
-arrays in, new arrays out, batched over all frames; no VTK, no I/O except the
-weights CSV, and the inputs are never modified.
+The kernels of the weight stage (docs: conventions): numpy / scipy
+arrays in, new arrays out, batched over all frames; no VTK, no I/O (the weights CSV is
+:mod:`facevis.io.tables`), and the inputs are never modified.
 
 The model
     Per frame ``f`` the weights ``k_f`` (``n_shapes``,) blend the registered
@@ -37,16 +37,13 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import scipy.linalg
 import scipy.optimize
 
-from facevis.errors import FileFormatError, InputError
-from facevis.files import atomic_path
+from facevis.errors import InputError
 
 __all__ = [
     "METHODS",
@@ -57,9 +54,7 @@ __all__ = [
     "design_matrix",
     "held_out_errors",
     "held_out_summary",
-    "read_weights_csv",
     "solve_weights",
-    "weights_to_csv",
 ]
 
 log = logging.getLogger(__name__)
@@ -881,117 +876,3 @@ def blend(basis_points, weights) -> np.ndarray:
     out = np.atleast_2d(w) @ P.reshape(P.shape[0], -1)
     out = out.reshape(-1, P.shape[1], 3)
     return out[0] if w.ndim == 1 else out
-
-
-def weights_to_csv(path: str | os.PathLike, times, weights, names) -> Path:
-    """Write weights to a CSV: header ``time_s,<shape>,...``, one row per frame, ``%.9g``.
-
-    NaN weights (unsolved frames) are written as empty fields.  The write is
-    atomic (a temporary file, then a rename).
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        The output file.
-    times : array_like (n_frames,)
-        Frame times in seconds, finite.
-    weights : array_like (n_frames, n_shapes)
-        The weights.
-    names : sequence of str
-        Shape names, one per column; no commas, quotes or newlines, unique.
-
-    Returns
-    -------
-    pathlib.Path
-        ``path``.
-
-    Examples
-    --------
-    >>> import tempfile, pathlib
-    >>> out = pathlib.Path(tempfile.mkdtemp()) / "weights.csv"
-    >>> _ = weights_to_csv(out, [0.0, 1 / 60], [[1.0, 0.0], [0.75, 0.25]], ["neutral", "a"])
-    >>> print(out.read_text(), end="")
-    time_s,neutral,a
-    0,1,0
-    0.0166666667,0.75,0.25
-    """
-    path = Path(path)
-    t = np.asarray(times, dtype=np.float64)
-    w = np.asarray(weights, dtype=np.float64)
-    names = [str(n) for n in names]
-    if w.ndim != 2:
-        raise InputError(f"{path}: weights have shape {w.shape}, expected (n_frames, n_shapes)")
-    if t.shape != (w.shape[0],):
-        raise InputError(f"{path}: {t.size} times for {w.shape[0]} frames of weights")
-    if not np.isfinite(t).all():
-        raise InputError(f"{path}: the times hold NaN or infinite values")
-    if len(names) != w.shape[1]:
-        raise InputError(f"{path}: {len(names)} shape names for {w.shape[1]} weight columns")
-    bad = [n for n in names if not n or any(ch in n for ch in ',"\n\r')]
-    if bad:
-        raise InputError(f"{path}: shape names must be non-empty, without commas, quotes or newlines: {bad[0]!r}")
-    if len(set(names)) != len(names) or "time_s" in names:
-        raise InputError(f"{path}: shape names must be unique and not 'time_s': {', '.join(names)}")
-    if np.isinf(w).any():
-        raise InputError(f"{path}: the weights hold infinite values")
-    fmt = ",".join(["%.9g"] * (w.shape[1] + 1))
-    rows = np.concatenate([t[:, None], w], axis=1).tolist()
-    body = "\n".join(fmt % tuple(row) for row in rows).replace("nan", "")
-    with atomic_path(path) as tmp:
-        tmp.write_text(",".join(["time_s", *names]) + "\n" + body + "\n", encoding="utf-8", newline="\n")
-    return path
-
-
-def read_weights_csv(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
-    """Read a weights CSV written by :func:`weights_to_csv`.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        The CSV file.
-
-    Returns
-    -------
-    times : ndarray (n_frames,)
-    weights : ndarray (n_frames, n_shapes)
-        NaN where a field is empty.
-    names : tuple of str
-
-    Raises
-    ------
-    FileFormatError
-        If the file is missing, not a weights CSV, or has a bad row.
-    """
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except OSError as exc:
-        raise FileFormatError(path, f"cannot read the file ({exc.strerror or exc})") from None
-    except UnicodeDecodeError:
-        raise FileFormatError(path, "not a text file; expected a weights CSV") from None
-    lines = text.splitlines()
-    if not lines or not lines[0].strip():
-        raise FileFormatError(path, "the file is empty; expected a header time_s,<shape>,...")
-    header = [h.strip() for h in lines[0].split(",")]
-    if header[0] != "time_s" or len(header) < 2:
-        raise FileFormatError(path, f"not a weights CSV: header {lines[0][:60]!r}, expected time_s,<shape>,...")
-    names = tuple(header[1:])
-    if not all(names) or len(set(names)) != len(names):
-        raise FileFormatError(path, "the header's shape names must be non-empty and unique")
-    width = len(header)
-    values: list[list[float]] = []
-    for number, line in enumerate(lines[1:], start=2):
-        if not line.strip():
-            continue
-        fields = line.split(",")
-        if len(fields) != width:
-            raise FileFormatError(path, f"line {number} has {len(fields)} fields, the header has {width}")
-        try:
-            row = [float(f) if f.strip() else math.nan for f in fields]
-        except ValueError:
-            raise FileFormatError(path, f"line {number}: a field is not a number") from None
-        if not math.isfinite(row[0]):
-            raise FileFormatError(path, f"line {number}: time_s is missing or not finite")
-        values.append(row)
-    table = np.array(values, dtype=np.float64).reshape(-1, width)
-    return table[:, 0].copy(), table[:, 1:].copy(), names

@@ -30,66 +30,16 @@ import os
 from collections.abc import Mapping
 from pathlib import Path
 
-import numpy as np
-
 from facevis import __version__
 from facevis.errors import FileFormatError, InputError
-from facevis.files import atomic_path
+from facevis.files import atomic_path, json_ready
 
-__all__ = ["json_ready", "report_numbers", "write_report_html"]
+__all__ = ["report_numbers", "write_report_html"]
 
 log = logging.getLogger(__name__)
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _RESERVED = ("facevis_version", "session", "fit", "solve")
-
-
-def json_ready(value, *, where: str = "report"):
-    """A copy of ``value`` made of dicts, lists, str, int, float, bool and None only.
-
-    Parameters
-    ----------
-    value : object
-        Nested dicts, lists, tuples, numpy arrays and scalars, paths.
-    where : str
-        Where ``value`` sits, for the error message.
-
-    Returns
-    -------
-    object
-        The same structure; NaN and infinite floats become ``None``, tuples
-        and arrays lists, paths strings, dict keys strings.
-
-    Raises
-    ------
-    InputError
-        A value of any other type (say an open file or a mesh).
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> json_ready({"a": np.array([1.0, np.nan]), "b": (np.int64(2), np.inf)})
-    {'a': [1.0, None], 'b': [2, None]}
-    """
-    if value is None or isinstance(value, (bool, str)):
-        return value
-    if isinstance(value, np.bool_):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        v = float(value)
-        return v if math.isfinite(v) else None
-    if isinstance(value, os.PathLike):
-        return os.fspath(value)
-    if isinstance(value, Mapping):
-        return {str(k): json_ready(v, where=f"{where}.{k}") for k, v in value.items()}
-    if isinstance(value, np.ndarray):
-        return [json_ready(v, where=f"{where}[]") for v in value.tolist()] if value.ndim else \
-            json_ready(value.item(), where=where)
-    if isinstance(value, (list, tuple)):
-        return [json_ready(v, where=f"{where}[{k}]") for k, v in enumerate(value)]
-    raise InputError(f"{where}: a {type(value).__name__} cannot go into a JSON report")
 
 
 def report_numbers(fit_report: Mapping | None, solve_report: Mapping | None, extra: Mapping | None = None) -> dict:
@@ -111,7 +61,7 @@ def report_numbers(fit_report: Mapping | None, solve_report: Mapping | None, ext
     dict
         ``facevis_version``, ``session`` (the session name both stage
         reports give, or None), ``fit``, ``solve`` and the ``extra``
-        sections, every value passed through :func:`json_ready` (NaN ->
+        sections, every value passed through :func:`facevis.files.json_ready` (NaN ->
         ``None``), so ``json.dumps(..., allow_nan=False)`` succeeds.
 
     Raises

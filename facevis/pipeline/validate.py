@@ -22,8 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from facevis.errors import FileFormatError, InputError
+from facevis.io.session import check_times
 
-__all__ = ["STAGES", "check_session", "check_solve_options", "check_times", "session_stages"]
+__all__ = ["STAGES", "check_session", "check_solve_options", "session_stages"]
 
 #: What a call will do with the session: ``fit`` needs the generic mesh and every scan's marks, ``solve`` the
 #: markers (and a fit), ``video`` the audio, video and camera it finds, ``info`` only reads what is there.
@@ -35,23 +36,6 @@ def session_stages(session, *, markers=None) -> tuple[str, ...]:
     fit = session.generic_mesh is not None and all(e.marks is not None for e in session.scans.values())
     solve = fit and (session.markers is not None or markers is not None)
     return ("fit", "solve", "video") if solve else ("fit",) if fit else ("info",)
-
-
-def check_times(times, t0: float, t1: float, *, what: str = "--times") -> list[float] | None:
-    """``times`` as floats, each finite and within the recording ``[t0, t1]`` (half a millisecond of slack)."""
-    if times is None:
-        return None
-    out = []
-    for t in np.atleast_1d(np.asarray(times, dtype=object)).tolist():
-        if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t):
-            raise InputError(f"{what}: {t!r} is not a finite time in seconds")
-        if not t0 - 5e-4 <= t <= t1 + 5e-4:
-            raise InputError(f"{what}: {t:g} s lies outside the recording ({t0:.3f} .. {t1:.3f} s on the marker "
-                             f"clock)")
-        out.append(float(t))
-    if not out:
-        raise InputError(f"{what}: give at least one time")
-    return out
 
 
 def check_solve_options(*, n_shapes: int | None = None, method: str = "lstsq", bounds=None, ridge: float = 0.0,
@@ -155,7 +139,7 @@ def check_session(session, *, stages=("info",), markers: str | os.PathLike | Non
     fit = "fit" in stages or "solve" in stages
     generic = None
     if fit:
-        from facevis.fit.stage import read_generic
+        from facevis.fit.generic import read_generic
 
         if session.generic_mesh is None or session.generic_contours is None:
             raise FileFormatError(session.manifest, "[generic] must name the generic mesh and its contours to fit")
@@ -164,7 +148,7 @@ def check_session(session, *, stages=("info",), markers: str | os.PathLike | Non
             raise FileFormatError(session.manifest, f"scans {unmarked} have no feature marks ([scans.<name>] marks)")
         generic = read_generic(session.generic_mesh, session.generic_contours)
     elif session.generic_mesh is not None and session.generic_contours is not None:
-        from facevis.fit.stage import read_generic
+        from facevis.fit.generic import read_generic
 
         generic = read_generic(session.generic_mesh, session.generic_contours)
     for name in progress(session.shapes, desc="check scans", enable=show_progress):
@@ -195,14 +179,18 @@ def check_session(session, *, stages=("info",), markers: str | os.PathLike | Non
             raise InputError("--times: the session has no marker recording to place them in")
         check_times(times, *span)
 
-    if session.truth is not None:             # the reference files the stages read, when the session has them
-        from facevis.figures.timeseries import read_phonemes
-        from facevis.fit.stage import read_scan_truth
+    if session.truth_scan_markers is not None:    # the reference and the annotations, when the session has them
+        from facevis.io.reference import read_scan_markers
 
-        if (session.truth / "scans.json").is_file():
-            read_scan_truth(session.truth / "scans.json", session.shapes)
-        if (session.truth / "phonemes.csv").is_file():
-            read_phonemes(session.truth / "phonemes.csv")
+        read_scan_markers(session.truth_scan_markers, session.shapes)
+    if session.phonemes is not None:
+        from facevis.io.annotations import read_phonemes
+
+        read_phonemes(session.phonemes)
+    if session.truth_surface is not None:
+        from facevis.evaluation.reference import load_reference
+
+        load_reference(session)
 
     if session.audio is not None:
         from facevis.io.audio import read_wav

@@ -13,7 +13,10 @@ The face is drawn with the neutral scan's colour map (its void samples
 given the colour of the nearest valid one) through the basis mesh's
 texture coordinates (the basis meshes share them), seen from the
 session's video camera when there is one (so it can be laid beside the
-video), else from the front of the head frame.
+video), else from the front of the face: the solve's frames have the lab's
+axes, so the view takes the session's ``lab_front`` and ``lab_up``
+(:attr:`AnimationData.front`, :attr:`AnimationData.up`).  The scene's pieces
+are :mod:`facevis.render.scene`'s.
 """
 
 from __future__ import annotations
@@ -22,16 +25,30 @@ import numpy as np
 
 from facevis.errors import InputError
 from facevis.progress import progress
-from facevis.render.offscreen import ensure_offscreen
+from facevis.render.scene import (
+    BACKGROUND,
+    face_actor,
+    fill_void_texture,
+    front_camera,
+    grab,
+    heat_actor,
+    plotter,
+    set_points,
+)
 
-__all__ = ["AnimationData", "animation_scale", "draw_overlay", "load_animation", "marker_field", "render_animation",
-           "render_compare", "render_frames", "COMPARE_PANELS"]
-
-BACKGROUND = (0.16, 0.18, 0.22)
+__all__ = ["AnimationData", "COMPARE_PANELS", "animation_scale", "draw_overlay", "front_view", "load_animation",
+           "marker_field", "render_animation", "render_compare", "render_frames"]
 
 
 class AnimationData:
-    """What the renderers need, loaded from a solve folder: basis, weights, head poses, markers."""
+    """What the renderers need, loaded from a solve folder: basis, weights, head poses, markers, view directions.
+
+    ``front`` and ``up`` are the directions the face looks and up in the
+    solve's frames (the session's ``lab_front`` and ``lab_up``: the registered
+    basis has the lab's axes); ``texture`` is the neutral scan's colour map
+    with its voids filled (:func:`facevis.render.scene.fill_void_texture`),
+    or None.
+    """
 
     def __init__(self, session, solve_dir):
         from facevis.kinematics.solve import SolveResult, read_solve
@@ -45,8 +62,9 @@ class AnimationData:
         self.basis = result.basis
         self.session = session
         self.marker_nodes = result.marker_nodes
+        self.front, self.up = tuple(session.lab_front), tuple(session.lab_up)
         scan = session.read_scan(session.shapes[0])
-        self.texture = _fill_void_texture(scan.texture, scan.valid) if scan.texture is not None else None
+        self.texture = fill_void_texture(scan.texture, scan.valid) if scan.texture is not None else None
 
     def frame(self, t: float) -> int:
         """Marker frame nearest time ``t``."""
@@ -72,16 +90,6 @@ class AnimationData:
         return apply_rigid(self.R[k], self.t[k], np.asarray(self.markers.positions[k]))
 
 
-def _fill_void_texture(texture, valid):
-    """The colour map with every void sample given the colour of the nearest valid one (no black holes)."""
-    from scipy.ndimage import distance_transform_edt
-
-    if valid.all() or not valid.any():
-        return texture
-    _, (ii, jj) = distance_transform_edt(~valid, return_indices=True)
-    return texture[ii, jj]
-
-
 def load_animation(session, solve_dir) -> AnimationData:
     """Load :class:`AnimationData` from ``solve_dir`` (a run's ``solve`` folder, or its :class:`SolveResult`)."""
     return AnimationData(session, solve_dir)
@@ -105,63 +113,32 @@ def _audio_on_marker_clock(session, t0: float, duration: float):
     return out, rate
 
 
-def _plotter(size, shape=(1, 1)):
-    import pyvista as pv
+def front_view(p, data: AnimationData, size, *, margin: float = 1.5) -> None:
+    """Look at the face of the first frame (head frame) from its front, ``data.front`` and ``data.up``.
 
-    ensure_offscreen()
-    theme = pv.themes.Theme()
-    theme.multi_samples = 0  # multisampling costs about 4x on llvmpipe
-    return pv.Plotter(off_screen=True, window_size=list(size), theme=theme, shape=shape, border=False)
-
-
-def _face_actor(plotter, data: AnimationData):
-    import pyvista as pv
-
-    from facevis.io.texture import texture_to_image
-
-    mesh = data.basis_meshes[0].copy(deep=True)
-    if data.texture is None:
-        plotter.add_mesh(mesh, color=(0.85, 0.7, 0.6), smooth_shading=True, ambient=0.25, diffuse=0.8)
-        return mesh
-    tex = pv.Texture(texture_to_image(data.texture))
-    tex.interpolate = True
-    plotter.add_mesh(mesh, texture=tex, smooth_shading=True, ambient=0.25, diffuse=0.8, specular=0.05)
-    return mesh
-
-
-def _heat_actor(plotter, data: AnimationData, vmax: float):
-    """The error-heatmap face (point array ``error_mm``, zero until set) with its colour bar in mm.
-
-    One scale ``[0, vmax]``, grey where the field is NaN (no marker near),
-    magenta above the scale.  Returns the mesh and its actor.
+    Parameters
+    ----------
+    p : pyvista.Plotter
+        Its current renderer gets the camera.
+    data : AnimationData
+    size : tuple of int
+        ``(width, height)`` of the viewport.
+    margin : float
+        How much larger than the face the view is (room to move).
     """
-    heat = data.basis_meshes[0].copy(deep=True)
-    heat.point_data["error_mm"] = np.zeros(heat.n_points)
-    actor = plotter.add_mesh(heat, scalars="error_mm", cmap="viridis", clim=[0.0, vmax], nan_color="lightgrey",
-                             above_color="magenta", smooth_shading=True,
-                             scalar_bar_args={"title": "error (mm)", "color": "white", "vertical": True,
-                                              "position_x": 0.80, "position_y": 0.15, "height": 0.7, "width": 0.08,
-                                              "title_font_size": 16, "label_font_size": 14, "n_labels": 3,
-                                              "above_label": f"> {vmax:g}", "fmt": "%.1f"})
-    return heat, actor
+    pts = data.points(0, frame="head")
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    front_camera(p, (lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]), size, front=data.front, up=data.up, margin=margin,
+                 view_angle=22.0)
 
 
-def _set_points(mesh, pts):
-    mesh.points = pts
-    mesh.compute_normals(inplace=True, cell_normals=False, split_vertices=False, consistent_normals=False,
-                         auto_orient_normals=False)
-
-
-def _camera_or_front(plotter, data: AnimationData, camera):
+def _camera_or_front(p, data: AnimationData, camera, size):
     """Look through the session's camera (lab frame) or, without one, at the face in the head frame."""
     if camera is not None:
-        camera.apply_to_plotter(plotter, clipping_range=(100.0, 1e4))
+        camera.apply_to_plotter(p, clipping_range=(100.0, 1e4))
         return "lab"
-    # the head frame is the lab frame at the reference pose: the face looks toward the lab's -Y there
-    # (for the digital speaker: X to the speaker's left, Z up), so the camera stands on -Y
-    c = np.nanmean(data.points(0, frame="head"), axis=0)
-    plotter.camera_position = [tuple(c + [0.0, -700.0, 0.0]), tuple(c), (0.0, 0.0, 1.0)]
-    plotter.camera.view_angle = 22.0
+    front_view(p, data, size)
     return "head"
 
 
@@ -200,18 +177,18 @@ def render_animation(session, solve_dir, path, *, fps: float | None = None, size
     duration = float(data.times.size / data.markers.rate_hz)
     n = int(round(duration * fps))
     samples, rate = _audio_on_marker_clock(session, t0, n / fps) if audio else (None, None)
-    plotter = _plotter(size)
+    p = plotter(size)
     try:
-        plotter.set_background(BACKGROUND)
-        mesh = _face_actor(plotter, data)
-        frame_kind = _camera_or_front(plotter, data, camera)
+        p.set_background(BACKGROUND)
+        mesh, _ = face_actor(p, data.basis_meshes[0], data.texture)
+        frame_kind = _camera_or_front(p, data, camera, size)
         with VideoWriter(path, fps=fps, size=size, audio=samples, audio_rate=rate, threaded=True) as writer:
             for i in progress(range(n), desc="animation", enable=show_progress):
                 k = data.frame(t0 + i / fps)
-                _set_points(mesh, data.points(k, frame=frame_kind))
-                writer.write(_grab(plotter))
+                set_points(mesh, data.points(k, frame=frame_kind))
+                writer.write(grab(p))
     finally:
-        plotter.close()
+        p.close()
     return {"n_frames": n, "fps": fps, "duration_s": n / fps, "start_time_s": t0, "has_audio": samples is not None}
 
 
@@ -223,42 +200,25 @@ def render_frames(session, solve_dir, times, *, size=(640, 480)) -> list[np.ndar
     camera = read_camera(session.camera) if session.camera is not None else None
     if camera is not None:
         size = (camera.width, camera.height)
-    from facevis.pipeline.validate import check_times
+    from facevis.io.session import check_times
 
     times = check_times(times, float(data.times[0]), float(data.times[-1]), what="times")
-    plotter = _plotter(size)
+    p = plotter(size)
     images = []
     try:
-        plotter.set_background(BACKGROUND)
-        mesh = _face_actor(plotter, data)
-        kind = _camera_or_front(plotter, data, camera)
+        p.set_background(BACKGROUND)
+        mesh, _ = face_actor(p, data.basis_meshes[0], data.texture)
+        kind = _camera_or_front(p, data, camera, size)
         for t in times:
-            _set_points(mesh, data.points(data.frame(t), frame=kind))
-            images.append(_grab(plotter).copy())
+            set_points(mesh, data.points(data.frame(t), frame=kind))
+            images.append(grab(p).copy())
     finally:
-        plotter.close()
+        p.close()
     return images
 
 
-def _label(plotter, text, position="upper_left", size=10):
-    return plotter.add_text(text, position=position, font_size=size, color="white")
-
-
-def _grab(plotter) -> np.ndarray:
-    """Render the window and read its pixels back as an ``(h, w, 3)`` uint8 image, top row first.
-
-    This is the whole cost of a frame (pyvista's screenshot may return the
-    last image when it believes nothing changed; here every call renders).
-    """
-    from vtkmodules.util.numpy_support import vtk_to_numpy
-    from vtkmodules.vtkCommonCore import vtkUnsignedCharArray
-
-    rw = plotter.ren_win
-    rw.Render()
-    w, h = rw.GetSize()
-    arr = vtkUnsignedCharArray()
-    rw.GetPixelData(0, 0, w - 1, h - 1, 0, arr, 0)
-    return vtk_to_numpy(arr).reshape(h, w, 3)[::-1]
+def _label(p, text, position="upper_left", size=10):
+    return p.add_text(text, position=position, font_size=size, color="white")
 
 
 class _TextStamp:
@@ -378,21 +338,21 @@ def render_compare(session, solve_dir, path, *, field_fn=None, vmax: float | Non
     size = (len(panels) * w, h)
     text = _TextStamp()
     stamp_on_video = panels[0] == "video"
-    plotter = _plotter((len(rendered) * w, h), shape=(1, len(rendered))) if rendered else None
+    p = plotter((len(rendered) * w, h), shape=(1, len(rendered))) if rendered else None
     face = heat = t_text = None
     try:
         for c, kind in enumerate(rendered):
-            plotter.subplot(0, c)
-            plotter.set_background(BACKGROUND)
+            p.subplot(0, c)
+            p.set_background(BACKGROUND)
             if kind == "face":
-                face = _face_actor(plotter, data)
-                _label(plotter, "synthesized (same camera)")
+                face, _ = face_actor(p, data.basis_meshes[0], data.texture)
+                _label(p, "synthesized (same camera)")
             else:
-                heat, _ = _heat_actor(plotter, data, vmax)
-                _label(plotter, "marker-based error (grey: no marker near)")
-            camera.apply_to_plotter(plotter, clipping_range=(100.0, 1e4))
+                heat, _ = heat_actor(p, data.basis_meshes[0], vmax)
+                _label(p, "marker-based error (grey: no marker near)")
+            camera.apply_to_plotter(p, clipping_range=(100.0, 1e4))
             if c == 0 and not stamp_on_video:
-                t_text = _label(plotter, "", position="lower_left")
+                t_text = _label(p, "", position="lower_left")
         frames = read_video_frames(session.video, inside, prefetch=4)
         out = np.empty((h, size[0], 3), np.uint8)
         with VideoWriter(path, fps=fps, size=size, audio=samples, audio_rate=rate, preset=preset,
@@ -402,14 +362,14 @@ def render_compare(session, solve_dir, path, *, field_fn=None, vmax: float | Non
                 stamp = f"t = {vt[kv]:.3f} s (video frame {kv}, marker frame {k})"
                 pts = data.points(k, frame="lab")
                 if face is not None:
-                    _set_points(face, pts)
+                    set_points(face, pts)
                 if heat is not None:
-                    _set_points(heat, pts)
+                    set_points(heat, pts)
                     heat.point_data["error_mm"][:] = field_fn(data, k)
                     heat.GetPointData().GetArray("error_mm").Modified()
                 if t_text is not None:
                     t_text.SetText(0, stamp)
-                image3d = _grab(plotter) if plotter is not None else None
+                image3d = grab(p) if p is not None else None
                 c3d = 0
                 for c, kind in enumerate(panels):
                     panel = out[:, c * w:(c + 1) * w]
@@ -423,8 +383,8 @@ def render_compare(session, solve_dir, path, *, field_fn=None, vmax: float | Non
                         c3d += 1
                 writer.write(out)
     finally:
-        if plotter is not None:
-            plotter.close()
+        if p is not None:
+            p.close()
     return {"n_frames": int(inside.size), "fps": fps, "size": list(size), "panels": list(panels),
             "has_audio": samples is not None}
 
@@ -483,8 +443,8 @@ def marker_field(data: AnimationData, k: int, *, radius: float = 20.0) -> np.nda
 
 def animation_scale(data: AnimationData, *, percentile: float = 99.0) -> float:
     """One colour scale (mm) for a whole animation: the ``percentile`` of every marker residual, rounded up."""
-    from facevis.evaluation.fields import fixed_scale
     from facevis.kinematics.weights import blend
+    from facevis.render.colors import fixed_scale
 
     synth = blend(data.basis[:, data.marker_nodes], np.nan_to_num(data.weights))
     return fixed_scale(np.linalg.norm(synth - np.asarray(data.markers.positions), axis=2), percentile=percentile)

@@ -6,29 +6,32 @@ synthesized marker nodes as small spheres in two colours, the error vectors
 between them as lines, and optional labels; vertices without evidence (NaN)
 are drawn grey.  :func:`render_error_comparison` puts the marker-based
 estimate, its held-out version and the true error side by side on one
-scale, and :func:`plot_error_scatter` plots estimate against truth per
-vertex with their correlation.
+scale; the scatter plot of estimate against truth per vertex is
+:func:`facevis.figures.errors.plot_error_scatter`.
 
-Views: without a :class:`facevis.evaluation.camera.Camera` the face is seen from the
-front in the frame of the mesh as the marker (lab) frame of the digital
-speaker has it: the camera looks along +y with +z up, so the speaker's left
-(+x) is on the right of the picture, as a person facing the speaker sees it.
-PyVista's plotting and matplotlib are imported only when a function is
-called.
+Views: without a :class:`facevis.evaluation.camera.Camera` the face is seen
+from its front (:func:`facevis.render.scene.front_camera`) in the frame of
+the mesh, whose directions the caller gives: ``front`` (where the face looks)
+and ``up``, for a solve's meshes the session's ``lab_front`` and ``lab_up``
+(default the lab directions of :mod:`facevis.conventions` that a session
+without ``[markers] up/front`` gets).  The speaker's left is on the right of
+the picture, as a person facing the speaker sees it.  PyVista's plotting and
+matplotlib are imported only when a function is called.
 """
 
 from __future__ import annotations
 
 import logging
 import os
-from pathlib import Path
 
 import numpy as np
 
+from facevis.conventions import LAB_FRONT, LAB_UP
 from facevis.errors import InputError
-from facevis.evaluation.fields import field_correlation, fixed_scale
+from facevis.render.colors import distance_colormap, fixed_scale
+from facevis.render.scene import add_horizontal_colorbar, front_camera, plotter, screenshot, write_png
 
-__all__ = ["MEASURED_COLOR", "SYNTH_COLOR", "plot_error_scatter", "render_error_comparison", "render_error_heatmap"]
+__all__ = ["MEASURED_COLOR", "SYNTH_COLOR", "VECTOR_COLOR", "render_error_comparison", "render_error_heatmap"]
 
 log = logging.getLogger(__name__)
 
@@ -37,25 +40,9 @@ MEASURED_COLOR = "white"
 SYNTH_COLOR = "black"
 VECTOR_COLOR = "black"
 
-_FIGURE_EXTENSIONS = (".png", ".pdf", ".svg")
-
-
-def _front_view(plotter, bounds, window_size, *, margin: float = 1.06) -> None:
-    """Look along +y at the centre of ``bounds``, up +z, 20 degrees: the face of the lab frame from the front."""
-    xmin, xmax, ymin, ymax, zmin, zmax = bounds
-    centre = np.array([(xmin + xmax) / 2, (ymin + ymax) / 2, (zmin + zmax) / 2])
-    aspect = window_size[0] / window_size[1]
-    half_height = margin * max((zmax - zmin) / 2, (xmax - xmin) / 2 / aspect)
-    distance = half_height / np.tan(np.radians(10.0)) + (ymax - ymin) / 2
-    plotter.camera.view_angle = 20.0
-    plotter.camera_position = [tuple(centre - [0.0, distance, 0.0]), tuple(centre), (0.0, 0.0, 1.0)]
-
-
 def _colormap(cmap, signed: bool, vmax: float, n_colors: int = 256):
     import matplotlib as mpl
     from matplotlib.colors import ListedColormap
-
-    from facevis.render.fit import distance_colormap
 
     if signed:
         return distance_colormap(cmap or "coolwarm", vmax=vmax, n_colors=n_colors)
@@ -127,8 +114,6 @@ def _add_overlays(plotter, measured, synth, labels, *, radius: float, who: str, 
 
 def _add_bar(plotter, mapper, *, signed: bool, vmax: float, width_px: int, title: str, text_scale: float = 1.0,
              **position):
-    from facevis.render.scans import add_horizontal_colorbar
-
     n_labels = 5 if width_px * position.get("width", 1.0) >= 700 * text_scale else 3
     add_horizontal_colorbar(plotter, mapper, title=title, fmt="%+.2f" if signed else "%.2f", n_labels=n_labels,
                             above_label=f"> {vmax:g}", below_label=f"< {-vmax:g}" if signed else None,
@@ -156,7 +141,8 @@ def render_error_heatmap(mesh, field, *, markers_measured=None, markers_synth=No
                          vmax: float | None = None, signed: bool = False, cmap=None, no_evidence_color="lightgrey",
                          above_color=None, below_color=None, camera=None, window_size: tuple[int, int] = (480, 600),
                          title: str | None = None, bar_title: str | None = None, marker_radius: float = 1.3,
-                         background="white", path: str | os.PathLike | None = None) -> np.ndarray:
+                         background="white", front=LAB_FRONT, up=LAB_UP,
+                         path: str | os.PathLike | None = None) -> np.ndarray:
     """Render an error field on its mesh, with markers, error vectors and a colour bar in mm.
 
     Parameters
@@ -174,7 +160,7 @@ def render_error_heatmap(mesh, field, *, markers_measured=None, markers_synth=No
         Marker names, written at the measured markers (else the nodes).
     vmax : float, optional
         Top of the colour scale (mm); pass one value for every frame of an
-        animation (:func:`facevis.evaluation.fields.fixed_scale`).  Default: the
+        animation (:func:`facevis.render.colors.fixed_scale`).  Default: the
         99th percentile of this field, rounded up.
     signed : bool
         A signed field: diverging map over ``[-vmax, vmax]``; else a
@@ -189,7 +175,8 @@ def render_error_heatmap(mesh, field, *, markers_measured=None, markers_synth=No
         dark red and dark blue for signed fields).
     camera : facevis.evaluation.camera.Camera, optional
         Render from this camera (at its image size); else a front view (see
-        the module docstring) of ``window_size``.
+        the module docstring) of ``window_size``, with room for the colour
+        bar under the face.
     window_size : tuple of int
         ``(width, height)`` in pixels without a camera.  The marker labels
         and the colour bar grow with the width (their sizes at 480 pixels,
@@ -203,6 +190,10 @@ def render_error_heatmap(mesh, field, *, markers_measured=None, markers_synth=No
         Radius of the marker spheres (mm).
     background : color
         Background colour.
+    front, up : str or sequence of 3 float
+        Where the face looks and which way is up in the mesh's frame, for the
+        front view without a camera (``session.lab_front``, ``session.lab_up``
+        for a solve's meshes).
     path : str or os.PathLike, optional
         Also save the picture as PNG.
 
@@ -217,11 +208,6 @@ def render_error_heatmap(mesh, field, *, markers_measured=None, markers_synth=No
         A field that does not match the mesh, marker arrays of other shapes,
         or labels without markers.
     """
-    import pyvista as pv
-
-    from facevis.render.offscreen import ensure_offscreen
-    from facevis.render.scans import write_png
-
     who = "render_error_heatmap"
     f = _check_field(mesh, field, who)
     measured = _points3(markers_measured, "measured markers", who)
@@ -229,31 +215,26 @@ def render_error_heatmap(mesh, field, *, markers_measured=None, markers_synth=No
     vmax, lut, clim, above_color, below_color = _options(f, vmax, signed, cmap, above_color, below_color)
     size = [int(camera.width), int(camera.height)] if camera is not None else [int(v) for v in window_size]
 
-    ensure_offscreen()
-    theme = pv.themes.Theme()
-    theme.multi_samples = 0
-    plotter = pv.Plotter(off_screen=True, window_size=size, theme=theme)
+    p = plotter(size)
     try:
-        plotter.set_background(background)
-        actor = _add_field(plotter, mesh, f, lut=lut, clim=clim, no_evidence_color=no_evidence_color,
+        p.set_background(background)
+        actor = _add_field(p, mesh, f, lut=lut, clim=clim, no_evidence_color=no_evidence_color,
                            above_color=above_color, below_color=below_color)
         scale = _text_scale(size)
-        _add_overlays(plotter, measured, synth, labels, radius=marker_radius, who=who, text_scale=scale)
+        _add_overlays(p, measured, synth, labels, radius=marker_radius, who=who, text_scale=scale)
         if camera is not None:
-            camera.apply_to_plotter(plotter)
+            camera.apply_to_plotter(p)
         else:
-            b = np.array(mesh.bounds, dtype=float)
-            pad = 0.16 * (b[5] - b[4])
-            _front_view(plotter, (b[0], b[1], b[2], b[3], b[4] - pad, b[5]), size)
-        _add_bar(plotter, actor.mapper, signed=signed, vmax=vmax, width_px=size[0], title=bar_title or "error (mm)",
+            front_camera(p, mesh.bounds, size, front=front, up=up, margin=1.06, room_below=0.16)
+        _add_bar(p, actor.mapper, signed=signed, vmax=vmax, width_px=size[0], title=bar_title or "error (mm)",
                  text_scale=scale, position_x=0.1, position_y=0.06, width=0.8)
         # corner texts: vtkCornerAnnotation already scales them with the window
-        plotter.add_text("grey: no evidence", position="upper_right", font_size=8, color="dimgray")
+        p.add_text("grey: no evidence", position="upper_right", font_size=8, color="dimgray")
         if title:
-            plotter.add_text(title, position="upper_left", font_size=10, color="black")
-        image = np.asarray(plotter.screenshot(return_img=True))[:, :, :3].copy()
+            p.add_text(title, position="upper_left", font_size=10, color="black")
+        image = screenshot(p)
     finally:
-        plotter.close()
+        p.close()
     if path is not None:
         write_png(image, path)
     log.debug("error heatmap: scale %g mm", vmax)
@@ -265,27 +246,26 @@ def render_error_comparison(mesh, estimate, held_out, truth, *, markers_measured
                             above_color=None, camera=None, tile_size: tuple[int, int] = (400, 500),
                             titles=("estimate (solve residuals)", "held-out estimate", "true error"),
                             title: str | None = None, bar_height: int = 110, marker_radius: float = 1.3,
-                            path: str | os.PathLike | None = None, scatter_path: str | os.PathLike | None = None,
-                            dpi: int = 300) -> np.ndarray:
+                            front=LAB_FRONT, up=LAB_UP, path: str | os.PathLike | None = None) -> np.ndarray:
     """The marker-based error estimate held against the truth: [estimate | held-out estimate | true error].
 
     The three magnitude fields share one colour scale and one colour bar
     under the tiles; the markers and error vectors are drawn on the two
-    estimates.  With ``scatter_path`` the scatter plot of estimate against
-    truth per vertex is written too (:func:`plot_error_scatter`).
+    estimates.  The scatter plot of estimate against truth per vertex is
+    :func:`facevis.figures.errors.plot_error_scatter`.
 
     Parameters
     ----------
     mesh : pyvista.PolyData
-        The synthesized face (lab frame on the digital speaker).
+        The synthesized face, in the frame of the markers.
     estimate, held_out, truth : array_like, shape (n_points,)
         The field from the solve's residuals, from the held-out residuals,
         and the true per-vertex error (mm); NaN: no evidence.
-    markers_measured, markers_synth, labels, cmap, no_evidence_color, above_color, camera, marker_radius
+    markers_measured, markers_synth, labels, cmap, no_evidence_color, above_color, camera, marker_radius, front, up
         As for :func:`render_error_heatmap`.
     vmax : float, optional
         The shared scale; default from all three fields
-        (:func:`facevis.evaluation.fields.fixed_scale`).
+        (:func:`facevis.render.colors.fixed_scale`).
     tile_size : tuple of int
         ``(width, height)`` of one tile (a camera's image size overrides it).
     titles : tuple of 3 str
@@ -296,20 +276,11 @@ def render_error_comparison(mesh, estimate, held_out, truth, *, markers_measured
         Height in pixels of the colour-bar strip.
     path : str or os.PathLike, optional
         Save the picture as PNG.
-    scatter_path : str or os.PathLike, optional
-        Save the scatter plot (``.png`` at ``dpi``, ``.pdf`` or ``.svg``).
-    dpi : int
-        Resolution of the scatter PNG (at least 300).
 
     Returns
     -------
     ndarray, shape (tile height + bar_height, 3 * tile width, 3), uint8
     """
-    import pyvista as pv
-
-    from facevis.render.offscreen import ensure_offscreen
-    from facevis.render.scans import write_png
-
     who = "render_error_comparison"
     fields = [_check_field(mesh, a, who) for a in (estimate, held_out, truth)]
     measured = _points3(markers_measured, "measured markers", who)
@@ -319,127 +290,37 @@ def render_error_comparison(mesh, estimate, held_out, truth, *, markers_measured
     vmax, lut, clim, above_color, below_color = _options(np.concatenate(fields), vmax, False, cmap, above_color, None)
     tw, th = (int(camera.width), int(camera.height)) if camera is not None else (int(tile_size[0]), int(tile_size[1]))
     size = [3 * tw, th + int(bar_height)]
-    b = np.array(mesh.bounds, dtype=float)
-    view = (b[0], b[1], b[2], b[3], b[4], b[5])
 
-    ensure_offscreen()
-    theme = pv.themes.Theme()
-    theme.multi_samples = 0
-    plotter = pv.Plotter(off_screen=True, window_size=size, shape=(2, 3), theme=theme,
-                         row_weights=[th, int(bar_height)],
-                         groups=[(1, np.s_[:])], border=False)
+    p = plotter(size, shape=(2, 3), row_weights=[th, int(bar_height)], groups=[(1, np.s_[:])])
     try:
         mapper = None
         for k, (f, caption) in enumerate(zip(fields, titles)):
-            plotter.subplot(0, k)
-            plotter.set_background("white", all_renderers=False)
-            actor = _add_field(plotter, mesh, f, lut=lut, clim=clim, no_evidence_color=no_evidence_color,
+            p.subplot(0, k)
+            p.set_background("white", all_renderers=False)
+            actor = _add_field(p, mesh, f, lut=lut, clim=clim, no_evidence_color=no_evidence_color,
                                above_color=above_color, below_color=below_color)
             mapper = mapper or actor.mapper
             if k < 2:
-                _add_overlays(plotter, measured, synth, labels, radius=marker_radius, who=who)
+                _add_overlays(p, measured, synth, labels, radius=marker_radius, who=who)
             if camera is not None:
-                camera.apply_to_plotter(plotter)
+                camera.apply_to_plotter(p)
             else:
-                _front_view(plotter, view, (tw, th))
+                front_camera(p, mesh.bounds, (tw, th), front=front, up=up, margin=1.06)
             mean = np.nanmean(f) if np.isfinite(f).any() else float("nan")
-            plotter.add_text(f"{caption}\nmean {mean:.2f} mm", position="upper_left", font_size=10, color="black")
-        plotter.subplot(1, 0)
-        plotter.set_background("white", all_renderers=False)
-        _add_bar(plotter, mapper, signed=False, vmax=vmax, width_px=size[0], title="error (mm)",
+            p.add_text(f"{caption}\nmean {mean:.2f} mm", position="upper_left", font_size=10, color="black")
+        p.subplot(1, 0)
+        p.set_background("white", all_renderers=False)
+        _add_bar(p, mapper, signed=False, vmax=vmax, width_px=size[0], title="error (mm)",
                  position_x=0.25, position_y=0.3, width=0.5)
         note = "grey: no evidence (beyond every marker's reach)"
         if measured is not None or synth is not None:
             note += f";  {MEASURED_COLOR}: measured markers,  {SYNTH_COLOR}: synthesized nodes"
-        plotter.add_text(note, position=(8, 6), font_size=8, color="dimgray")
+        p.add_text(note, position=(8, 6), font_size=8, color="dimgray")
         if title:
-            plotter.add_text(title, position=(8, int(bar_height) - 22), font_size=9, color="black")
-        image = np.asarray(plotter.screenshot(return_img=True))[:, :, :3].copy()
+            p.add_text(title, position=(8, int(bar_height) - 22), font_size=9, color="black")
+        image = screenshot(p)
     finally:
-        plotter.close()
+        p.close()
     if path is not None:
         write_png(image, path)
-    if scatter_path is not None:
-        plot_error_scatter(fields[0], fields[2], scatter_path, held_out=fields[1], dpi=dpi)
     return image
-
-
-def plot_error_scatter(estimate, truth, path: str | os.PathLike, *, held_out=None, dpi: int = 300,
-                       title: str | None = None, max_points: int = 20000) -> dict:
-    """Scatter plot of an estimated error field against the true error per vertex, with the correlation.
-
-    Parameters
-    ----------
-    estimate, truth : array_like, same shape
-        Per-vertex errors (mm), any shape (e.g. pooled over frames); pairs
-        with a NaN are left out.
-    path : str or os.PathLike
-        ``.png`` (at ``dpi``), ``.pdf`` or ``.svg``; written atomically.
-    held_out : array_like, optional
-        The held-out estimate, plotted beside the estimate.
-    dpi : int
-        PNG resolution (at least 300).
-    title : str, optional
-        Figure title.
-    max_points : int
-        At most this many points are drawn per panel (an even subsample);
-        the correlation uses all pairs.
-
-    Returns
-    -------
-    dict
-        ``estimate`` (and ``held_out``): :func:`facevis.evaluation.fields.field_correlation`.
-
-    Examples
-    --------
-    >>> import numpy as np, tempfile, pathlib
-    >>> rng = np.random.default_rng(0)
-    >>> truth = rng.random(500)
-    >>> r = plot_error_scatter(truth + 0.1 * rng.random(500), truth, pathlib.Path(tempfile.mkdtemp()) / "s.png")
-    >>> r["estimate"]["pearson"] > 0.9
-    True
-    """
-    from matplotlib.figure import Figure
-
-    from facevis.files import atomic_path
-
-    path = Path(path)
-    ext = path.suffix.lower()
-    if ext not in _FIGURE_EXTENSIONS:
-        raise InputError(f"{path}: unknown figure extension {path.suffix!r}; expected one of "
-                         f"{', '.join(_FIGURE_EXTENSIONS)}")
-    panels = {"estimate": np.asarray(estimate, dtype=np.float64)}
-    if held_out is not None:
-        panels["held_out"] = np.asarray(held_out, dtype=np.float64)
-    t = np.asarray(truth, dtype=np.float64)
-    stats = {k: field_correlation(v, t) for k, v in panels.items()}
-    fig = Figure(figsize=(3.3 * len(panels), 3.3 + (0.3 if title else 0.0)), layout="constrained")
-    axes = fig.subplots(1, len(panels), squeeze=False)[0]
-    top = 0.0
-    for ax, (key, v) in zip(axes, panels.items()):
-        a, b = v.ravel(), t.ravel()
-        ok = np.isfinite(a) & np.isfinite(b)
-        a, b = a[ok], b[ok]
-        if a.size > max_points:
-            pick = np.linspace(0, a.size - 1, max_points).astype(int)
-            a, b = a[pick], b[pick]
-        top = max(top, float(np.percentile(np.concatenate([a, b]), 99.5)))
-        ax.scatter(a, b, s=2, alpha=0.25, color="#3b528b", edgecolors="none", rasterized=True)
-        s = stats[key]
-        ax.text(0.03, 0.97, f"Pearson r = {s['pearson']:.2f}\nSpearman = {s['spearman']:.2f}\nn = {s['n']}",
-                transform=ax.transAxes, ha="left", va="top", fontsize=7,
-                bbox={"boxstyle": "round,pad=0.3", "fc": "white", "ec": "0.8", "alpha": 0.9})
-        ax.set_xlabel(("held-out estimate" if key == "held_out" else "estimate") + " (mm)", fontsize=8)
-        ax.set_ylabel("true error (mm)", fontsize=8)
-        ax.tick_params(labelsize=7)
-    for ax in axes:
-        ax.plot([0, top], [0, top], color="0.4", lw=0.6, ls="--")
-        ax.set_xlim(0, top)
-        ax.set_ylim(0, top)
-        ax.set_aspect("equal")
-    if title:
-        fig.suptitle(title, fontsize=9)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format=ext[1:], dpi=max(int(dpi), 300))
-    log.debug("wrote %s", path)
-    return stats

@@ -1,1 +1,1 @@
-"""The digital speaker: a procedural, articulated head that knows the truth (DESIGN section 6)."""
+"""The digital speaker: a procedural, articulated head that knows the truth (docs: digital_speaker)."""

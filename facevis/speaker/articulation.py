@@ -31,7 +31,7 @@ import numpy as np
 from ..conventions import cylindrical_to_cartesian
 from .head import ARC_RADIUS, MOUTH_HALF_WIDTH, mouth_profile, radius0, slit_height
 
-__all__ = ["Articulation", "POSTURES", "HINGE", "deform", "side_of"]
+__all__ = ["Articulation", "HINGE", "POSTURES", "deform", "jaw_angle", "rotate_about_hinge", "side_of", "smoothstep"]
 
 #: Jaw hinge: a line parallel to x through (y, z) = (5, 0) mm in the head frame.
 HINGE = np.array([0.0, 5.0, 0.0])
@@ -79,19 +79,26 @@ def side_of(s, h):
     return np.where(inside, np.where(h >= slit_height(s), 1, -1), 0).astype(np.int8)
 
 
-def _smoothstep(x):
+def smoothstep(x):
+    """The cubic smoothstep ``3x^2 - 2x^3`` of ``x`` clipped to [0, 1]: 0 below 0, 1 above 1, smooth between.
+
+    Examples
+    --------
+    >>> smoothstep(np.array([-1.0, 0.5, 2.0]))
+    array([0. , 0.5, 1. ])
+    """
     x = np.clip(x, 0.0, 1.0)
     return x * x * (3.0 - 2.0 * x)
 
 
 def _jaw_weight(s, h, side):
     """Fraction of the jaw rotation a material point follows (discontinuous only across the slit)."""
-    w = _smoothstep((-12.0 - h) / 40.0)
+    w = smoothstep((-12.0 - h) / 40.0)
     m = mouth_profile(s)
     return np.where(side < 0, w + (1.0 - w) * m, np.where(side > 0, w - w * m, w))
 
 
-def _rotate_x(p, angle):
+def rotate_about_hinge(p, angle):
     """Rotate points (n, 3) about the hinge axis by per-point angles (n,); positive opens the jaw."""
     c, s = np.cos(angle), np.sin(angle)
     d = p - HINGE
@@ -100,7 +107,8 @@ def _rotate_x(p, angle):
     return np.stack([p[:, 0], y + HINGE[1], z + HINGE[2]], axis=1)
 
 
-def _jaw_angle(jaw):
+def jaw_angle(jaw):
+    """The jaw rotation (radians) about the hinge that lowers the chin by ``jaw`` mm (along its arc)."""
     chin = cylindrical_to_cartesian(np.pi, CHIN[1], radius0(*CHIN)) - HINGE
     return jaw / np.hypot(chin[1], chin[2])
 
@@ -137,13 +145,13 @@ def deform(s, h, side, art: Articulation, *, neutral_radius=None) -> np.ndarray:
     Returns
     -------
     ndarray, shape (n, 3)
-        Cartesian head-frame positions in mm (DESIGN section 4).
+        Cartesian head-frame positions in mm (docs: conventions).
     """
     s = np.asarray(s, dtype=np.float64).ravel()
     h = np.asarray(h, dtype=np.float64).ravel()
     side = np.asarray(side).ravel()
-    alpha = _jaw_angle(art.jaw)
-    p = _rotate_x(_lip_stage(s, h, side, art, neutral_radius), alpha * _jaw_weight(s, h, side))
+    alpha = jaw_angle(art.jaw)
+    p = rotate_about_hinge(_lip_stage(s, h, side, art, neutral_radius), alpha * _jaw_weight(s, h, side))
 
     # Lip opening: the gap the jaw leaves at the slit, corrected to aperture * profile.  It depends
     # on s only, so it is evaluated once per distinct s of the points on the lower lip side.
@@ -158,12 +166,12 @@ def deform(s, h, side, art: Articulation, *, neutral_radius=None) -> np.ndarray:
         n = su.size
         both = np.concatenate([su, su])
         sides = np.concatenate([np.ones(n), -np.ones(n)])
-        slit_pts = _rotate_x(_lip_stage(both, np.concatenate([hu, hu]), sides, art),
+        slit_pts = rotate_about_hinge(_lip_stage(both, np.concatenate([hu, hu]), sides, art),
                              alpha * _jaw_weight(both, np.concatenate([hu, hu]), sides))
         jaw_gap = slit_pts[:n, 1] - slit_pts[n:, 1]
         lift_lower[lower] = (jaw_gap + 0.25 * max(art.aperture, 0.0) * mouth_profile(su)
                              - art.aperture * mouth_profile(su))[inv]
     f_up = np.exp(-0.5 * (np.clip(h - hs, 0, None) / 7.0) ** 2)
-    f_lo = _smoothstep(1.0 - (hs - h) / 15.0)
+    f_lo = smoothstep(1.0 - (hs - h) / 15.0)
     p[:, 1] += np.where(side > 0, raise_upper * f_up, 0.0) + lift_lower * f_lo
     return p

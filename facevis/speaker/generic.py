@@ -1,4 +1,4 @@
-"""The project's generic face mesh, drawn in the (theta, height) plane (DESIGN section 1.3).
+"""The project's generic face mesh, drawn in the (theta, height) plane (docs: fitting).
 
 Like the paper's (544 nodes, 942 polygons, about 120 feature nodes), the mesh
 is dense around the eyes and the mouth and sparse toward the boundary.  Its

@@ -4,7 +4,7 @@ The head is described in *material coordinates* ``(s, h)``: ``s`` is the
 arc length in mm across the face (``s = phi * ARC_RADIUS`` with
 ``phi = theta - pi``, positive toward the speaker's right, the viewer's
 left), ``h`` the height in mm.  The neutral skin is the surface
-``r = radius0(s, h)`` in the cylindrical coordinates of DESIGN section 4;
+``r = radius0(s, h)`` in the cylindrical coordinates of docs: conventions;
 every feature is an explicit smooth term so the anatomy can be read off the
 code.  Colour is a function of the same material coordinates, so it moves
 with the skin when the face articulates.

@@ -12,7 +12,8 @@ import numpy as np
 
 from .head import EYE, MOUTH_HALF_WIDTH, brow_height, slit_height, vermilion_borders
 
-__all__ = ["CONTOURS", "FACE_MARKERS", "HEAD_MARKERS", "MARKERS", "MOUTH_CORNERS", "contour_points", "marker_points"]
+__all__ = ["CONTOURS", "FACE_MARKERS", "HEAD_MARKERS", "LIP_MARKERS", "MARKERS", "MOUTH_CORNERS", "contour_points",
+           "marker_points"]
 
 
 def _lr(name, s, h):
@@ -40,6 +41,8 @@ HEAD_MARKERS: dict[str, tuple[float, float]] = {
     **_lr("HT", 66.0, 28.0),
 }
 MARKERS = {**FACE_MARKERS, **HEAD_MARKERS}
+#: The upper and lower lip midline markers (the session's ``[markers] lips``).
+LIP_MARKERS = ("ULC", "LLC")
 
 
 def _eye(sign):

@@ -3,7 +3,7 @@
 Frames (all in mm):
 
 head frame
-    The frame of the head model (DESIGN section 4 conventions: y up, the
+    The frame of the head model (docs: conventions: y up, the
     face looks along +z).
 scan frame (one per basis scan)
     ``p_scan = R_s p_head + t_s``: the speaker sat down for every scan a little

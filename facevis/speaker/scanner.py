@@ -4,7 +4,7 @@ The scanner turns around the head; for each longitude a laser sheet lights
 the surface along horizontal radial rays and a camera above the sheet, at
 ``camera_elevation`` radians, sees the lit line.  A sample (lg, lt) is the
 outermost surface point on its radial ray (a z-buffer in the cylindrical
-coordinates of DESIGN section 4).  It comes out void where:
+coordinates of docs: conventions).  It comes out void where:
 
 * no surface lies on the ray, or the ray is outside the face region cut;
 * the camera's line of sight from the point is blocked by the head above it
@@ -65,7 +65,7 @@ def rasterize_max_radius(points, triangles, attributes, *, nlg, nlt, lgincr, lti
     attributes : ndarray (n, k)
         Per-vertex values interpolated (barycentric, in (theta, height)) at the hit.
     nlg, nlt, lgincr, ltincr
-        The grid (DESIGN section 4).
+        The grid (docs: conventions).
 
     Returns
     -------

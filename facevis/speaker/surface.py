@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..conventions import cylindrical_to_cartesian
-from .articulation import Articulation, _jaw_angle, _rotate_x, _smoothstep, deform, side_of
+from .articulation import Articulation, deform, jaw_angle, rotate_about_hinge, side_of, smoothstep
 from .head import ARC_RADIUS, MOUTH_HALF_WIDTH, radius0, slit_height
 
 __all__ = ["MaterialSheet", "cavity_sheet", "skin_sheet", "true_surface"]
@@ -122,8 +122,8 @@ def cavity_sheet(*, ds: float = 1.0, dh: float = 1.0) -> MaterialSheet:
 def _cavity_positions(s, h, art, r0):
     r = r0 - _CAV_DEPTH
     p = cylindrical_to_cartesian(np.pi + s / ARC_RADIUS, h, r)
-    w = _smoothstep((slit_height(s) + 4.0 - h) / 8.0)
-    return _rotate_x(p, _jaw_angle(art.jaw) * w)
+    w = smoothstep((slit_height(s) + 4.0 - h) / 8.0)
+    return rotate_about_hinge(p, jaw_angle(art.jaw) * w)
 
 
 def true_surface(art: Articulation, *, resolution: float = 1.0):

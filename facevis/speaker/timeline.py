@@ -18,7 +18,7 @@ from scipy.special import erf
 
 from .articulation import POSTURES, Articulation
 
-__all__ = ["BILABIALS", "PHONEMES", "RECORDING_S", "SENTENCE", "articulation_at", "head_pose_at", "phoneme_segments",
+__all__ = ["PHONEMES", "RECORDING_S", "SENTENCE", "articulation_at", "head_pose_at", "phoneme_segments",
            "total_duration"]
 
 SENTENCE = "obaasan wa kawa e sentaku ni dekakemashita"
@@ -73,10 +73,6 @@ TEMPO = 1.12
 RECORDING_S = 5.0
 PHONEMES = [(p, d * TEMPO, tg) for p, d, tg in PHONEMES]
 PHONEMES[-1] = (PHONEMES[-1][0], RECORDING_S - sum(d for _, d, _ in PHONEMES[:-1]), PHONEMES[-1][2])
-
-#: Phonemes whose lips close completely (the paper's known failure cases).
-BILABIALS = ("b", "m")
-
 
 def phoneme_segments():
     """``[(phoneme, start_s, end_s), ...]`` of the sentence."""

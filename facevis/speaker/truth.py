@@ -4,6 +4,11 @@ The articulation and head motion of the recording are analytic functions of
 time (:mod:`facevis.speaker.timeline`), so the true surface can be rebuilt at
 any instant, not only at the 60 Hz frames stored in ``truth/``.
 
+This module is the digital speaker's reference surface (``[truth] surface =
+"facevis.speaker.truth"`` in its session.toml): it provides the
+reference-surface protocol of :mod:`facevis.evaluation.reference`,
+:func:`reference_surface` and :func:`lab_from_head`.
+
 Examples
 --------
 >>> from facevis.speaker.truth import true_surface, true_markers
@@ -24,7 +29,7 @@ from .model import LAB_ROTATION, LAB_TRANSLATION, apply
 from .surface import true_surface as _surface
 from .timeline import articulation_at, head_pose_at
 
-__all__ = ["lab_from_head", "true_articulation", "true_markers", "true_surface"]
+__all__ = ["lab_from_head", "reference_surface", "true_articulation", "true_markers", "true_surface"]
 
 
 def true_articulation(t) -> np.ndarray:
@@ -52,6 +57,15 @@ def true_surface(t: float, *, frame: str = "head", resolution: float = 1.0):
         R, tt = lab_from_head(t)
         mesh.points = apply(R[0], tt[0], mesh.points)
     return mesh
+
+
+def reference_surface(t: float, frame: str = "lab", resolution: float = 1.0):
+    """The reference-surface protocol (:mod:`facevis.evaluation.reference`): :func:`true_surface` at ``t``.
+
+    ``frame`` is ``"lab"`` (the default of the protocol) or ``"head"``;
+    ``resolution`` scales the material grid (1.0: 0.5 x 0.4 mm).
+    """
+    return true_surface(t, frame=frame, resolution=resolution)
 
 
 def true_markers(t, *, frame: str = "lab", names=None) -> np.ndarray:

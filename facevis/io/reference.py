@@ -1,0 +1,69 @@
+"""Reference files of a session: the reference marker positions on its scans (docs: session.toml, ``[truth]``).
+
+``[truth] scan_markers`` names a JSON file that says where the markers
+really were on each basis scan, in the scan's own Cartesian frame (mm)::
+
+    {"<shape>": {"markers": {"<marker>": {"xyz": [x, y, z], ...}, ...}, ...}, ...}
+
+Other keys (per shape or per marker) are allowed and ignored.  The fit stage
+measures the marker nodes of each fitted mesh against them
+(``true_markers`` of :func:`facevis.fit.quality.fit_report`).  The reference surface and
+the evaluation of a solve against it are in :mod:`facevis.evaluation.reference`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from facevis.errors import FileFormatError
+from facevis.files import open_regular_file
+
+__all__ = ["read_scan_markers"]
+
+
+def read_scan_markers(path: str | os.PathLike, shapes) -> dict[str, dict[str, np.ndarray]]:
+    """The reference marker positions on each scan: shape -> marker -> xyz (mm, the scan's frame).
+
+    Parameters
+    ----------
+    path : path-like
+        The JSON file of ``[truth] scan_markers``.
+    shapes : iterable of str
+        The shapes wanted; a shape the file does not list is left out.
+
+    Returns
+    -------
+    dict
+        Per listed shape, its markers' positions as ``(3,)`` float arrays.
+
+    Raises
+    ------
+    FileFormatError
+        When the file is missing or not a regular file, not JSON, or a listed
+        shape lacks its markers' ``xyz``.
+
+    Examples
+    --------
+    >>> from pathlib import Path
+    >>> import facevis
+    >>> from facevis.io.session import load_session
+    >>> s = load_session(Path(facevis.__file__).resolve().parents[1] / "sample_data" / "digital_speaker")
+    >>> read_scan_markers(s.truth_scan_markers, ["a"])["a"]["ULC"].shape
+    (3,)
+    """
+    path = Path(path)
+    with open_regular_file(path, "the reference markers of the scans (JSON)") as fh:
+        try:
+            d = json.loads(fh.read().decode("utf-8"))
+            if not isinstance(d, dict):
+                raise TypeError(f"a JSON object of shapes expected, got {type(d).__name__}")
+            return {name: {k: np.asarray(v["xyz"], dtype=np.float64).reshape(3) for k, v in d[name]["markers"].items()}
+                    for name in shapes if name in d}
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError, KeyError, TypeError, ValueError,
+                AttributeError) as exc:
+            raise FileFormatError(path, f"not the reference markers of the scans: expected per shape its markers' "
+                                        f"xyz ({type(exc).__name__}: {exc})") from None
