@@ -98,5 +98,9 @@ def run(args) -> int:
                   show_progress=args.progress)
     with staged_folder(out, inputs=inputs) as stage:
         solve(session, stage, args, fit_dir=fit_dir if have_fit else None)
+        if not have_fit:    # the fit ran here: its figures too, as 'facevis fit' draws them
+            from facevis.pipeline.figures import fit_figures
+
+            fit_figures(session, stage, show_progress=args.progress)
     log.info("wrote %s%s", out / "solve", "" if have_fit else f" and {out / 'fit'}")  # in place only now
     return 0

@@ -12,7 +12,7 @@ ROOT = DOCS.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(DOCS / "_ext"))
 
-from facevis._version import __version__  # noqa: E402
+from facevis import __version__  # noqa: E402
 
 project = "facevis"
 author = "the facevis authors"

@@ -29,6 +29,8 @@ def test_solve_writes_its_files_and_runs_the_fit_first(solved, speaker_dir):
     out, report = solved
     session = load_session(speaker_dir)
     assert all((out / "fit" / f"{s}.vtp").is_file() for s in session.shapes)
+    # the fit ran here, so its figures are drawn as 'facevis fit' draws them (the fit stage itself renders nothing)
+    assert (out / "fit" / "heatmaps.png").stat().st_size > 10_000 and (out / "fit" / "histogram.png").is_file()
     times, weights, names = read_weights_csv(out / "solve" / "weights.csv")
     assert names == session.shapes and weights.shape == (300, 8)
     np.testing.assert_allclose(times, np.arange(300) / 60.0, atol=1e-9)

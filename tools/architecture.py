@@ -55,7 +55,7 @@ def sources(*folders: str) -> dict[str, Path]:
 
 
 LIBRARY = sources("facevis")
-EVERYTHING = {**LIBRARY, **sources("apps", "benchmarks", "tools", "tests")}
+EVERYTHING = {**LIBRARY, **sources("apps", "benchmarks", "tools", "tests", "docs")}
 
 
 def imports(name: str, path: Path) -> list[tuple[str, str | None, int]]:
@@ -135,7 +135,12 @@ def layer_violations() -> list[str]:
     return bad
 
 
-def speaker_imports(allowed=("facevis_apps.cmd_sample",)) -> list[str]:
+#: What may import the digital speaker besides itself and the tests: the verb that writes its session,
+#: and the docs, which describe it (its numbers and its manifest come from the code).
+SPEAKER_USERS = ("facevis_apps.cmd_sample", "docs.conf", "docs._ext.clihelp")
+
+
+def speaker_imports(allowed=SPEAKER_USERS) -> list[str]:
     """Every import of :mod:`facevis.speaker` from outside it (tests and ``allowed`` modules aside)."""
     return [f"{path.relative_to(ROOT)}:{line}: {name} imports {mod}"
             for name, path in EVERYTHING.items()

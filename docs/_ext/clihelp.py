@@ -25,7 +25,7 @@ The architecture diagram
 ``.. facevis-sample-manifest::``
     The digital speaker's ``session.toml`` as a TOML literal block: the shipped
     ``sample_data/digital_speaker/session.toml`` when it exists, else the text the generator
-    writes (``facevis.speaker.build._session_toml``), so the example is never out of date.
+    writes (``facevis.speaker.build.session_toml``), so the example is never out of date.
 """
 
 from __future__ import annotations
@@ -196,7 +196,7 @@ def sample_manifest() -> tuple[str, str]:
     from facevis.speaker import build
     from facevis.speaker.layout import FACE_MARKERS, HEAD_MARKERS
 
-    text = build._session_toml(list(BASIS_SHAPES), list(FACE_MARKERS), list(HEAD_MARKERS), True)
+    text = build.session_toml(list(BASIS_SHAPES), list(FACE_MARKERS), list(HEAD_MARKERS), True)
     return text, build.__file__
 
 

@@ -288,7 +288,7 @@ def plot_weights(times, weights, names, path: str | os.PathLike, *, phonemes=Non
     weights : array_like, shape (n_frames, n_shapes)
         Blend weights (dimensionless; may be negative; NaN for frames that
         were not solved, drawn as gaps), e.g. of
-        :func:`facevis.kinematics.weights.read_weights_csv`.
+        :func:`facevis.io.tables.read_weights_csv`.
     names : sequence of str
         The shapes' names, in column order (the legend).
     path : str or os.PathLike

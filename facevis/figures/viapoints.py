@@ -6,7 +6,6 @@ written atomically by :func:`facevis.figures.style.save_figure`.
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
@@ -133,7 +132,7 @@ def write_compression_figures(markers, via, out: Path, *, show_progress=None, **
     ``out/trajectory.png`` and ``.pdf`` (``marker=``, default the one with
     the quickest motion).
     """
-    from facevis.files import atomic_path
+    from facevis.files import write_json
     from facevis.kinematics.viapoints import tolerance_sweep
 
     out = Path(out)
@@ -157,6 +156,5 @@ def write_compression_figures(markers, via, out: Path, *, show_progress=None, **
         name = markers.names[int(np.nanargmax(motion))]
     for ext in ("png", "pdf"):
         paths[f"trajectory.{ext}"] = plot_via_trajectory(markers, via, name, out / f"trajectory.{ext}")
-    with atomic_path(out / "sweep.json") as tmp:
-        tmp.write_text(json.dumps(sweeps, indent=1) + "\n")
+    write_json(out / "sweep.json", sweeps)
     return paths

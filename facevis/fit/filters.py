@@ -121,7 +121,7 @@ class FeatureMorphFilter(FacevisFilter):
         out.ShallowCopy(res)
 
     def _morph_refined(self, inp, out, corr):
-        """A mesh of :func:`refine_generic`: warp its coarse mesh, carry the fine nodes piecewise linearly."""
+        """A mesh of :func:`facevis.fit.generic.refine_generic`: its coarse mesh warped, fine nodes carried."""
         import pyvista as pv
 
         cpts = np.asarray(inp.field_data["coarse_points"], dtype=np.float64).reshape(-1, 3)

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from facevis.errors import FileFormatError, InputError
-from facevis.files import atomic_path, read_regular_file
+from facevis.files import read_regular_file, write_json
 
 __all__ = ["FeatureCorrespondence", "GenericContours", "Marks", "match_marks", "read_generic_contours",
            "read_marks", "write_marks"]
@@ -130,9 +130,7 @@ def read_marks(path: str | os.PathLike) -> Marks:
 
 def write_marks(marks: Marks, path: str | os.PathLike) -> Path:
     """Write feature marks as JSON, atomically."""
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(marks.to_json(), indent=1) + "\n")
-    return Path(path)
+    return write_json(path, marks.to_json())
 
 
 def read_generic_contours(path: str | os.PathLike, *, n_nodes: int | None = None) -> GenericContours:

@@ -24,8 +24,8 @@ Criteria (``method``):
     until the kept set is stable.
 
 The *exclusion list* (``session.toml``, ``[markers] registration_exclude``;
-the digital speaker's is ``["CHN", "MNT"]``, the chin markers, as the paper
-left out the chin tip) names markers that move so much between postures that
+the paper left out the chin tip; the digital speaker leaves out every marker
+of the lips, mouth corners, lower cheeks and jaw) names markers that move so much between postures that
 they would mislead the fit: they are never used to fit, but their residuals
 are still computed and reported.  Markers missing on a mesh or in the mean
 (NaN) are not used either.

@@ -32,11 +32,11 @@ from .scanner import ScannerModel
 from .surface import cavity_sheet, skin_sheet
 from .timeline import RECORDING_S, SENTENCE, articulation_at, head_pose_at, phoneme_segments
 
-__all__ = ["GENERATOR_VERSION", "SEED", "build_session"]
+__all__ = ["GENERATOR_VERSION", "SEED", "build_session", "session_toml"]
 
 log = logging.getLogger(__name__)
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 SEED = 1998
 MARKER_RATE_HZ = 60.0
 AUDIO_RATE_HZ = 10_000
@@ -280,7 +280,7 @@ def _build_into(root: Path, *, seed, video, show_progress, io_funcs):
         "rebuild_surface": "facevis.speaker.truth.true_surface(time_s) or "
                            "facevis.speaker.surface.true_surface(Articulation(*row of articulation.csv))",
     })
-    _write_text(root / "session.toml", _session_toml(names, face_names, list(HEAD_MARKERS), video))
+    _write_text(root / "session.toml", session_toml(names, face_names, list(HEAD_MARKERS), video))
     _write_text(root / "README.md", _README)
 
 
@@ -295,7 +295,8 @@ def _lab_axis(head_axis) -> str:
     return ("+" if v[k] > 0 else "-") + "xyz"[k]
 
 
-def _session_toml(names, face, head, video):
+def session_toml(names, face, head, video) -> str:
+    """The digital speaker's ``session.toml``: basis shapes ``names``, markers ``face`` and ``head``, video or not."""
     scans = "\n".join(
         f'[scans.{n}]\nfile = "scans/{n}.echo"\ntexture = "scans/{n}.png"\nmarks = "marks/{n}.json"\n' for n in names)
     video_block = (f'[video]\nfile = "recording/video.mp4"\ncamera = "recording/camera.json"\n'
