@@ -227,6 +227,7 @@ def draw(path: Path) -> Path:
     w, gap, h, y0 = 1.55, 0.14, 2.95, 2.45
     span = 7 * w + 6 * gap
     fig, ax = plt.subplots(figsize=(12, 7.8), dpi=150)
+    fig.subplots_adjust(left=0, right=1, bottom=0, top=1)       # one data unit is about one inch
     ax.set_xlim(-0.05, span + 0.15)
     ax.set_ylim(-0.1, 8.0)
     ax.axis("off")
@@ -257,7 +258,7 @@ def draw(path: Path) -> Path:
             "pipeline.   A layer imports only the layers to its left and the core.", ha="center", fontsize=8.5,
             color="#1f5fa8")
     ax.text(span / 2, 6.58, "facevis.speaker may import every layer; nothing outside it imports it "
-            "(only the 'facevis sample' verb)", ha="center", va="top", fontsize=8, color="#8a5a1c")
+            "(only the 'facevis sample' verb, and the docs that describe it)", ha="center", va="top", fontsize=8, color="#8a5a1c")
     # imports that skip a neighbour: arcs under the boxes, as thick as they are many
     for a, deps in arrows.items():
         for b, n in deps.items():

@@ -9,8 +9,8 @@ every feature is an explicit smooth term so the anatomy can be read off the
 code.  Colour is a function of the same material coordinates, so it moves
 with the skin when the face articulates.
 
-Landmarks (mm, neutral): eyes at h = 22, |s| = 31; nose tip at h = -2; mouth
-slit at h = -32 with corners at |s| = 25; chin at h = -60; chin underside at
+Landmarks (mm, neutral): eyes at h = 22, ``|s| = 31``; nose tip at h = -2; mouth
+slit at h = -32 with corners at ``|s| = 25``; chin at h = -60; chin underside at
 h = -75 to -85.
 """
 
@@ -31,9 +31,9 @@ __all__ = [
 
 #: Radius (mm) that converts longitude to material arc length.
 ARC_RADIUS = 90.0
-#: Half width of the mouth (corner position |s|, mm).
+#: Half width of the mouth (corner position ``|s|``, mm).
 MOUTH_HALF_WIDTH = 25.0
-#: Eye centre (|s|, h) and palpebral fissure semi-axes (mm).
+#: Eye centre (``|s|``, ``h``) and palpebral fissure semi-axes (mm).
 EYE = {"s": 31.0, "h": 22.0, "half_width": 13.5, "half_height": 5.0}
 
 _H = np.array([-140, -110, -90, -80, -72, -62, -50, -35, -15, 0, 20, 40, 60, 80, 100, 115, 130], float)

@@ -23,7 +23,7 @@ from facevis.io.readers import (
 )
 from facevis.io.scans import read_scan, scan_to_mesh, write_scan
 
-FRAN = Path(__file__).resolve().parents[1] / "sample_data" / "fran"
+FRAN = Path(__file__).resolve().parents[2] / "sample_data" / "fran"
 ECHO = FRAN / "fran_cut.echo"
 PPM = FRAN / "fran_cut.ppm"
 

@@ -12,7 +12,7 @@ import pytest
 from facevis.io.markers import MarkerData, write_markers
 from facevis_apps.cli import main
 
-VICON = Path(__file__).resolve().parents[1] / "sample_data" / "vicon" / "Vicon.c3d"
+VICON = Path(__file__).resolve().parents[2] / "sample_data" / "vicon" / "Vicon.c3d"
 TRC_AT_1E300_HZ = ("PathFileType\t4\t(X/Y/Z)\tx.trc\nDataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\n"
                    "1e300\t1e300\t1\t1\tmm\nFrame#\tTime\tA\t\t\n\t\tX1\tY1\tZ1\n\n1\t0\t1\t2\t3\n")
 

@@ -7,7 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from test_fitquality import HEIGHT_RANGE, cylinder_scan, grid_fitted_mesh, region_points
+from _meshes import HEIGHT_RANGE, cylinder_scan, grid_fitted_mesh, region_points
 
 from facevis.errors import FacevisError, InputError
 from facevis.figures.fit import plot_fit_histograms

@@ -135,7 +135,7 @@ def test_the_demo_gives_the_numbers_it_gave_before_the_redesign(run):
     """
     import importlib.util
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     spec = importlib.util.spec_from_file_location("facevis_compare_reports", root / "tools" / "compare_reports.py")
     tool = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(tool)

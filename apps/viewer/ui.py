@@ -1,42 +1,16 @@
-"""The facevis browser viewer: a run inspected in the browser, in sync with its video and audio.
+"""The viewer's page: the trame application of one run (its state, its layout and the callbacks).
 
-A trame application (trame-vtk for the 3D views, rendered on the server
-with VTK and streamed as images, trame-vuetify for the page).  Three tabs:
-
-Animation
-    The synthesized face (textured, or the marker-based error heatmap with
-    its colour bar; marker glyphs and error vectors on demand; colormap and
-    scale), the original video frame of the same time beside it, the
-    weights of the basis shapes and the audio waveform with a time cursor,
-    and the timeline: a slider, frame stepping, a jump to a time, play and
-    pause with the recording's audio playing in the browser (the audio
-    clock drives the frames).
-Scans
-    The basis scans, each coloured by its signed distance to its fitted
-    mesh (the fit heatmap, one scale), and the run's heatmap grid.
-Marks
-    The feature-mark editor: a scan's texture unwrapped in (theta, height)
-    with its feature contours and marker points; drag them, save the marks
-    (the same file format, into ``RUN/view/marks/``: the session's files are
-    never overwritten), refit that scan and see its fit heatmap change.
-
-Export: the current 3D view as PNG and the figure set, into
-``RUN/view/exports/``, offered as downloads.
-
-Safety: the server binds 127.0.0.1 unless told otherwise; the only folder
-it serves is ``RUN/view/`` (media it writes itself: the audio, exports);
-everything else reaches the page through the trame state; names from the
-page (a scan) are checked against the session; a damaged file shows an
-error in the page and the server stays up.
+:class:`FaceViewer` loads what a run shows (through :mod:`facevis_apps.viewer.data`), builds the 3D
+scenes (VTK, rendered on the server and streamed as images), the page (trame-vuetify) and the
+callbacks of its controls, and serves it. The page's own script, ``playback.js`` beside this
+module, is read when the page is built.
 """
 
 from __future__ import annotations
 
-import base64
-import io
+import importlib.resources
 import json
 import logging
-import math
 import shutil
 import time
 from pathlib import Path
@@ -45,255 +19,30 @@ import numpy as np
 
 from facevis.errors import FacevisError, InputError
 
+from .data import (
+    contour_polylines,
+    editor_image,
+    jpeg_data_url,
+    marks_to_points,
+    png_data_url,
+    points_to_marks,
+    read_image,
+    time_plots,
+)
+
+__all__ = ["COLORMAPS", "VIEW_SIZE", "FaceViewer"]
+
 log = logging.getLogger("facevis")
 
 #: Colormaps offered for the error heatmap (perceptually uniform).
 COLORMAPS = ("viridis", "cividis", "magma", "inferno", "plasma")
+#: The size of the 3D views in the page, in pixels (width, height).
 VIEW_SIZE = (640, 480)
 
 
-# --------------------------------------------------------------------------------------------
-# What the viewer shows, loaded from a run folder (no trame here: testable on its own)
-# --------------------------------------------------------------------------------------------
-
-def resolve_run(path, *, out=None, show_progress=None):
-    """The session and run folder of ``path``: a run folder, or a session (its missing outputs are made).
-
-    A run folder holds ``session.json`` (its ``root`` names the session)
-    and ``solve/``; a session folder holds ``session.toml``; for a session,
-    the run goes to ``out`` (default ``out/view/<session name>`` under the
-    current folder).  A run is complete when its solve folder holds every
-    file :func:`facevis.kinematics.solve.read_solve` needs (:data:`facevis.kinematics.solve.SOLVE_FILES`
-    and a basis mesh per shape) and ``fit/report.json`` exists; otherwise
-    (no run yet, or one made before a file was added, such as
-    ``held_out.csv``) fit, solve and the figures run there, as every verb
-    runs: the folder and the session are checked first, and the outputs are
-    staged, so a failure leaves the folder as it was.
-    """
-    from facevis.io.session import load_session
-
-    path = Path(path)
-    if (path / "session.json").is_file():
-        try:
-            root = json.loads((path / "session.json").read_text())["root"]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise InputError(f"{path / 'session.json'}: not the session summary of a run ({exc})") from None
-        session = load_session(root)
-        run = path
-    else:
-        session = load_session(path)
-        run = Path(out) if out is not None else Path("out") / "view" / session.name
-    missing = missing_run_files(session, run)
-    if missing:
-        _make_run(session, run, missing, show_progress=show_progress)
-    return session, run
-
-
-def missing_run_files(session, run) -> list[str]:
-    """The files of a complete run (fit and solve, as the viewer reads them) that ``run`` lacks, relative to it."""
-    from facevis.kinematics.solve import SOLVE_FILES
-
-    run = Path(run)
-    needed = ["fit/report.json", *(f"solve/{name}" for name in SOLVE_FILES),
-              *(f"solve/basis/{shape}.vtp" for shape in session.shapes)]
-    return [rel for rel in needed if not (run / rel).is_file()]
-
-
-def _make_run(session, run: Path, missing: list[str], *, show_progress=None) -> None:
-    """Fit, solve and the figures into ``run`` (checked first, staged), saying why in the log."""
-    from facevis.files import check_output_folder, staged_folder
-    from facevis.pipeline.run import run_pipeline
-    from facevis.pipeline.validate import check_session
-
-    inputs = session.inputs()
-    check_output_folder(run, inputs)  # the cheap check first, then every input of the run
-    check_session(session, stages=("fit", "solve"), show_progress=show_progress)
-    if not (run / "fit").exists() and not (run / "solve").exists():
-        why = "holds no run"
-    else:
-        shown = ", ".join(missing[:3]) + (f" and {len(missing) - 3} more" if len(missing) > 3 else "")
-        why = f"holds an incomplete or older run (no {shown})"
-    log.info("%s %s: running fit, solve and the figures there", run, why)
-    with staged_folder(run, inputs=inputs) as stage:
-        run_pipeline(session, stage, video=False, crosscheck=False, check=False, show_progress=show_progress)
-
-
-def _png_data_url(rgb: np.ndarray) -> str:
-    from PIL import Image  # matplotlib's own dependency: in-memory encoding for the page
-
-    buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(rgb)).save(buf, format="PNG")
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
-
-
-def _jpeg_data_url(rgb: np.ndarray, quality: int = 85) -> str:
-    from PIL import Image
-
-    buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(rgb)).save(buf, format="JPEG", quality=quality)
-    return "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode()
-
-
-def _figure_data_url(fig) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
-
-
-def time_plots(times, weights, names, audio=None, audio_rate=None, audio_start=0.0, *, width_in=6.4):
-    """The weights and waveform plots as PNG data URLs, and where their time axes lie (fractions of the width).
-
-    Returns ``{"weights": url, "waveform": url or None, "x0": .., "x1": .., "t0": .., "t1": ..}``;
-    time ``t`` is at ``x0 + (t - t0) / (t1 - t0) * (x1 - x0)`` of the image width, so the page draws
-    the cursor without redrawing the plots.
-    """
-    from facevis.figures.style import figure_style, new_figure
-
-    t0, t1 = float(times[0]), float(times[-1])
-    out = {"t0": t0, "t1": t1}
-    with figure_style():
-        fig = new_figure((width_in, 1.9), layout=None)
-        ax = fig.add_axes((0.08, 0.2, 0.74, 0.72))
-        for j, n in enumerate(names):
-            ax.plot(times, weights[:, j], label=n)
-        ax.set_xlim(t0, t1)
-        ax.set_ylabel("weight")
-        ax.set_xlabel("time (s)")
-        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=6, ncol=1)
-        out["weights"] = _figure_data_url(fig)
-        box = ax.get_position()
-        out["x0"], out["x1"] = float(box.x0), float(box.x1)
-        out["waveform"] = None
-        if audio is not None:
-            fig = new_figure((width_in, 1.2), layout=None)
-            ax = fig.add_axes((0.08, 0.3, 0.74, 0.62))
-            ta = audio_start + np.arange(audio.size) / audio_rate
-            keep = (ta >= t0) & (ta <= t1)
-            step = max(1, int(keep.sum() // 4000))
-            ax.plot(ta[keep][::step], audio[keep][::step], color="0.25", lw=0.5)
-            ax.set_xlim(t0, t1)
-            ax.set_ylabel("audio")
-            ax.set_xlabel("time (s)")
-            out["waveform"] = _figure_data_url(fig)
-    return out
-
-
-def editor_image(scan, marks, *, margin_rad=0.25, margin_mm=15.0, scale_mm_per_rad=90.0):
-    """The unwrapped texture of a scan around its marks, for the mark editor.
-
-    The image runs in theta decreasing to the right (the speaker's right on
-    the viewer's left, as in a frontal view) and height upward; returns the
-    PNG data URL and the mapping ``{"theta_max", "height_max", "sx", "width",
-    "height"}`` between (theta, height) and the SVG's coordinates:
-    ``X = (theta_max - theta) * sx`` (mm, ``sx`` = ``scale_mm_per_rad``),
-    ``Y = height_max - height``.
-    """
-    from facevis.render.scene import fill_void_texture
-
-    pts = np.concatenate([*marks.contours.values(), *[p[None] for p in marks.markers.values()]])
-    th0, th1 = pts[:, 0].min() - margin_rad, pts[:, 0].max() + margin_rad
-    h0, h1 = pts[:, 1].min() - margin_mm, pts[:, 1].max() + margin_mm
-    lg = np.nonzero((scan.theta >= th0) & (scan.theta <= th1))[0]
-    lt = np.nonzero((scan.height >= h0) & (scan.height <= h1))[0]
-    if lg.size < 2 or lt.size < 2:
-        raise InputError(f"{scan.source}: the marks lie outside the scan")
-    tex = scan.texture if scan.texture is not None else np.full(scan.radius.shape + (3,), 128, np.uint8)
-    tex = fill_void_texture(tex, scan.valid) if scan.texture is not None else tex
-    img = tex[lg[::-1]][:, lt[::-1]].transpose(1, 0, 2)               # rows: height down; cols: theta down
-    theta_max, height_max = float(scan.theta[lg[-1]]), float(scan.height[lt[-1]])
-    theta_min, height_min = float(scan.theta[lg[0]]), float(scan.height[lt[0]])
-    return _png_data_url(img), {"theta_max": theta_max, "height_max": height_max, "sx": scale_mm_per_rad,
-                                "width": (theta_max - theta_min) * scale_mm_per_rad,
-                                "height": height_max - height_min}
-
-
-def marks_to_points(marks, mapping) -> list[dict]:
-    """Every contour point and marker as an editable point in SVG coordinates."""
-    out = []
-    for name, pts in marks.contours.items():
-        for i, (th, h) in enumerate(np.asarray(pts)):
-            out.append({"kind": "contour", "name": name, "index": i,
-                        "x": (mapping["theta_max"] - th) * mapping["sx"], "y": mapping["height_max"] - h})
-    for name, (th, h) in marks.markers.items():
-        out.append({"kind": "marker", "name": name, "index": 0,
-                    "x": (mapping["theta_max"] - th) * mapping["sx"], "y": mapping["height_max"] - h})
-    return out
-
-
-def points_to_marks(points, mapping, template):
-    """The marks of edited points (the inverse of :func:`marks_to_points`)."""
-    from facevis.fit.marks import Marks
-
-    contours = {k: np.array(v, dtype=np.float64, copy=True) for k, v in template.contours.items()}
-    markers = {k: np.array(v, dtype=np.float64, copy=True) for k, v in template.markers.items()}
-    for p in points:
-        th = mapping["theta_max"] - float(p["x"]) / mapping["sx"]
-        h = mapping["height_max"] - float(p["y"])
-        if not (math.isfinite(th) and math.isfinite(h)):
-            raise InputError(f"mark {p.get('name')!r}: not a finite position")
-        if p["kind"] == "contour":
-            if p["name"] not in contours or not 0 <= int(p["index"]) < len(contours[p["name"]]):
-                raise InputError(f"no contour point {p['name']!r}[{p['index']}] in the marks")
-            contours[p["name"]][int(p["index"])] = (th, h)
-        else:
-            if p["name"] not in markers:
-                raise InputError(f"no marker {p['name']!r} in the marks")
-            markers[p["name"]] = np.array([th, h])
-    return Marks(contours=contours, markers=markers, scan=template.scan, source=template.source)
-
-
-def contour_polylines(points) -> list[dict]:
-    """SVG polylines of the contours of edited points."""
-    lines: dict[str, list] = {}
-    for p in points:
-        if p["kind"] == "contour":
-            lines.setdefault(p["name"], []).append((p["index"], p["x"], p["y"]))
-    return [{"name": k, "points": " ".join(f"{x:.2f},{y:.2f}" for _, x, y in sorted(v))} for k, v in lines.items()]
-
-
-# --------------------------------------------------------------------------------------------
-# The trame application
-# --------------------------------------------------------------------------------------------
-
-_SCRIPT = r"""
-(function () {
-  // the audio element's clock drives the viewer's time while it plays
-  let last = 0;
-  function audio() { return document.getElementById('fv-audio'); }
-  function loop() {
-    const a = audio();
-    if (!a || a.paused || !window.trame || !window.trame.state) { return; }
-    const now = performance.now();
-    if (now - last > 40) {
-      last = now;
-      const t0 = window.trame.state.get('audio_t0') || 0;
-      window.trame.state.set('t', t0 + a.currentTime);
-    }
-    requestAnimationFrame(loop);
-  }
-  document.addEventListener('play', function (e) {
-    if (e.target && e.target.id === 'fv-audio') {
-      window.trame.state.set('playing', true);
-      requestAnimationFrame(loop);
-    }
-  }, true);
-  document.addEventListener('pause', function (e) {
-    if (e.target && e.target.id === 'fv-audio') { window.trame.state.set('playing', false); }
-  }, true);
-  function hook() {
-    if (!window.trame || !window.trame.state) { setTimeout(hook, 200); return; }
-    // the server asks for play, pause or a seek through these counters
-    window.trame.state.watch(['play_cmd'], function (cmd) {
-      const a = audio();
-      if (!a || !cmd) { return; }
-      if (cmd.action === 'play') { a.currentTime = cmd.at; a.play().catch(function () {}); }
-      else if (cmd.action === 'pause') { a.pause(); }
-      else if (cmd.action === 'seek') { a.currentTime = cmd.at; }
-    });
-  }
-  hook();
-})();
-"""
+def _page_script() -> str:
+    """The page's own JavaScript (``playback.js``, package data): the audio clock drives the time while it plays."""
+    return importlib.resources.files(__package__).joinpath("playback.js").read_text(encoding="utf-8")
 
 
 def _svg_element(tag, props, events=(), **kwargs):
@@ -310,7 +59,7 @@ def _svg_element(tag, props, events=(), **kwargs):
 
 
 class FaceViewer:
-    """The viewer of one run (see the module docstring); :meth:`start` serves it."""
+    """The viewer of one run (see :mod:`facevis_apps.viewer`); :meth:`start` serves it."""
 
     def __init__(self, session, run_dir, *, server=None):
         from trame.app import get_server
@@ -380,7 +129,7 @@ class FaceViewer:
         s.fit_grid = ""
         if grid.is_file():
             try:
-                s.fit_grid = _png_data_url(_oiio_read(grid))
+                s.fit_grid = png_data_url(read_image(grid))
             except (FacevisError, OSError) as exc:
                 s.error = f"fit heatmaps: {exc}"
         s.exports = []
@@ -450,7 +199,7 @@ class FaceViewer:
             return
         try:
             kv, rgb = self._video.frame_at(float(s.t))
-            s.video_src = _jpeg_data_url(rgb)
+            s.video_src = jpeg_data_url(rgb)
             s.video_note = f"video frame {kv} at {self._video.time_of(kv):.3f} s"
         except FacevisError as exc:
             s.video_src, s.video_note = "", str(exc)
@@ -555,7 +304,7 @@ class FaceViewer:
         rep = fit_report(scan, fitted, crosscheck=False)
         with tempfile.TemporaryDirectory() as tmp:
             render_fit_heatmaps([(name, scan, fitted)], Path(tmp) / "h.png")
-            s.edit_heat = _png_data_url(_oiio_read(Path(tmp) / "h.png"))
+            s.edit_heat = png_data_url(read_image(Path(tmp) / "h.png"))
         before = json.loads((self.run / "fit" / "report.json").read_text())["scans"].get(name, {})
         b = before.get("distance", {}).get("rms")
         s.edit_note = (f"refitted {name}: scan-to-mesh RMS {rep['distance']['rms']:.3f} mm"
@@ -745,7 +494,7 @@ class FaceViewer:
 
         with SinglePageLayout(server) as layout:
             layout.title.set_text(f"facevis: {self.session.name}")
-            client.Script(_SCRIPT)
+            client.Script(_page_script())
             with layout.toolbar:
                 v.VSpacer()
                 with v.VBtnToggle(v_model=("tab",), mandatory=True, density="compact", classes="mr-4"):
@@ -879,14 +628,3 @@ class FaceViewer:
         """Serve the viewer (blocking) at ``http://host:port/``."""
         self.server.start(port=port, host=host, open_browser=open_browser, timeout=0, **kwargs)
 
-
-def _oiio_read(path) -> np.ndarray:
-    import OpenImageIO as oiio
-
-    buf = oiio.ImageBuf(str(path))
-    if buf.has_error:
-        raise InputError(f"{path}: not a readable image ({buf.geterror()})")
-    px = buf.get_pixels(oiio.UINT8)
-    if px is None or px.size == 0:
-        raise InputError(f"{path}: not a readable image")
-    return np.ascontiguousarray(px[..., :3])

@@ -434,7 +434,7 @@ def test_c3d_writer_refuses_more_than_65535_frames(tmp_path):
 # The reference is ezc3d itself: every file below is read by ezc3d directly and by read_markers, and the
 # two must agree exactly (names, frame count, rate, positions in mm with NaN where missing).
 
-VICON = Path(__file__).resolve().parents[1] / "sample_data" / "vicon" / "Vicon.c3d"
+VICON = Path(__file__).resolve().parents[2] / "sample_data" / "vicon" / "Vicon.c3d"
 _MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 
 

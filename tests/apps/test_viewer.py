@@ -46,6 +46,45 @@ def test_marks_survive_the_round_trip_through_the_editor_points(speaker_dir):
     assert all(0 <= p["x"] <= mapping["width"] and 0 <= p["y"] <= mapping["height"] for p in pts)
 
 
+def test_images_reach_the_page_as_data_urls_and_a_damaged_image_is_named(tmp_path):
+    import base64
+    import io
+
+    from PIL import Image
+
+    from facevis import InputError
+    from facevis_apps.viewer.data import jpeg_data_url, png_data_url, read_image
+
+    rgb = np.random.default_rng(0).integers(0, 256, (12, 20, 3), dtype=np.uint8)
+    url = png_data_url(rgb)
+    assert url.startswith("data:image/png;base64,")
+    back = np.asarray(Image.open(io.BytesIO(base64.b64decode(url.split(",", 1)[1]))))
+    np.testing.assert_array_equal(back, rgb)
+    jpeg = jpeg_data_url(rgb)
+    assert jpeg.startswith("data:image/jpeg;base64,")
+    assert Image.open(io.BytesIO(base64.b64decode(jpeg.split(",", 1)[1]))).size == (20, 12)
+    rgba = np.dstack([rgb, np.full(rgb.shape[:2], 255, np.uint8)])
+    Image.fromarray(rgba).save(tmp_path / "x.png")
+    np.testing.assert_array_equal(read_image(tmp_path / "x.png"), rgb)  # alpha dropped
+    (tmp_path / "bad.png").write_bytes(b"not a png")
+    with pytest.raises(InputError, match="bad.png"):
+        read_image(tmp_path / "bad.png")
+
+
+def test_the_page_script_is_package_data_and_valid_javascript(tmp_path):
+    import importlib.resources
+
+    from facevis_apps.viewer import ui
+
+    js = importlib.resources.files("facevis_apps.viewer").joinpath("playback.js")
+    assert js.is_file() and ui._page_script() == js.read_text(encoding="utf-8")
+    assert "play_cmd" in ui._page_script() and "fv-audio" in ui._page_script()
+    node = shutil.which("node") or shutil.which("nodejs")
+    if node is not None:  # the browser tests run it; node, when there, checks its syntax on its own
+        (tmp_path / "playback.js").write_text(ui._page_script())
+        subprocess.run([node, "--check", str(tmp_path / "playback.js")], check=True, capture_output=True)
+
+
 def _complete_run(run, session):
     """A run folder with every file the viewer needs (contents do not matter to resolve_run)."""
     from facevis.kinematics.solve import SOLVE_FILES
