@@ -72,13 +72,13 @@ def missing_run_files(session, run) -> list[str]:
 
 def _make_run(session, run: Path, missing: list[str], *, show_progress=None) -> None:
     """Fit, solve and the figures into ``run`` (checked first, staged), saying why in the log."""
-    from facevis.files import check_output_folder, staged_folder
+    from facevis.files import check_output_folder, staged_folder, write_json
     from facevis.pipeline.run import run_pipeline
     from facevis.pipeline.validate import check_session
 
     inputs = session.inputs()
     check_output_folder(run, inputs)  # the cheap check first, then every input of the run
-    check_session(session, stages=("fit", "solve"), show_progress=show_progress)
+    summary = check_session(session, stages=("fit", "solve"), show_progress=show_progress)
     if not (run / "fit").exists() and not (run / "solve").exists():
         why = "holds no run"
     else:
@@ -87,6 +87,7 @@ def _make_run(session, run: Path, missing: list[str], *, show_progress=None) -> 
     log.info("%s %s: running fit, solve and the figures there", run, why)
     with staged_folder(run, inputs=inputs) as stage:
         run_pipeline(session, stage, video=False, crosscheck=False, check=False, show_progress=show_progress)
+        write_json(stage / "session.json", summary, indent=2)     # as 'facevis run': RUN alone reopens it
 
 
 def png_data_url(rgb: np.ndarray) -> str:

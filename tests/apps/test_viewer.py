@@ -150,6 +150,8 @@ def test_an_older_run_without_held_out_is_run_again_staged(speaker_dir, tmp_path
     assert (run / "solve" / "held_out.csv").read_text() == "new" and (run / "keep.txt").read_text() == "mine"
     assert not [p for p in run.iterdir() if p.name.startswith(".facevis-")]
     assert missing_run_files(session, run) == []
+    got, folder = resolve_run(run)               # the run alone names its session (session.json), as a 'facevis run'
+    assert folder == run.resolve() and got.root == session.root
 
 
 def test_a_failed_run_leaves_the_folder_as_it_was(speaker_dir, tmp_path, monkeypatch):
