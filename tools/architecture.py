@@ -258,7 +258,8 @@ def draw(path: Path) -> Path:
             "pipeline.   A layer imports only the layers to its left and the core.", ha="center", fontsize=8.5,
             color="#1f5fa8")
     ax.text(span / 2, 6.58, "facevis.speaker may import every layer; nothing outside it imports it "
-            "(only the 'facevis sample' verb, and the docs that describe it)", ha="center", va="top", fontsize=8, color="#8a5a1c")
+            "(only the 'facevis sample' verb, and the docs that describe it)", ha="center", va="top", fontsize=8,
+            color="#8a5a1c")
     # imports that skip a neighbour: arcs under the boxes, as thick as they are many
     for a, deps in arrows.items():
         for b, n in deps.items():
