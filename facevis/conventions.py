@@ -27,14 +27,18 @@ live in this scan frame (the *head frame*).
 The lab frame
 -------------
 Markers are recorded in the lab frame of the motion-capture system, whose
-axes and origin are the lab's own.  Registration finds the rigid transform
-from the head frame to the lab frame (``p_lab = R p_head + t``); nothing in
-facevis depends on where the lab's origin is.  The only lab directions that
-facevis uses are for pictures drawn in the lab frame: which lab axis is *up*
-and which way the face *looks*.  A session states them in ``[markers] up``
-and ``[markers] front`` (``"+x"`` ... ``"-z"`` or a 3-vector); a session that
-does not say gets :data:`LAB_UP` and :data:`LAB_FRONT`, the usual Z-up
-convention of C3D labs with the subject facing -y.
+axes and origin are the lab's own.  Head-motion removal expresses them in a
+head frame (the lab's axes at a reference head pose), and registration
+carries every scan frame into it (``p_head = R p_scan + t``); nothing in
+facevis depends on where the lab's origin is or how its axes point.  A view
+of the solved face without a camera looks at it from its own front and up:
+the scan frame's :data:`SCAN_FRONT` and :data:`SCAN_UP` carried by the
+registrations (:func:`facevis.kinematics.registration.face_axes`).  Only
+where no registration is at hand does facevis fall back to the lab
+directions a session states in ``[markers] up`` and ``[markers] front``
+(``"+x"`` ... ``"-z"`` or a 3-vector), by default :data:`LAB_UP` and
+:data:`LAB_FRONT`, the usual Z-up convention of C3D labs with the subject
+facing -y.
 
 Phonetics
 ---------
@@ -71,7 +75,7 @@ SCAN_UP = (0.0, 1.0, 0.0)
 #: The phonemes at which the lips close (bilabial stops and nasal).
 BILABIALS = ("p", "b", "m")
 
-#: The lab's up direction when a session does not state ``[markers] up``.
+#: The lab's up direction when a session does not state ``[markers] up`` (a fallback: views use the registration).
 LAB_UP = "+z"
 
 #: The direction the face looks in the lab when a session does not state ``[markers] front``.

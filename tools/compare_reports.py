@@ -38,8 +38,12 @@ def report_numbers(report) -> dict[str, float]:
     return out
 
 
-def compare(reference: dict[str, float], numbers: dict[str, float], tol: float = 1e-9) -> dict:
-    """The comparison of two path -> number maps: counts, the largest difference and what fails."""
+def compare(reference: dict[str, float], numbers: dict[str, float], tol: float = 1e-9, *,
+            allow_new: tuple[str, ...] = ()) -> dict:
+    """The comparison of two path -> number maps: counts, the largest difference and what fails.
+
+    Paths that start with one of ``allow_new`` may be new (numbers that later work added to the report).
+    """
     common = sorted(set(reference) & set(numbers))
     worst, worst_path, bad = 0.0, None, []
     for p in common:
@@ -56,7 +60,9 @@ def compare(reference: dict[str, float], numbers: dict[str, float], tol: float =
         if d > tol * max(1.0, abs(a)):
             bad.append((p, a, b))
     return {"compared": len(common), "max_abs_difference": worst, "max_at": worst_path,
-            "missing": sorted(set(reference) - set(numbers)), "new": sorted(set(numbers) - set(reference)),
+            "missing": sorted(set(reference) - set(numbers)),
+            "new": sorted(p for p in set(numbers) - set(reference) if not p.startswith(tuple(allow_new))),
+            "allowed_new": sorted(p for p in set(numbers) - set(reference) if p.startswith(tuple(allow_new))),
             "differ": bad, "tolerance": tol}
 
 
@@ -66,9 +72,12 @@ def main(argv=None) -> int:
     ap.add_argument("report", type=Path, help="a run's report.json")
     ap.add_argument("--reference", type=Path, default=REFERENCE, help="stored numbers (default: %(default)s)")
     ap.add_argument("--tol", type=float, default=1e-9, help="absolute and relative tolerance (default: 1e-9)")
+    ap.add_argument("--allow-new", action="append", default=[], metavar="PREFIX",
+                    help="numbers under this JSON path may be new (repeatable), e.g. /outputs/animation/view")
     args = ap.parse_args(argv)
     ref = json.loads(args.reference.read_text())
-    res = compare(ref["numbers"], report_numbers(json.loads(args.report.read_text())), args.tol)
+    res = compare(ref["numbers"], report_numbers(json.loads(args.report.read_text())), args.tol,
+                  allow_new=tuple(args.allow_new))
     print(f"reference: {args.reference.name} (commit {ref.get('commit', '?')}, {ref.get('command', '')})")
     print(f"compared {res['compared']} numbers: largest difference {res['max_abs_difference']:.3g}"
           + (f" at {res['max_at']}" if res["max_at"] else ""))
@@ -76,6 +85,8 @@ def main(argv=None) -> int:
         print(f"missing: {p}")
     for p in res["new"]:
         print(f"new: {p}")
+    if res["allowed_new"]:
+        print(f"{len(res['allowed_new'])} new numbers under {', '.join(args.allow_new)} (allowed)")
     for p, a, b in res["differ"]:
         print(f"differs: {p}: {a!r} -> {b!r}")
     ok = not (res["missing"] or res["new"] or res["differ"])

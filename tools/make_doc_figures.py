@@ -310,7 +310,7 @@ def error_figures(session, time_s=1.17):
     from facevis.evaluation.reference import reference_error_frames
     from facevis.fit.stage import fit_session
     from facevis.io.markers import read_markers
-    from facevis.kinematics.solve import solve_session
+    from facevis.kinematics.solve import read_solve, solve_session
     from facevis.render.errors import render_error_comparison, render_error_heatmap
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -319,13 +319,14 @@ def error_figures(session, time_s=1.17):
         rec = read_markers(session.markers)
         k = int(np.argmin(np.abs(np.asarray(rec.times) - time_s)))
         e = reference_error_frames(session, Path(tmp) / "solve", frames=[k])[0]
+        front, up = read_solve(Path(tmp) / "solve", session=session).face_axes()
     render_error_heatmap(e["mesh"], e["held_out"], markers_measured=e["markers_measured"],
-                         markers_synth=e["markers_synth"], labels=e["names"], vmax=2.5, front=session.lab_front,
-                         up=session.lab_up, title=f"held-out error estimate, t = {e['time_s']:.2f} s",
+                         markers_synth=e["markers_synth"], labels=e["names"], vmax=2.5, front=front,
+                         up=up, title=f"held-out error estimate, t = {e['time_s']:.2f} s",
                          path=STATIC / "error_heatmap.png")
     render_error_comparison(e["mesh"], e["estimate"], e["held_out"], e["truth"],
                             markers_measured=e["markers_measured"], markers_synth=e["markers_synth"], vmax=2.5,
-                            front=session.lab_front, up=session.lab_up,
+                            front=front, up=up,
                             title=f"digital speaker, t = {e['time_s']:.2f} s, radius 20 mm, reach 2",
                             path=STATIC / "error_comparison.png")
 

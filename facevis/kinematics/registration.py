@@ -48,6 +48,7 @@ __all__ = [
     "REGISTRATION_METHODS",
     "Registration",
     "basis_marker_positions",
+    "face_axes",
     "mean_marker_positions",
     "register_basis",
     "registration_report",
@@ -403,3 +404,50 @@ def registration_report(regs: Mapping[str, Registration]) -> dict:
         "residuals_mm": {n: {s: per_shape[s]["residuals_mm"][n] for s in regs} for n in first.names},
         "shapes": per_shape,
     }
+
+
+def face_axes(rotations) -> tuple[np.ndarray, np.ndarray]:
+    """Where the face looks and which way is up in the head frame, from the registrations of the basis.
+
+    A scan frame has a known front (+z) and up (+y) (:mod:`facevis.conventions`);
+    registration carries each basis shape's scan frame into the head frame
+    (``p_head = R p_scan + t``).  The face's axes in the head frame are those
+    of the mean rotation of the shapes (the chordal mean: the average of the
+    matrices, made a rotation again by SVD), so that views of a solved face
+    are frontal and upright whatever the lab's axes.
+
+    Parameters
+    ----------
+    rotations : array_like, shape (3, 3) or (n, 3, 3)
+        The registration rotations (scan frame to head frame).
+
+    Returns
+    -------
+    front, up : numpy.ndarray, shape (3,)
+        Unit vectors in the head frame, perpendicular.
+
+    Raises
+    ------
+    InputError
+        When no rotation is given or one is not a finite rotation matrix.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> to_lab = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])     # scan +z to -y, +y to +z
+    >>> front, up = face_axes([to_lab, to_lab])
+    >>> front.round(12).tolist(), up.round(12).tolist()
+    ([0.0, -1.0, 0.0], [0.0, 0.0, 1.0])
+    """
+    from facevis.conventions import SCAN_FRONT, SCAN_UP
+
+    R = np.asarray(rotations, dtype=np.float64)
+    R = R[None] if R.ndim == 2 else R
+    if R.ndim != 3 or R.shape[1:] != (3, 3) or R.shape[0] == 0:
+        raise InputError(f"face_axes: expected rotations of shape (n, 3, 3), got {np.shape(rotations)}")
+    if not np.isfinite(R).all() or not np.allclose(R @ np.swapaxes(R, 1, 2), np.eye(3), atol=1e-6) or \
+            not np.allclose(np.linalg.det(R), 1.0, atol=1e-6):
+        raise InputError("face_axes: the registrations are not all finite rotation matrices")
+    u, _, vt = np.linalg.svd(R.mean(axis=0))
+    mean = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+    return mean @ np.asarray(SCAN_FRONT), mean @ np.asarray(SCAN_UP)

@@ -90,6 +90,22 @@ class SolveResult:
         """The basis points ``(n_shapes, n_points, 3)``, head frame, mm."""
         return np.stack([np.asarray(m.points, dtype=np.float64) for m in self.basis_meshes])
 
+    def face_axes(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(front, up)`` of the face in the head frame, from the basis registrations (None without them).
+
+        See :func:`facevis.kinematics.registration.face_axes`.
+        """
+        from facevis.kinematics.registration import face_axes
+
+        shapes = (self.report.get("registration") or {}).get("shapes") or {}
+        rotations = [s["R"] for s in shapes.values() if isinstance(s, dict) and s.get("R") is not None]
+        if not rotations:
+            return None
+        try:
+            return face_axes(rotations)
+        except InputError:
+            return None
+
     @property
     def marker_nodes(self) -> np.ndarray:
         """The node of each face marker on the basis meshes ``(n_markers,)``."""

@@ -13,10 +13,11 @@ The face is drawn with the neutral scan's colour map (its void samples
 given the colour of the nearest valid one) through the basis mesh's
 texture coordinates (the basis meshes share them), seen from the
 session's video camera when there is one (so it can be laid beside the
-video), else from the front of the face: the solve's frames have the lab's
-axes, so the view takes the session's ``lab_front`` and ``lab_up``
-(:attr:`AnimationData.front`, :attr:`AnimationData.up`).  The scene's pieces
-are :mod:`facevis.render.scene`'s.
+video), else from the front of the face, upright: the face's own front and
+up, carried from the scans into the head frame by the registration
+(:attr:`AnimationData.front`, :attr:`AnimationData.up`), whatever the lab's
+axes.  :func:`render_animation` returns the view it used (``view``, kept in
+the run's report).  The scene's pieces are :mod:`facevis.render.scene`'s.
 """
 
 from __future__ import annotations
@@ -37,15 +38,19 @@ from facevis.render.scene import (
 )
 
 __all__ = ["AnimationData", "COMPARE_PANELS", "animation_scale", "draw_overlay", "front_view", "load_animation",
-           "marker_field", "render_animation", "render_compare", "render_frames"]
+           "marker_field", "render_animation", "render_compare", "render_frames", "view_of"]
 
 
 class AnimationData:
     """What the renderers need, loaded from a solve folder: basis, weights, head poses, markers, view directions.
 
     ``front`` and ``up`` are the directions the face looks and up in the
-    solve's frames (the session's ``lab_front`` and ``lab_up``: the registered
-    basis has the lab's axes); ``texture`` is the neutral scan's colour map
+    solve's head frame, from the registrations of the basis (the scans' own
+    front and up, :meth:`facevis.kinematics.solve.SolveResult.face_axes`), so
+    that a view without a camera is frontal and upright whatever the lab's
+    axes; a solve without registrations falls back to the session's
+    ``lab_front`` and ``lab_up`` (``view_source`` says which); ``texture`` is
+    the neutral scan's colour map
     with its voids filled (:func:`facevis.render.scene.fill_void_texture`),
     or None.
     """
@@ -62,7 +67,13 @@ class AnimationData:
         self.basis = result.basis
         self.session = session
         self.marker_nodes = result.marker_nodes
-        self.front, self.up = tuple(session.lab_front), tuple(session.lab_up)
+        axes = result.face_axes()
+        if axes is not None:
+            self.front, self.up = (tuple(float(x) for x in v) for v in axes)
+            self.view_source = "registration"
+        else:
+            self.front, self.up = tuple(session.lab_front), tuple(session.lab_up)
+            self.view_source = "session"
         scan = session.read_scan(session.shapes[0])
         self.texture = fill_void_texture(scan.texture, scan.valid) if scan.texture is not None else None
 
@@ -142,6 +153,19 @@ def _camera_or_front(p, data: AnimationData, camera, size):
     return "head"
 
 
+def view_of(p, frame: str, source: str) -> dict:
+    """The view a plotter shows, for the report: its frame, where the camera is, what it looks at, its up.
+
+    ``frame`` is ``"head"`` (the solve's head frame) or ``"lab"``; ``source``
+    says where the view came from (``"camera"``: the session's camera;
+    ``"registration"``: the face's own front and up; ``"session"``: the
+    session's ``[markers] front`` and ``up``).
+    """
+    cam = p.camera
+    return {"frame": frame, "source": source, "position_mm": [float(x) for x in cam.position],
+            "focal_point_mm": [float(x) for x in cam.focal_point], "view_up": [float(x) for x in cam.up]}
+
+
 def render_animation(session, solve_dir, path, *, fps: float | None = None, size=(640, 480), audio: bool = True,
                      show_progress=None) -> dict:
     """Render the synthesized face to an MP4 (H.264, AAC audio) on the marker clock.
@@ -182,6 +206,7 @@ def render_animation(session, solve_dir, path, *, fps: float | None = None, size
         p.set_background(BACKGROUND)
         mesh, _ = face_actor(p, data.basis_meshes[0], data.texture)
         frame_kind = _camera_or_front(p, data, camera, size)
+        view = view_of(p, frame_kind, "camera" if camera is not None else data.view_source)
         with VideoWriter(path, fps=fps, size=size, audio=samples, audio_rate=rate, threaded=True) as writer:
             for i in progress(range(n), desc="animation", enable=show_progress):
                 k = data.frame(t0 + i / fps)
@@ -189,7 +214,8 @@ def render_animation(session, solve_dir, path, *, fps: float | None = None, size
                 writer.write(grab(p))
     finally:
         p.close()
-    return {"n_frames": n, "fps": fps, "duration_s": n / fps, "start_time_s": t0, "has_audio": samples is not None}
+    return {"n_frames": n, "fps": fps, "duration_s": n / fps, "start_time_s": t0, "has_audio": samples is not None,
+            "view": view}
 
 
 def render_frames(session, solve_dir, times, *, size=(640, 480)) -> list[np.ndarray]:

@@ -12,9 +12,9 @@ scale; the scatter plot of estimate against truth per vertex is
 Views: without a :class:`facevis.evaluation.camera.Camera` the face is seen
 from its front (:func:`facevis.render.scene.front_camera`) in the frame of
 the mesh, whose directions the caller gives: ``front`` (where the face looks)
-and ``up``, for a solve's meshes the session's ``lab_front`` and ``lab_up``
-(default the lab directions of :mod:`facevis.conventions` that a session
-without ``[markers] up/front`` gets).  The speaker's left is on the right of
+and ``up``; for a solve's meshes the face's own front and up in the head
+frame (:attr:`facevis.render.animation.AnimationData.front`, from the
+registrations; default the lab directions of :mod:`facevis.conventions`).  The speaker's left is on the right of
 the picture, as a person facing the speaker sees it.  PyVista's plotting and
 matplotlib are imported only when a function is called.
 """
@@ -192,8 +192,8 @@ def render_error_heatmap(mesh, field, *, markers_measured=None, markers_synth=No
         Background colour.
     front, up : str or sequence of 3 float
         Where the face looks and which way is up in the mesh's frame, for the
-        front view without a camera (``session.lab_front``, ``session.lab_up``
-        for a solve's meshes).
+        front view without a camera (for a solve's meshes
+        :attr:`facevis.render.animation.AnimationData.front` and ``up``).
     path : str or os.PathLike, optional
         Also save the picture as PNG.
 

@@ -9,8 +9,9 @@ Directions: :func:`front_camera` takes the direction the face looks
 (``front``) and the picture's ``up``.  In the scan (head) frame of
 :mod:`facevis.conventions` the face looks along +z with +y up
 (:data:`SCAN_FRONT`, :data:`SCAN_UP`); the fitted basis, the synthesized face
-and the markers of a solve are in the lab's axes, whose directions a session
-states (``session.lab_front``, ``session.lab_up``).
+and the markers of a solve are in the head frame, which has the lab's axes:
+there the face's front and up come from the registrations
+(:func:`facevis.kinematics.registration.face_axes`).
 
 Headless machines need ``VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow``
 before the first render (:func:`facevis.render.offscreen.ensure_offscreen`

@@ -200,3 +200,34 @@ def test_speaker_scans_register_to_the_recording(speaker_dir):
     # rounding register almost exactly, the rounded ones (whose mid-cheek markers follow the lips) less so
     assert regs["neutral"].rms < 0.2 and regs["open"].rms < 0.2
     assert regs["u"].rms > 5 * regs["neutral"].rms
+
+
+def _rotation(axis, deg):
+    return Rotation.from_rotvec(np.radians(deg) * np.asarray(axis, float) / np.linalg.norm(axis)).as_matrix()
+
+
+def test_face_axes_are_the_scan_axes_carried_by_the_registration():
+    from facevis.conventions import SCAN_FRONT, SCAN_UP
+    from facevis.kinematics.registration import face_axes
+
+    front, up = face_axes(np.eye(3))
+    np.testing.assert_allclose(front, SCAN_FRONT, atol=1e-12)
+    np.testing.assert_allclose(up, SCAN_UP, atol=1e-12)
+    Q = _rotation([1.0, 2.0, -0.5], 73.0)
+    front, up = face_axes(Q)
+    np.testing.assert_allclose(front, Q @ SCAN_FRONT, atol=1e-12)
+    np.testing.assert_allclose(up, Q @ SCAN_UP, atol=1e-12)
+    # the mean of rotations 4 degrees either side of Q about one axis is Q itself
+    a = _rotation([0.0, 1.0, 0.0], 4.0)
+    front, up = face_axes([Q @ a, Q @ a.T])
+    np.testing.assert_allclose(front, Q @ SCAN_FRONT, atol=1e-12)
+    assert abs(float(front @ up)) < 1e-12
+
+
+@pytest.mark.parametrize("bad", [np.zeros((0, 3, 3)), np.ones((2, 2)), np.diag([1.0, 1.0, -1.0]),
+                                 np.full((3, 3), np.nan), 2 * np.eye(3)])
+def test_face_axes_refuse_what_is_not_a_rotation(bad):
+    from facevis.kinematics.registration import face_axes
+
+    with pytest.raises(InputError, match="face_axes"):
+        face_axes(bad)

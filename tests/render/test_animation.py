@@ -96,7 +96,7 @@ def test_video_panel_labels_are_drawn_and_time_stamped():
     assert img[:40, :200].max() > 200 and img[-40:, :200].max() > 200 and img[100:380].max() == 0
 
 
-def test_without_a_camera_the_face_is_seen_from_the_front_the_session_states(run):
+def test_without_a_camera_the_face_is_seen_from_its_own_front_whatever_the_session_says(run):
     from dataclasses import replace
 
     from facevis.render.animation import render_frames
@@ -106,6 +106,49 @@ def test_without_a_camera_the_face_is_seen_from_the_front_the_session_states(run
     centre = front[60:180, 110:210].astype(int)
     assert front.shape == (240, 320, 3)
     assert (centre[..., 0] > centre[..., 2] + 30).mean() > 0.5              # the textured face fills the middle
-    behind = render_frames(replace(session, camera=None, lab_front=(0.0, 1.0, 0.0)), out / "solve", [1.0],
-                           size=(320, 240))[0]
-    assert np.abs(front.astype(int) - behind).mean() > 3                     # another front: another view
+    # the view comes from the registration (the scans' own front and up), not from the manifest's lab axes
+    other = render_frames(replace(session, camera=None, lab_front=(0.0, 1.0, 0.0), lab_up=(1.0, 0.0, 0.0)),
+                          out / "solve", [1.0], size=(320, 240))[0]
+    assert np.array_equal(front, other)
+
+
+def _angle_deg(a, b) -> float:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1.0, 1.0))))
+
+
+def test_a_lab_with_other_axes_still_shows_the_face_frontal_and_upright(session_copy, tmp_path):
+    """A lab whose y is up, turned about it: no camera, no [markers] up/front; the truth says where the face looks."""
+    from scipy.spatial.transform import Rotation
+
+    from facevis.io.markers import MarkerData, read_markers, write_markers
+    from facevis.render.animation import load_animation
+    from facevis.speaker.model import LAB_ROTATION
+
+    Q = Rotation.from_euler("xyz", [-90.0, 35.0, 8.0], degrees=True).as_matrix()     # z up becomes y up, turned
+    m = read_markers(session_copy.path / "recording" / "markers.c3d")
+    turned = MarkerData(np.asarray(m.positions) @ Q.T + [310.0, -95.0, 42.0], m.names, m.rate_hz,
+                        start_time_s=m.start_time_s)
+    write_markers(turned, session_copy.path / "recording" / "lab_y_up.c3d")
+    text = session_copy.manifest.read_text()
+    text = text.replace('file = "recording/markers.c3d"', 'file = "recording/lab_y_up.c3d"')
+    text = "\n".join(ln for ln in text.splitlines() if not ln.startswith(("up = ", "front = ")))
+    text = text[:text.index("[video]")] + text[text.index("[truth]"):]                 # no video, no camera
+    session_copy.manifest.write_text(text)
+    session = load_session(session_copy.path)
+    assert session.camera is None and session.lab_up == (0.0, 0.0, 1.0)              # the defaults, wrong here
+    out = tmp_path / "run"
+    assert main(["solve", str(session_copy.path), "--out", str(out)]) == 0
+    true_front, true_up = Q @ LAB_ROTATION @ [0.0, 0.0, 1.0], Q @ LAB_ROTATION @ [0.0, 1.0, 0.0]
+    assert _angle_deg(session.lab_front, true_front) > 45                             # what a fixed lab view would do
+    data = load_animation(session, out / "solve")
+    assert data.view_source == "registration"
+    assert _angle_deg(data.front, true_front) < 10 and _angle_deg(data.up, true_up) < 10
+    info = render_animation(session, out / "solve", tmp_path / "a.mp4", fps=4.0, audio=False, size=(320, 240))
+    view = info["view"]
+    assert view["frame"] == "head" and view["source"] == "registration"
+    looking = np.subtract(view["focal_point_mm"], view["position_mm"])
+    assert _angle_deg(-looking, true_front) < 10 and _angle_deg(view["view_up"], true_up) < 10
+    _, frame = next(read_video_frames(tmp_path / "a.mp4", [10]))
+    centre = frame[60:180, 110:210].astype(int)
+    assert (centre[..., 0] > centre[..., 2] + 30).mean() > 0.5                      # the face, not its back or a chin
