@@ -25,7 +25,7 @@ from vtkmodules.vtkCommonDataModel import vtkImageData, vtkPolyData
 from facevis.errors import InputError
 from facevis.fit.generic import segment_nodes
 from facevis.fit.marks import GenericContours, Marks, match_marks
-from facevis.fit.morph import BN_A, BN_B, BN_P, morph_points, untangle
+from facevis.fit.morph import BN_A, BN_B, BN_P, FoldError, morph_points, untangle
 from facevis.fit.sampler import ARC_RADIUS, sample_scan
 from facevis.vtkfilter import FacevisFilter
 
@@ -109,7 +109,10 @@ class FeatureMorphFilter(FacevisFilter):
         fixed = np.zeros(len(mm), bool)
         fixed[corr.nodes] = True
         fixed[on_seg] = True
-        warped, iterations = untangle(warped, inp.regular_faces, fixed)
+        try:
+            warped, iterations = untangle(warped, inp.regular_faces, fixed)
+        except FoldError as exc:
+            raise InputError(fold_message(inp, exc.triangles, warped / scale)) from None
         res = inp.copy(deep=True)
         new = warped / scale
         new[corr.nodes] = corr.target  # exactly the marks, not their round trip through millimetres
@@ -210,6 +213,33 @@ class ScanSampler(FacevisFilter):
         res = res.compute_normals(cell_normals=False, split_vertices=False, auto_orient_normals=False,
                                   consistent_normals=False)
         out.ShallowCopy(res)
+
+
+def fold_message(mesh, triangles, theta_height) -> str:
+    """Where the marks fold the mesh: how many triangles, at what (theta, height), between which features.
+
+    ``triangles`` are the flipped ones (indices into ``mesh.regular_faces``);
+    ``theta_height`` the warped nodes (rad, mm).  The features named are the
+    feature nodes (contour points and markers) of those triangles and of the
+    triangles around them, nearest first.
+    """
+    tri = np.asarray(mesh.regular_faces)[np.asarray(triangles, dtype=np.int64)]
+    nodes = np.unique(tri)
+    centre = np.asarray(theta_height, dtype=np.float64)[nodes].mean(axis=0)
+    faces = np.asarray(mesh.regular_faces)
+    ring = np.unique(faces[np.isin(faces, nodes).any(axis=1)])
+    feature = np.asarray(mesh.point_data["feature_id"]) >= 0 if "feature_id" in mesh.point_data else \
+        np.zeros(mesh.n_points, bool)
+    near = ring[feature[ring]]
+    th_h = np.asarray(theta_height, dtype=np.float64)
+    near = near[np.argsort(np.linalg.norm((th_h[near] - centre) * [ARC_RADIUS, 1.0], axis=1))]
+    names = list(dict.fromkeys(_feature_name(mesh, int(k)).replace("a point of contour", "contour")
+                               for k in near))
+    between = f" between {', '.join(names[:4])}" if names else ""
+    return (f"the marks fold the mesh: {len(tri)} triangles stay flipped at theta {centre[0]:.3f} rad "
+            f"({np.degrees(centre[0]):.1f} deg), height {centre[1]:.1f} mm{between}; no fold-free placement "
+            f"of the other nodes was found there: check that these marks keep their order (which side of "
+            f"a contour a marker lies on, which contour lies above which)")
 
 
 def _feature_name(mesh, k):

@@ -37,7 +37,20 @@ from facevis.errors import InputError
 #: Default Beier-Neely weights: ``a`` in mm, ``b``, ``p`` (chosen on the digital speaker: no folds, see docs).
 BN_A, BN_B, BN_P = 5.0, 1.5, 0.5
 
-__all__ = ["BN_A", "BN_B", "BN_P", "beier_neely", "flipped_triangles", "morph_points", "tps_warp", "untangle"]
+__all__ = ["BN_A", "BN_B", "BN_P", "FoldError", "beier_neely", "flipped_triangles", "morph_points", "tps_warp",
+           "untangle"]
+
+
+class FoldError(InputError):
+    """Triangles that stay flipped: the marks fold the mesh.  ``triangles`` are their indices.
+
+    The caller that knows the features (:class:`facevis.fit.filters.FeatureMorphFilter`)
+    turns it into a message that says which features and where.
+    """
+
+    def __init__(self, message: str, triangles):
+        super().__init__(message)
+        self.triangles = np.asarray(triangles, dtype=np.int64)
 
 
 def _perp(d):
@@ -162,8 +175,9 @@ def untangle(points, triangles, fixed, *, max_iterations: int = 200) -> tuple[np
 
     Raises
     ------
-    InputError
-        If triangles are still flipped after ``max_iterations``.
+    FoldError
+        If triangles are still flipped after ``max_iterations`` (an
+        :class:`~facevis.errors.InputError`; its ``triangles`` say which).
     """
     X = np.array(points, dtype=np.float64)
     tri = np.asarray(triangles, dtype=np.int64)
@@ -186,5 +200,7 @@ def untangle(points, triangles, fixed, *, max_iterations: int = 200) -> tuple[np
         np.add.at(acc, edges[:, 0], X[edges[:, 1]])
         np.add.at(cnt, edges[:, 0], 1)
         X[active] = acc[active] / cnt[active, None]
-    raise InputError(f"{int(flipped_triangles(X, tri).sum())} triangles stay flipped after {max_iterations} "
-                     "relaxation steps: the marks fold the mesh (check crossing contours)")
+    still = np.nonzero(flipped_triangles(X, tri))[0]
+    at = X[tri[still]].reshape(-1, X.shape[1]).mean(axis=0)
+    raise FoldError(f"{still.size} triangles stay flipped after {max_iterations} relaxation steps around "
+                    f"({at[0]:.1f}, {at[1]:.1f}) in the plane: the marks fold the mesh there", still)

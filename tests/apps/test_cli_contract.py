@@ -175,3 +175,22 @@ def test_a_newer_format_version_is_refused(session_copy, tmp_path, rel):
     d["version"] = 99
     path.write_text(json.dumps(d))
     _one_line(_facevis("session", "info", session_copy.path), rel, "format version 99")
+
+
+def test_marks_that_fold_the_mesh_are_refused_naming_the_scan_the_features_and_the_place(session_copy, tmp_path):
+    """The upper and lower lip markers swapped on one scan: no fold-free fit exists; the line says where and why."""
+    import json
+    import re
+
+    marks = session_copy.own("marks/o.json")
+    d = json.loads(marks.read_text())
+    d["markers"]["ULC"], d["markers"]["LLC"] = d["markers"]["LLC"], d["markers"]["ULC"]
+    marks.write_text(json.dumps(d))
+    out = tmp_path / "out"
+    line = _one_line(_facevis("fit", session_copy.path, "--out", out, "--no-crosscheck", "--no-figures"),
+                     "marks/o.json", "fold the mesh", "marker ULC", "marker LLC", "scan o")
+    theta, height = (float(v) for v in re.search(r"theta ([-0-9.]+) rad .*height ([-0-9.]+) mm", line).groups())
+    # the place is between the two swapped marks (the lips' midline, in theta and in height)
+    (t_u, h_u), (t_l, h_l) = d["markers"]["LLC"], d["markers"]["ULC"]
+    assert abs(theta - (t_u + t_l) / 2) < 0.05 and min(h_u, h_l) - 5 < height < max(h_u, h_l) + 5
+    assert "check crossing contours" not in line and not out.exists()

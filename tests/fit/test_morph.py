@@ -112,5 +112,10 @@ def test_untangle_refuses_a_fold_of_fixed_nodes():
     pts, tri = _grid(3)
     bad = pts.copy()
     bad[4] += [1.5, 1.5]
-    with pytest.raises(FacevisError, match="stay flipped"):
+    with pytest.raises(FacevisError, match="stay flipped") as err:
         untangle(bad, tri, np.ones(len(pts), bool), max_iterations=5)
+    from facevis.fit.morph import FoldError
+
+    assert isinstance(err.value, FoldError) and err.value.triangles.size > 0
+    assert flipped_triangles(bad, tri)[err.value.triangles].all()       # the triangles it names are the flipped ones
+    assert "around (" in str(err.value)
