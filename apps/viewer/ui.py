@@ -220,7 +220,7 @@ class FaceViewer:
     # -- scans ------------------------------------------------------------------------------
     def _show_scan(self):
         """The selected scan coloured by its signed distance to its fitted mesh (the fit heatmap), in 3D."""
-        from facevis.pipeline.figures import read_fitted_mesh
+        from facevis.fit.stage import read_fitted_mesh
         from facevis.render.colors import distance_colormap, nice_ceil
         from facevis.render.fit import fit_heatmap_mesh
         from facevis.render.scene import front_camera

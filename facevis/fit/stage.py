@@ -21,7 +21,7 @@ from facevis.fit.generic import GenericMesh, read_generic
 from facevis.fit.marks import Marks, read_marks
 from facevis.fit.morph import BN_A, BN_B, BN_P
 
-__all__ = ["fit_generic_mesh", "fit_session"]
+__all__ = ["fit_generic_mesh", "fit_session", "read_fitted_mesh", "read_fitted_meshes"]
 
 
 def fit_generic_mesh(scan, marks, *, generic: GenericMesh, method: str = "beier-neely", a: float = BN_A,
@@ -161,3 +161,54 @@ def fit_session(session, out: str | os.PathLike, *, method: str = "beier-neely",
     }
     write_json(folder / "report.json", report)
     return report
+
+
+def read_fitted_mesh(path: str | os.PathLike):
+    """A fitted basis mesh of a fit folder (``fit/<shape>.vtp``), checked to be one.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+
+    Returns
+    -------
+    pyvista.PolyData
+
+    Raises
+    ------
+    InputError
+        A missing or unreadable file, or a mesh without points or without the
+        ``marker`` array of the generic mesh.
+    """
+    import pyvista as pv
+
+    path = Path(path)
+    try:
+        mesh = pv.read(path)
+        if mesh.n_points == 0 or "marker" not in mesh.point_data:
+            raise ValueError("no points or no 'marker' array")
+    except Exception as exc:  # noqa: BLE001 - VTK's readers raise many kinds
+        raise InputError(f"{path}: not a readable fitted mesh ({type(exc).__name__}: {exc})") from None
+    return mesh
+
+
+def read_fitted_meshes(fit_dir: str | os.PathLike, shapes) -> dict:
+    """The fitted basis meshes of a fit folder, ``{shape: mesh}`` in ``shapes`` order, all of one topology.
+
+    Each is read by :func:`read_fitted_mesh`.
+
+    Raises
+    ------
+    InputError
+        As :func:`read_fitted_mesh`, or a mesh of another topology than the
+        first shape's.
+    """
+    fit_dir = Path(fit_dir)
+    shapes = list(shapes)
+    meshes = {name: read_fitted_mesh(fit_dir / f"{name}.vtp") for name in shapes}
+    ref = meshes[shapes[0]]
+    for name, m in meshes.items():
+        if m.n_points != ref.n_points or not np.array_equal(m.regular_faces, ref.regular_faces):
+            raise InputError(f"{fit_dir / (name + '.vtp')}: basis mesh of another topology than "
+                             f"{shapes[0]}.vtp ({m.n_points} points vs {ref.n_points})")
+    return meshes

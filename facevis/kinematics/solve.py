@@ -217,24 +217,6 @@ def read_solve(folder: str | os.PathLike, *, session=None) -> SolveResult:
                        markers=markers, held_out=held, basis_meshes=meshes)
 
 
-def _load_fits(session, fit_dir: Path):
-    import pyvista as pv
-
-    meshes = {}
-    for name in session.shapes:
-        path = fit_dir / f"{name}.vtp"
-        try:
-            meshes[name] = pv.read(path)
-        except Exception as exc:  # noqa: BLE001 - VTK raises many kinds
-            raise InputError(f"{path}: not a readable fitted mesh ({exc})") from None
-    ref = meshes[session.shapes[0]]
-    for name, m in meshes.items():
-        if m.n_points != ref.n_points or not np.array_equal(m.regular_faces, ref.regular_faces):
-            raise InputError(f"{fit_dir / (name + '.vtp')}: basis mesh of another topology than "
-                             f"{session.shapes[0]}.vtp ({m.n_points} points vs {ref.n_points})")
-    return meshes
-
-
 def _stored_path(path, solve_dir: Path) -> str:
     """How report.json names a file: relative to the solve folder when it lies in the same run, else absolute."""
     path = Path(path).absolute()
@@ -300,7 +282,7 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
         The report (as written to ``out/solve/report.json``).
     """
     from facevis.files import atomic_path, write_json
-    from facevis.fit.stage import fit_session
+    from facevis.fit.stage import fit_session, read_fitted_meshes
     from facevis.io.markers import read_markers, write_markers
     from facevis.io.tables import weights_to_csv, write_head_poses
     from facevis.kinematics.headmotion import remove_head_motion
@@ -320,7 +302,7 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
     if not all((fit_dir / f"{s}.vtp").is_file() for s in session.shapes):
         log.info("no fitted basis meshes yet: running the fit stage first")
         fit_session(session, out, show_progress=show_progress)
-    fits = _load_fits(session, fit_dir)
+    fits = read_fitted_meshes(fit_dir, session.shapes)
 
     marker_path = Path(markers) if markers is not None else session.markers
     if marker_path is None:

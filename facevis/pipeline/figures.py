@@ -17,44 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
-from facevis.errors import InputError
-
-__all__ = ["FIT_FIGURES", "error_figures", "fit_distances", "fit_figures", "make_figures", "read_fitted_mesh"]
+__all__ = ["FIT_FIGURES", "error_figures", "fit_distances", "fit_figures", "make_figures"]
 
 log = logging.getLogger(__name__)
 
 #: The files :func:`fit_figures` writes into the fit folder, by caption.
 FIT_FIGURES = {"Fit: scans coloured by their distance to the fitted meshes": "heatmaps.png",
                "Fit: distributions of the scan-to-mesh distances": "histogram.png"}
-
-
-def read_fitted_mesh(path: str | os.PathLike):
-    """A fitted basis mesh of a fit folder (``fit/<shape>.vtp``), checked to be one.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-
-    Returns
-    -------
-    pyvista.PolyData
-
-    Raises
-    ------
-    InputError
-        A missing or unreadable file, or a mesh without points or without the
-        ``marker`` array of the generic mesh.
-    """
-    import pyvista as pv
-
-    path = Path(path)
-    try:
-        mesh = pv.read(path)
-        if mesh.n_points == 0 or "marker" not in mesh.point_data:
-            raise ValueError("no points or no 'marker' array")
-    except Exception as exc:  # noqa: BLE001 - VTK's readers raise many kinds
-        raise InputError(f"{path}: not a readable fitted mesh ({type(exc).__name__}: {exc})") from None
-    return mesh
 
 
 def fit_distances(scan, fitted) -> np.ndarray:
@@ -105,6 +74,7 @@ def fit_figures(session, out: str | os.PathLike, *, tolerance: float | None = No
         the colour scale.
     """
     from facevis.figures.fit import plot_fit_histograms
+    from facevis.fit.stage import read_fitted_mesh
     from facevis.progress import progress
     from facevis.render.fit import render_fit_heatmaps
 

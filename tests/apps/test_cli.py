@@ -104,8 +104,9 @@ def test_fit_meets_the_targets_on_the_digital_speaker(speaker_dir, tmp_path, cap
         assert img.std() > 20  # not blank
     # the figures step draws, from the fit folder, the very distances the report measured
     from facevis.fit.quality import distance_statistics
+    from facevis.fit.stage import read_fitted_mesh
     from facevis.io.session import load_session
-    from facevis.pipeline.figures import fit_distances, read_fitted_mesh
+    from facevis.pipeline.figures import fit_distances
 
     session = load_session(speaker_dir)
     for name in ("neutral", "open"):
