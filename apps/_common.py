@@ -9,6 +9,7 @@ Every verb that writes a folder checks it first
 
 from __future__ import annotations
 
+import contextlib
 import math
 from pathlib import Path
 
@@ -60,6 +61,39 @@ def run_inputs(session, *extra) -> list[Path]:
 def default_out(args, session) -> Path:
     """``--out``, or ``out/<session name>`` (the name is a safe file name, checked by the manifest reader)."""
     return args.out if args.out is not None else Path("out") / session.name
+
+
+@contextlib.contextmanager
+def fold_pictures(session, out):
+    """Around a stage that fits: marks that fold the mesh leave their picture in ``out`` and say where it is.
+
+    A :class:`facevis.fit.morph.FoldError` that leaves the block (its staging
+    folder already discarded) is drawn as ``out/fit_fold_<scan>.png``
+    (:func:`facevis.pipeline.figures.fold_figure`) and re-raised as one line
+    that ends with the picture's path.  A successful block removes the
+    pictures an earlier failure left there.
+    """
+    from facevis.errors import InputError
+    from facevis.fit.morph import FoldError
+    from facevis.pipeline.figures import FOLD_PICTURE
+
+    try:
+        yield
+    except FoldError as exc:
+        try:
+            path = fold_figure_of(session, exc, out)
+        except Exception as draw:  # noqa: BLE001 - the fold is the error to report; the picture is a help
+            raise InputError(f"{exc} (its picture could not be drawn: {type(draw).__name__}: {draw})") from None
+        raise InputError(f"{exc}; picture of the marks and the fold: {path}" if path else str(exc)) from None
+    for stale in Path(out).glob(FOLD_PICTURE.format(scan="*")):
+        stale.unlink(missing_ok=True)
+
+
+def fold_figure_of(session, exc, out):
+    """:func:`facevis.pipeline.figures.fold_figure` (a seam for the tests)."""
+    from facevis.pipeline.figures import fold_figure
+
+    return fold_figure(session, exc, out)
 
 
 def number(kind: str = "number", *, unit: str = "", minimum: float | None = None, maximum: float | None = None,

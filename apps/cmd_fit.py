@@ -6,7 +6,7 @@ import logging
 import time
 from pathlib import Path
 
-from ._common import add_verb, default_out, number, run_inputs
+from ._common import add_verb, default_out, fold_pictures, number, run_inputs
 
 log = logging.getLogger("facevis")
 
@@ -65,7 +65,7 @@ def run(args) -> int:
     inputs = run_inputs(session)
     check_output_folder(out, inputs)  # the cheap check first
     check_session(session, stages=("fit",), show_progress=args.progress)
-    with staged_folder(out, inputs=inputs) as stage:
+    with fold_pictures(session, out), staged_folder(out, inputs=inputs) as stage:
         fit(session, stage, args)
     log.info("wrote %s", out / "fit")  # in place only once the staging folder is committed
     return 0

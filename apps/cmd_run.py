@@ -7,7 +7,7 @@ import logging
 import time
 from pathlib import Path
 
-from ._common import add_frame_times, add_verb, default_out, number, run_inputs
+from ._common import add_frame_times, add_verb, default_out, fold_pictures, number, run_inputs
 from .cmd_compress import components, tolerance_mm
 from .cmd_session import format_text
 from .cmd_solve import add_solve_options, solve_options
@@ -71,7 +71,7 @@ def run(args) -> int:
     summary = check_session(session, stages=stages, markers=args.markers, times=args.times if solve else None,
                             show_progress=args.progress)
     print(format_text(summary), flush=True)
-    with staged_folder(args.out, inputs=inputs) as stage:
+    with fold_pictures(session, args.out), staged_folder(args.out, inputs=inputs) as stage:
         report = _run(session, summary, stage, args, options, fit=fit, solve=solve)
     if report is not None:
         _log_summary(report, args, t0)

@@ -6,7 +6,7 @@ import logging
 import time
 from pathlib import Path
 
-from ._common import add_verb, default_out, number, run_inputs
+from ._common import add_verb, default_out, fold_pictures, number, run_inputs
 
 log = logging.getLogger("facevis")
 
@@ -96,7 +96,7 @@ def run(args) -> int:
     have_fit = all((fit_dir / f"{s}.vtp").is_file() for s in session.shapes)
     check_session(session, stages=("solve",) if have_fit else ("fit", "solve"), markers=args.markers,
                   show_progress=args.progress)
-    with staged_folder(out, inputs=inputs) as stage:
+    with fold_pictures(session, out), staged_folder(out, inputs=inputs) as stage:
         solve(session, stage, args, fit_dir=fit_dir if have_fit else None)
         if not have_fit:    # the fit ran here: its figures too, as 'facevis fit' draws them
             from facevis.pipeline.figures import fit_figures

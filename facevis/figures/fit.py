@@ -21,7 +21,7 @@ from facevis.figures.style import check_dpi, check_figure_path, figure_style, ne
 from facevis.fit.quality import distance_statistics
 from facevis.render.colors import distance_colormap, nice_ceil
 
-__all__ = ["plot_fit_histograms"]
+__all__ = ["plot_fit_histograms", "plot_fold_conflict"]
 
 log = logging.getLogger(__name__)
 
@@ -131,4 +131,118 @@ def plot_fit_histograms(distances: dict, path: str | os.PathLike, *, vmax: float
             fig.suptitle(title)
         save_figure(fig, path, dpi, who=who)
     log.debug("wrote %s (%d panels)", path, n)
+    return path
+
+
+def plot_fold_conflict(conflict, path: str | os.PathLike, *, texture=None, theta=None, height=None,
+                       dpi: int = 150) -> Path:
+    """A picture of marks that fold the mesh: the marks over the scan, and the fold up close.
+
+    Left: the scan's texture in the (theta, height) plane with every mark
+    (contours as lines, markers as dots) and a box around the fold.  Right:
+    the box enlarged: the warped mesh's edges, the flipped triangles in red,
+    the marks, and the features around the fold named.
+
+    Parameters
+    ----------
+    conflict : facevis.fit.morph.FoldConflict
+        From the :class:`~facevis.fit.morph.FoldError` of the fit.
+    path : str or os.PathLike
+        ``.png``, ``.pdf`` or ``.svg``; written atomically.
+    texture : ndarray (nlg, nlt, 3) uint8, optional
+        The scan's texture on its grid, with ``theta`` (nlg,) rad and
+        ``height`` (nlt,) mm, its axes.
+    dpi : int
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    from matplotlib.collections import LineCollection, PolyCollection
+
+    who = "plot_fold_conflict"
+    path = check_figure_path(path, who)
+    dpi = check_dpi(dpi, who)
+    th_h = np.asarray(conflict.theta_height, dtype=np.float64)
+    deg = np.column_stack([np.degrees(th_h[:, 0]), th_h[:, 1]])
+    tri = np.asarray(conflict.triangles, dtype=np.int64)
+    flipped = np.asarray(conflict.flipped, dtype=np.int64)
+    marks = conflict.marks
+    centre = deg[np.unique(tri[flipped])].mean(axis=0)
+    around = np.array(sorted(conflict.labels), dtype=np.int64)
+    box_pts = deg[np.unique(np.concatenate([tri[flipped].ravel(), around]))]
+    half = np.maximum(np.abs(box_pts - centre).max(axis=0) * 1.6, [3.0, 6.0])
+    lo, hi = centre - half, centre + half
+
+    def draw_marks(ax, *, names: bool):
+        if marks is None:
+            return
+        for k, (cname, pts) in enumerate(marks.contours.items()):
+            p = np.asarray(pts, dtype=np.float64)
+            ax.plot(np.degrees(p[:, 0]), p[:, 1], "-", color=f"C{k % 10}", lw=1.0, label=cname)
+        for mname, p in marks.markers.items():
+            x, y = np.degrees(p[0]), p[1]
+            ax.plot(x, y, "o", ms=3.5, mfc="#1f5fbf", mec="white", mew=0.5)
+            if names and lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1]:
+                ax.annotate(mname, (x, y), xytext=(3, 3), textcoords="offset points", fontsize=7, color="#1f5fbf")
+
+    from facevis.fit.sampler import ARC_RADIUS
+
+    aspect = 180.0 / (np.pi * ARC_RADIUS)          # one degree of theta is this many mm of arc: no distortion
+    with figure_style():
+        fig = new_figure((11.0, 6.4))
+        ax0, ax1 = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.15, 1.0]})
+        if texture is not None and theta is not None and height is not None:
+            th = np.degrees(np.asarray(theta, dtype=np.float64))
+            hh = np.asarray(height, dtype=np.float64)
+            img = np.asarray(texture)
+            img = np.transpose(img, (1, 0, 2))            # rows along height, columns along theta
+            if hh[0] > hh[-1]:
+                img, hh = img[::-1], hh[::-1]
+            if th[0] > th[-1]:
+                img, th = img[:, ::-1], th[::-1]
+            ax0.imshow(img, origin="lower", extent=(th[0], th[-1], hh[0], hh[-1]), aspect=aspect,
+                       interpolation="bilinear")
+        draw_marks(ax0, names=False)
+        feats = deg[np.unique(tri)]
+        pad = np.array([8.0, 15.0])
+        ax0.set_xlim(feats[:, 0].min() - pad[0], feats[:, 0].max() + pad[0])
+        ax0.set_ylim(feats[:, 1].min() - pad[1], feats[:, 1].max() + pad[1])
+        ax0.add_patch(__import__("matplotlib.patches", fromlist=["Rectangle"]).Rectangle(
+            lo, *(hi - lo), fill=False, ec="red", lw=1.5))
+        ax0.set_xlabel("theta (deg)")
+        ax0.set_ylabel("height (mm)")
+        ax0.set_aspect(aspect)
+        ax0.set_title(f"scan {conflict.scan}: the marks" if conflict.scan else "the marks")
+        handles, labels = ax0.get_legend_handles_labels()
+        fig.legend(handles, labels, fontsize=7, ncol=7, loc="outside lower center", frameon=False)
+
+        seg = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
+        ax1.add_collection(LineCollection(deg[seg], colors="0.6", linewidths=0.5))
+        ax1.add_collection(PolyCollection(deg[tri[flipped]], facecolors=(0.85, 0.1, 0.1, 0.45),
+                                          edgecolors="red", linewidths=1.2))
+        draw_marks(ax1, names=True)
+        for k, name in conflict.labels.items():
+            if name.startswith("marker"):
+                continue
+            x, y = deg[k]
+            if lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1]:
+                ax1.plot(x, y, "s", ms=2.5, color="0.2")
+        ax1.set_xlim(lo[0], hi[0])
+        ax1.set_ylim(lo[1], hi[1])
+        ax1.set_aspect(aspect, adjustable="box")
+        ax1.set_ylabel("height (mm)")
+        arc = (th_h - th_h[np.unique(tri[flipped])].mean(axis=0)) * [ARC_RADIUS, 1.0]
+        nearest = sorted(conflict.labels, key=lambda k: float(np.hypot(*arc[k])))
+        names = list(dict.fromkeys(conflict.labels[k] for k in nearest))
+        ax1.set_title(f"{len(flipped)} flipped triangles (red) at theta {centre[0]:.1f} deg, height {centre[1]:.1f} mm",
+                      fontsize=9)
+        shown = [", ".join(names[i:i + 2]) for i in range(0, min(len(names), 6), 2)]
+        more = f" and {len(names) - 6} more" if len(names) > 6 else ""
+        ax1.set_xlabel("theta (deg)\nfeatures around the fold: " + ",\n".join(shown) + more)
+        title = "The marks fold the generic mesh"
+        if conflict.marks_file:
+            title += f": {Path(conflict.marks_file).name}"
+        fig.suptitle(title)
+        save_figure(fig, path, dpi, who=who)
     return path

@@ -25,11 +25,12 @@ from vtkmodules.vtkCommonDataModel import vtkImageData, vtkPolyData
 from facevis.errors import InputError
 from facevis.fit.generic import segment_nodes
 from facevis.fit.marks import GenericContours, Marks, match_marks
-from facevis.fit.morph import BN_A, BN_B, BN_P, FoldError, morph_points, untangle
+from facevis.fit.morph import BN_A, BN_B, BN_P, FoldConflict, FoldError, morph_points, untangle
 from facevis.fit.sampler import ARC_RADIUS, sample_scan
 from facevis.vtkfilter import FacevisFilter
 
-__all__ = ["MAX_MARK_VOID_MM", "MAX_VOID_FRACTION", "FeatureMorphFilter", "ScanSampler"]
+__all__ = ["MAX_MARK_VOID_MM", "MAX_VOID_FRACTION", "FeatureMorphFilter", "ScanSampler", "fold_features",
+           "fold_message"]
 
 #: Marks farther than this (mm) from any valid scan sample are refused (nearer ones in a void are filled).
 MAX_MARK_VOID_MM = 10.0
@@ -48,9 +49,11 @@ class FeatureMorphFilter(FacevisFilter):
     is turned into arc length with :data:`facevis.fit.sampler.ARC_RADIUS` so
     that the warp is isotropic in millimetres.  Nodes on a contour edge (a
     refined generic mesh) follow their marked segment
-    (:func:`segment_nodes`).  Triangles the marks fold
-    are untangled by relaxing non-feature nodes; the number of relaxation
-    steps is in the output's field data ``untangle_iterations``.
+    (:func:`segment_nodes`).  Triangles the warp folds are untangled by
+    :func:`facevis.fit.morph.untangle` (the foldover-free solve of Garanzha
+    et al. with the feature nodes fixed, the generic triangles as reference
+    shapes); the number of its iterations is in the output's field data
+    ``untangle_iterations`` (0: the warp folded nothing).
     """
 
     def __init__(self):
@@ -110,9 +113,14 @@ class FeatureMorphFilter(FacevisFilter):
         fixed[corr.nodes] = True
         fixed[on_seg] = True
         try:
-            warped, iterations = untangle(warped, inp.regular_faces, fixed)
+            warped, iterations = untangle(warped, inp.regular_faces, fixed, reference=mm)
         except FoldError as exc:
-            raise InputError(fold_message(inp, exc.triangles, warped / scale)) from None
+            labels = fold_features(inp, exc.triangles)
+            conflict = FoldConflict(theta_height=warped / scale, triangles=np.asarray(inp.regular_faces),
+                                    flipped=exc.triangles, labels=labels, marks=self._marks,
+                                    scan=self._marks.scan)
+            raise FoldError(fold_message(inp, exc.triangles, warped / scale, proven=exc.proven), exc.triangles,
+                            conflict=conflict, proven=exc.proven) from None
         res = inp.copy(deep=True)
         new = warped / scale
         new[corr.nodes] = corr.target  # exactly the marks, not their round trip through millimetres
@@ -215,31 +223,39 @@ class ScanSampler(FacevisFilter):
         out.ShallowCopy(res)
 
 
-def fold_message(mesh, triangles, theta_height) -> str:
+def fold_message(mesh, triangles, theta_height, *, proven: bool = False) -> str:
     """Where the marks fold the mesh: how many triangles, at what (theta, height), between which features.
 
     ``triangles`` are the flipped ones (indices into ``mesh.regular_faces``);
     ``theta_height`` the warped nodes (rad, mm).  The features named are the
     feature nodes (contour points and markers) of those triangles and of the
-    triangles around them, nearest first.
+    triangles around them, nearest first.  ``proven``: the flipped triangles
+    have only feature nodes, so no placement of the others can help.
     """
     tri = np.asarray(mesh.regular_faces)[np.asarray(triangles, dtype=np.int64)]
     nodes = np.unique(tri)
-    centre = np.asarray(theta_height, dtype=np.float64)[nodes].mean(axis=0)
+    th_h = np.asarray(theta_height, dtype=np.float64)
+    centre = th_h[nodes].mean(axis=0)
+    labels = fold_features(mesh, triangles)
+    near = np.array(sorted(labels), dtype=np.int64)
+    near = near[np.argsort(np.linalg.norm((th_h[near] - centre) * [ARC_RADIUS, 1.0], axis=1))]
+    names = list(dict.fromkeys(labels[int(k)] for k in near))
+    between = f" between {', '.join(names[:4])}" if names else ""
+    why = ("these features are out of the generic mesh's order (a triangle of three of them is flipped), so no "
+           "fold-free fit exists" if proven else "no fold-free placement of the other nodes was found there")
+    return (f"the marks fold the mesh: {len(tri)} triangles stay flipped at theta {centre[0]:.3f} rad "
+            f"({np.degrees(centre[0]):.1f} deg), height {centre[1]:.1f} mm{between}; {why}: check that these "
+            f"marks keep their order (which side of a contour a marker lies on, which contour lies above which)")
+
+
+def fold_features(mesh, triangles) -> dict[int, str]:
+    """The feature nodes of ``triangles`` and of the triangles around them: node -> "marker X" / "contour Y"."""
     faces = np.asarray(mesh.regular_faces)
+    nodes = np.unique(faces[np.asarray(triangles, dtype=np.int64)])
     ring = np.unique(faces[np.isin(faces, nodes).any(axis=1)])
     feature = np.asarray(mesh.point_data["feature_id"]) >= 0 if "feature_id" in mesh.point_data else \
         np.zeros(mesh.n_points, bool)
-    near = ring[feature[ring]]
-    th_h = np.asarray(theta_height, dtype=np.float64)
-    near = near[np.argsort(np.linalg.norm((th_h[near] - centre) * [ARC_RADIUS, 1.0], axis=1))]
-    names = list(dict.fromkeys(_feature_name(mesh, int(k)).replace("a point of contour", "contour")
-                               for k in near))
-    between = f" between {', '.join(names[:4])}" if names else ""
-    return (f"the marks fold the mesh: {len(tri)} triangles stay flipped at theta {centre[0]:.3f} rad "
-            f"({np.degrees(centre[0]):.1f} deg), height {centre[1]:.1f} mm{between}; no fold-free placement "
-            f"of the other nodes was found there: check that these marks keep their order (which side of "
-            f"a contour a marker lies on, which contour lies above which)")
+    return {int(k): _feature_name(mesh, int(k)).replace("a point of contour", "contour") for k in ring[feature[ring]]}
 
 
 def _feature_name(mesh, k):

@@ -29,6 +29,8 @@ Thin-plate spline
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy.interpolate import RBFInterpolator
 
@@ -36,21 +38,53 @@ from facevis.errors import InputError
 
 #: Default Beier-Neely weights: ``a`` in mm, ``b``, ``p`` (chosen on the digital speaker: no folds, see docs).
 BN_A, BN_B, BN_P = 5.0, 1.5, 0.5
+#: L-BFGS iterations per region of :func:`untangle`, and how many times its ``eps`` is updated.
+UNTANGLE_MAX_ITERATIONS = 2000
+UNTANGLE_EPS_UPDATES = 12
 
-__all__ = ["BN_A", "BN_B", "BN_P", "FoldError", "beier_neely", "flipped_triangles", "morph_points", "tps_warp",
-           "untangle"]
+__all__ = ["BN_A", "BN_B", "BN_P", "UNTANGLE_EPS_UPDATES", "UNTANGLE_MAX_ITERATIONS", "FoldConflict", "FoldError",
+           "beier_neely", "flipped_triangles", "morph_points", "tps_warp", "untangle"]
+
+
+@dataclass(frozen=True)
+class FoldConflict:
+    """What a picture of a fold needs: the warped mesh, its flipped triangles, the features and the marks.
+
+    ``theta_height`` (n, 2) are the warped nodes (rad, mm), ``triangles``
+    (m, 3) the mesh's, ``flipped`` the indices of the triangles that stay
+    flipped, ``labels`` the names of the feature nodes around them (node
+    index -> "marker ULC", "contour jaw"), ``marks`` the scan's marks; ``scan``
+    and ``marks_file`` say whose, when the fit stage knows.
+    """
+
+    theta_height: np.ndarray
+    triangles: np.ndarray
+    flipped: np.ndarray
+    labels: dict
+    marks: object = None
+    scan: str = ""
+    marks_file: str = ""
+
+    def centre(self) -> np.ndarray:
+        """Mean (theta rad, height mm) of the flipped triangles' nodes."""
+        return self.theta_height[np.unique(self.triangles[self.flipped])].mean(axis=0)
 
 
 class FoldError(InputError):
     """Triangles that stay flipped: the marks fold the mesh.  ``triangles`` are their indices.
 
     The caller that knows the features (:class:`facevis.fit.filters.FeatureMorphFilter`)
-    turns it into a message that says which features and where.
+    turns it into a message that says which features and where, and attaches
+    a :class:`FoldConflict` as ``conflict`` (None until then) for a picture
+    (:func:`facevis.figures.fit.plot_fold_conflict`).
     """
 
-    def __init__(self, message: str, triangles):
+    def __init__(self, message: str, triangles, *, conflict: FoldConflict | None = None, proven: bool = False):
         super().__init__(message)
         self.triangles = np.asarray(triangles, dtype=np.int64)
+        self.conflict = conflict
+        #: True when no fold-free placement exists (a flipped triangle of three fixed nodes).
+        self.proven = bool(proven)
 
 
 def _perp(d):
@@ -166,41 +200,186 @@ def flipped_triangles(points, triangles) -> np.ndarray:
     return e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0] <= 0
 
 
-def untangle(points, triangles, fixed, *, max_iterations: int = 200) -> tuple[np.ndarray, int]:
-    """Remove flipped triangles by relaxing free nodes toward the centroid of their neighbours.
+def _chi(D, eps):
+    return 0.5 * (D + np.sqrt(eps * eps + D * D))
 
-    Only nodes of flipped triangles and their neighbours move; ``fixed`` nodes
-    (features) never do.  Returns the new points and the number of
-    iterations used (0 when nothing was flipped).
+
+def _chi_deriv(D, eps):
+    return 0.5 + 0.5 * D / np.sqrt(eps * eps + D * D)
+
+
+def _reference_inverses(reference, tri):
+    """Per triangle the inverse of its reference edge matrix ``[b-a, c-a]``, scaled to unit mean area."""
+    R = np.asarray(reference, dtype=np.float64)[:, :2]
+    E = np.stack([R[tri[:, 1]] - R[tri[:, 0]], R[tri[:, 2]] - R[tri[:, 0]]], axis=2)   # (T, 2, 2), columns
+    det = E[:, 0, 0] * E[:, 1, 1] - E[:, 0, 1] * E[:, 1, 0]
+    good = det > 1e-12 * max(float(np.abs(det).max()), 1e-300)
+    if not good.all():          # a degenerate or inverted reference triangle: an equilateral one instead
+        eq = np.array([[1.0, 0.5], [0.0, np.sqrt(3) / 2]]) * np.sqrt(np.median(det[good]) / (np.sqrt(3) / 2)
+                                                                   if good.any() else 1.0)
+        E[~good] = eq
+        det[~good] = eq[0, 0] * eq[1, 1]
+    inv = np.stack([np.stack([E[:, 1, 1], -E[:, 0, 1]], axis=1),
+                    np.stack([-E[:, 1, 0], E[:, 0, 0]], axis=1)], axis=1) / det[:, None, None]
+    return inv, 0.5 * det
+
+
+def _jacobians(X, tri, M):
+    E = np.stack([X[tri[:, 1]] - X[tri[:, 0]], X[tri[:, 2]] - X[tri[:, 0]]], axis=2)
+    return E @ M
+
+
+def _winslow(X, tri, M, w, eps):
+    """The regularized Winslow energy of Garanzha et al. (2021) and its gradient in ``X`` (n, 2)."""
+    J = _jacobians(X, tri, M)
+    D = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+    c = _chi(D, eps)
+    cd = _chi_deriv(D, eps)
+    f = np.einsum("tij,tij->t", J, J) / c
+    g = (D * D + 1.0) / c
+    energy = float(np.dot(w, f + g))
+    K = np.stack([np.stack([J[:, 1, 1], -J[:, 1, 0]], axis=1),
+                  np.stack([-J[:, 0, 1], J[:, 0, 0]], axis=1)], axis=1)       # dD/dJ
+    dJ = (2.0 * J - K * (f * cd)[:, None, None]) / c[:, None, None] \
+        + K * ((2.0 * D - g * cd) / c)[:, None, None]
+    dE = (dJ * w[:, None, None]) @ np.transpose(M, (0, 2, 1))                 # (T, 2, 2): columns b-a, c-a
+    grad = np.zeros_like(X)
+    for k, col in ((1, dE[:, :, 0]), (2, dE[:, :, 1]), (0, -(dE[:, :, 0] + dE[:, :, 1]))):
+        grad[:, 0] += np.bincount(tri[:, k], col[:, 0], minlength=len(X))
+        grad[:, 1] += np.bincount(tri[:, k], col[:, 1], minlength=len(X))
+    return energy, grad, D
+
+
+def _objective(z, X, idx, tri, M, w, eps):
+    """The energy and gradient in the free coordinates ``z`` (``X[idx]`` flattened); ``X`` is updated."""
+    X[idx] = z.reshape(-1, 2)
+    e, g, _ = _winslow(X, tri, M, w, eps)
+    return e, g[idx].ravel()
+
+
+def _rings(tri, seeds, k, n):
+    """Nodes within ``k`` edge rings of the ``seeds`` mask (all nodes when ``k`` is None)."""
+    if k is None:
+        return np.ones(n, bool)
+    mask = seeds.copy()
+    for _ in range(k):
+        grown = mask.copy()
+        grown[tri[mask[tri].any(axis=1)].ravel()] = True
+        mask = grown
+    return mask
+
+
+def untangle(points, triangles, fixed, *, reference=None,
+             max_iterations: int = UNTANGLE_MAX_ITERATIONS) -> tuple[np.ndarray, int]:
+    """Move the free nodes so that no triangle is flipped: the foldover-free untangler of Garanzha et al.
+
+    Minimizes the regularized Winslow energy of Garanzha, Kaporin,
+    Kudryavtseva, Protais, Ray and Sokolov, "Foldover-free maps in 50 lines
+    of code" (ACM TOG 40(4), 2021): per triangle ``(|J|^2 + det J^2 + 1) /
+    chi(det J, eps)`` with ``chi(D, eps) = (D + sqrt(eps^2 + D^2)) / 2``,
+    ``J`` the Jacobian from the triangle's ``reference`` shape (scaled to the
+    warped area), weighted by the reference area; ``eps`` follows the most
+    negative determinant and shrinks as the folds open (L-BFGS between
+    updates).  The energy is infinite for flipped triangles as ``eps -> 0``,
+    so once the mesh is untangled it stays so.
+
+    Only nodes near the flipped triangles move: a region of 2, 4, 8 and 16
+    edge rings around them, then the whole mesh, until one works; the rest
+    of the mesh keeps the positions it came with.  ``fixed`` nodes (the
+    features) never move.
+
+    Parameters
+    ----------
+    points : array_like (n, 2)
+        The warped nodes (isotropic units).
+    triangles : array_like (m, 3)
+        Counter-clockwise in the reference.
+    fixed : array_like (n,) bool
+    reference : array_like (n, 2), optional
+        The mesh before the warp (the generic mesh): the shapes the
+        triangles keep as well as they can.  Default: ``points``.
+    max_iterations : int
+        L-BFGS iterations per region.
+
+    Returns
+    -------
+    points : ndarray (n, 2)
+    iterations : int
+        L-BFGS iterations used (0 when nothing was flipped).
 
     Raises
     ------
     FoldError
-        If triangles are still flipped after ``max_iterations`` (an
-        :class:`~facevis.errors.InputError`; its ``triangles`` say which).
+        If no fold-free placement of the free nodes was found: a flipped
+        triangle of three fixed nodes (then no placement exists), or
+        triangles still flipped after the whole mesh was free.  Its
+        ``triangles`` say which.
+
+    Examples
+    --------
+    A square of four fixed corners and a free centre pulled outside it:
+
+    >>> import numpy as np
+    >>> X = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [1.6, 0.5]], float)
+    >>> tri = np.array([[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
+    >>> int(flipped_triangles(X, tri).sum())
+    1
+    >>> fixed = np.array([1, 1, 1, 1, 0], bool)
+    >>> ref = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5]], float)
+    >>> Y, it = untangle(X, tri, fixed, reference=ref)
+    >>> int(flipped_triangles(Y, tri).sum()), np.round(Y[4], 3).tolist()
+    (0, [0.5, 0.5])
     """
+    from scipy.optimize import minimize
+
     X = np.array(points, dtype=np.float64)
     tri = np.asarray(triangles, dtype=np.int64)
     fixed = np.asarray(fixed, dtype=bool)
     n = len(X)
-    edges = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
-    edges = np.concatenate([edges, edges[:, ::-1]])
-    for it in range(max_iterations + 1):
-        bad = flipped_triangles(X, tri)
-        if not bad.any():
-            return X, it
-        if it == max_iterations:
-            break
-        active = np.zeros(n, bool)
-        active[tri[bad].ravel()] = True
-        active[edges[active[edges[:, 0]], 1]] = True  # and their neighbours
-        active &= ~fixed
-        acc = np.zeros_like(X)
-        cnt = np.zeros(n)
-        np.add.at(acc, edges[:, 0], X[edges[:, 1]])
-        np.add.at(cnt, edges[:, 0], 1)
-        X[active] = acc[active] / cnt[active, None]
+    bad = flipped_triangles(X, tri)
+    if not bad.any():
+        return X, 0
+    stuck = bad & fixed[tri].all(axis=1)
+    if stuck.any():
+        at = X[tri[stuck]].reshape(-1, 2).mean(axis=0)
+        raise FoldError(f"{int(stuck.sum())} flipped triangles have only fixed nodes around "
+                        f"({at[0]:.1f}, {at[1]:.1f}) in the plane: no placement of the other nodes can unfold "
+                        "them", np.nonzero(stuck)[0], proven=True)
+    inv, ref_area = _reference_inverses(X if reference is None else reference, tri)
+    cur = X[tri]
+    cur_area = 0.5 * ((cur[:, 1, 0] - cur[:, 0, 0]) * (cur[:, 2, 1] - cur[:, 0, 1])
+                      - (cur[:, 1, 1] - cur[:, 0, 1]) * (cur[:, 2, 0] - cur[:, 0, 0]))
+    scale = np.sqrt(max(cur_area.sum(), 1e-12 * ref_area.sum()) / ref_area.sum())
+    M = inv / scale
+    w_all = ref_area / ref_area.mean()
+    start = X.copy()
+    total = 0
+    seeds = np.zeros(n, bool)
+    seeds[tri[bad].ravel()] = True
+    for k in (2, 4, 8, 16, None):
+        X = start.copy()
+        free = _rings(tri, seeds, k, n) & ~fixed
+        act = free[tri].any(axis=1)
+        t_act, M_act, w_act = tri[act], M[act], w_all[act]
+        idx = np.nonzero(free)[0]
+        budget = max_iterations
+        positive_rounds = 0
+        for _ in range(UNTANGLE_EPS_UPDATES):
+            D = np.linalg.det(_jacobians(X, t_act, M_act))
+            mindet = float(D.min())
+            if mindet > 0:
+                positive_rounds += 1
+                if positive_rounds > 1 or budget <= 0:
+                    break
+            eps = np.sqrt(1e-12 + 0.04 * min(mindet, 0.0) ** 2)
+            res = minimize(_objective, X[idx].ravel(), args=(X, idx, t_act, M_act, w_act, eps), jac=True,
+                           method="L-BFGS-B", options={"maxiter": max(budget, 1), "gtol": 1e-9})
+            X[idx] = res.x.reshape(-1, 2)
+            total += int(res.nit)
+            budget -= int(res.nit)
+        if not flipped_triangles(X, tri).any():
+            return X, total
     still = np.nonzero(flipped_triangles(X, tri))[0]
-    at = X[tri[still]].reshape(-1, X.shape[1]).mean(axis=0)
-    raise FoldError(f"{still.size} triangles stay flipped after {max_iterations} relaxation steps around "
-                    f"({at[0]:.1f}, {at[1]:.1f}) in the plane: the marks fold the mesh there", still)
+    at = X[tri[still]].reshape(-1, 2).mean(axis=0)
+    raise FoldError(f"{still.size} triangles stay flipped around ({at[0]:.1f}, {at[1]:.1f}) in the plane with "
+                    "every non-feature node free: the marks fold the mesh there", still)

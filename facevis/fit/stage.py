@@ -11,6 +11,7 @@ session and measures the fits.  The fitted mesh's arrays are listed in
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,7 @@ from facevis.errors import InputError
 from facevis.fit.filters import FeatureMorphFilter, ScanSampler
 from facevis.fit.generic import GenericMesh, read_generic
 from facevis.fit.marks import Marks, read_marks
-from facevis.fit.morph import BN_A, BN_B, BN_P
+from facevis.fit.morph import BN_A, BN_B, BN_P, FoldError
 
 __all__ = ["fit_generic_mesh", "fit_session", "read_fitted_mesh", "read_fitted_meshes"]
 
@@ -69,6 +70,7 @@ def fit_generic_mesh(scan, marks, *, generic: GenericMesh, method: str = "beier-
 
     if not isinstance(marks, Marks):
         marks = read_marks(marks)
+    _check_marks_on_scan(scan, marks)
     morph = FeatureMorphFilter()
     morph.SetInputDataObject(0, generic.mesh)
     morph.SetContours(generic.contours)
@@ -81,6 +83,24 @@ def fit_generic_mesh(scan, marks, *, generic: GenericMesh, method: str = "beier-
     morph.update()
     sampler.update()
     return pv.wrap(sampler.GetOutputDataObject(0)).copy(deep=True)
+
+
+def _check_marks_on_scan(scan, marks: Marks) -> None:
+    """Refuse a mark outside the scan's grid (by more than MAX_MARK_VOID_MM) before it can fold the warp."""
+    from facevis.fit.filters import MAX_MARK_VOID_MM
+    from facevis.fit.sampler import ARC_RADIUS
+
+    theta, height = np.asarray(scan.theta), np.asarray(scan.height)
+    h0, h1 = float(height.min()), float(height.max())
+    t0, t1 = float(theta.min()), float(theta.max())
+    points = [(f"contour {c} point {i}", p) for c, pts in marks.contours.items() for i, p in enumerate(pts)]
+    points += [(f"marker {m}", p) for m, p in marks.markers.items()]
+    for what, (t, h) in points:
+        dh = max(h0 - h, h - h1, 0.0)
+        dt = max(t0 - t, t - t1, 0.0) * ARC_RADIUS
+        if not (np.isfinite(t) and np.isfinite(h)) or max(dh, dt) > MAX_MARK_VOID_MM:
+            raise InputError(f"scan {scan.name!r}: the mark of {what} at (theta {t:.4f} rad, height {h:.1f} mm) lies "
+                             f"outside the scan (theta {t0:.3f}..{t1:.3f} rad, height {h0:.1f}..{h1:.1f} mm)")
 
 
 def fit_session(session, out: str | os.PathLike, *, method: str = "beier-neely", crosscheck: bool = True,
@@ -131,6 +151,12 @@ def fit_session(session, out: str | os.PathLike, *, method: str = "beier-neely",
         scan = session.read_scan(name)
         try:
             fitted = fit_generic_mesh(scan, session.scans[name].marks, generic=generic, method=method)
+        except FoldError as exc:
+            entry = session.scans[name]
+            conflict = None if exc.conflict is None else replace(exc.conflict, scan=name,
+                                                                  marks_file=str(entry.marks))
+            raise FoldError(f"{entry.marks}: {exc} (scan {name}, {entry.file.name})", exc.triangles,
+                            conflict=conflict) from None
         except InputError as exc:
             entry, msg = session.scans[name], str(exc)
             if msg.startswith(f"scan {name!r}:"):

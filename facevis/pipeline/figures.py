@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["FIT_FIGURES", "error_figures", "fit_distances", "fit_figures", "make_figures"]
+__all__ = ["FIT_FIGURES", "FOLD_PICTURE", "error_figures", "fit_distances", "fit_figures", "fold_figure",
+           "make_figures"]
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +40,37 @@ def fit_distances(scan, fitted) -> np.ndarray:
     lg, lt = np.nonzero(face_region(scan, fitted))
     return scan_to_mesh_distance(cylindrical_to_cartesian(scan.theta[lg], scan.height[lt], scan.radius[lg, lt]),
                                  fitted)
+
+
+#: The name of the picture of a fold, written into the output folder when the marks of ``<scan>`` fold the mesh.
+FOLD_PICTURE = "fit_fold_{scan}.png"
+
+
+def fold_figure(session, error, out: str | os.PathLike) -> Path | None:
+    """The picture of a fit that folds: ``out/fit_fold_<scan>.png`` (:func:`facevis.figures.fit.plot_fold_conflict`).
+
+    Parameters
+    ----------
+    session : Session
+    error : facevis.fit.morph.FoldError
+        As :func:`facevis.fit.stage.fit_session` raises it (with its ``conflict``).
+    out : path-like
+        The output folder of the run (created if needed).
+
+    Returns
+    -------
+    pathlib.Path or None
+        The picture, or None when the error carries no conflict to draw.
+    """
+    from facevis.figures.fit import plot_fold_conflict
+
+    conflict = getattr(error, "conflict", None)
+    if conflict is None or not conflict.scan:
+        return None
+    scan = session.read_scan(conflict.scan)
+    path = Path(out) / FOLD_PICTURE.format(scan=conflict.scan)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return plot_fold_conflict(conflict, path, texture=scan.texture, theta=scan.theta, height=scan.height)
 
 
 def fit_figures(session, out: str | os.PathLike, *, tolerance: float | None = None,

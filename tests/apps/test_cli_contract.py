@@ -193,4 +193,11 @@ def test_marks_that_fold_the_mesh_are_refused_naming_the_scan_the_features_and_t
     # the place is between the two swapped marks (the lips' midline, in theta and in height)
     (t_u, h_u), (t_l, h_l) = d["markers"]["LLC"], d["markers"]["ULC"]
     assert abs(theta - (t_u + t_l) / 2) < 0.05 and min(h_u, h_l) - 5 < height < max(h_u, h_l) + 5
-    assert "check crossing contours" not in line and not out.exists()
+    assert "check crossing contours" not in line
+    # nothing of the run is left, only the picture of the marks and the fold, which the line names
+    assert sorted(p.name for p in out.iterdir()) == ["fit_fold_o.png"]
+    assert line.endswith(f"picture of the marks and the fold: {out / 'fit_fold_o.png'}")
+    import OpenImageIO as oiio
+
+    img = oiio.ImageBuf(str(out / "fit_fold_o.png")).get_pixels(oiio.UINT8)
+    assert img.shape[0] > 400 and img.shape[1] > 800 and img.std() > 10       # a picture, not a blank page

@@ -112,10 +112,91 @@ def test_untangle_refuses_a_fold_of_fixed_nodes():
     pts, tri = _grid(3)
     bad = pts.copy()
     bad[4] += [1.5, 1.5]
-    with pytest.raises(FacevisError, match="stay flipped") as err:
+    with pytest.raises(FacevisError, match="only fixed nodes") as err:
         untangle(bad, tri, np.ones(len(pts), bool), max_iterations=5)
     from facevis.fit.morph import FoldError
 
     assert isinstance(err.value, FoldError) and err.value.triangles.size > 0
     assert flipped_triangles(bad, tri)[err.value.triangles].all()       # the triangles it names are the flipped ones
     assert "around (" in str(err.value)
+
+
+def _boundary_nodes(n):
+    i, j = np.divmod(np.arange(n * n), n)
+    return (i == 0) | (j == 0) | (i == n - 1) | (j == n - 1)
+
+
+def _to_c_shape(pts, n):
+    """The unit square's boundary carried onto a C (a square with a notch cut from its right side)."""
+    out = pts.copy()
+    right = np.isclose(pts[:, 0], n - 1)
+    mid = right & (pts[:, 1] > (n - 1) * 0.25) & (pts[:, 1] < (n - 1) * 0.75)
+    out[mid, 0] = (n - 1) * 0.35          # the middle of the right side pushed deep into the square
+    return out
+
+
+def test_untangle_finds_the_fold_free_map_that_relaxation_cannot():
+    """Fixed boundary on a non-convex C, interior where the square had it: folded; a fold-free map exists."""
+    n = 9
+    pts, tri = _grid(n)
+    fixed = _boundary_nodes(n)
+    start = _to_c_shape(pts, n)
+    assert flipped_triangles(start, tri).any()
+    out, iterations = untangle(start, tri, fixed, reference=pts)
+    assert iterations > 0 and not flipped_triangles(out, tri).any()
+    np.testing.assert_array_equal(out[fixed], start[fixed])
+    # the neighbour-averaging relaxation it replaced cannot: the notch's interior neighbours average outside it
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("fff", Path(__file__).parents[2] / "tools" / "fold_free_fraction.py")
+    fff = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fff)
+    with pytest.raises(FacevisError):
+        fff.relax_before(start, tri, fixed)
+
+
+def test_untangle_moves_only_the_nodes_near_the_fold():
+    pts, tri = _grid(16)
+    bad = pts.copy()
+    bad[5 * 16 + 5] += [1.7, 1.4]                 # one interior node pushed across its neighbours
+    fixed = _boundary_nodes(16)
+    out, _ = untangle(bad, tri, fixed, reference=pts)
+    assert not flipped_triangles(out, tri).any()
+    moved = np.linalg.norm(out - bad, axis=1) > 0
+    far = np.linalg.norm(pts - pts[5 * 16 + 5], axis=1) > 5.0     # beyond 2 edge rings of the flipped triangles
+    assert moved.any() and not (moved & far).any()
+
+
+def test_untangle_keeps_a_mesh_without_folds_exactly():
+    pts, tri = _grid(5)
+    out, iterations = untangle(pts * [2.0, 0.5], tri, _boundary_nodes(5))
+    assert iterations == 0
+    np.testing.assert_array_equal(out, pts * [2.0, 0.5])
+
+
+def test_untangle_proves_a_fold_of_fixed_nodes_impossible():
+    pts, tri = _grid(3)
+    bad = pts.copy()
+    bad[[6, 7]] = bad[[7, 6]]                      # two fixed nodes of a fixed triangle swapped: it flips
+    fixed = np.ones(len(pts), bool)
+    fixed[4] = False
+    from facevis.fit.morph import FoldError
+
+    with pytest.raises(FoldError) as err:
+        untangle(bad, tri, fixed)
+    assert err.value.proven and flipped_triangles(bad, tri)[err.value.triangles].all()
+
+
+def test_consistent_marks_toward_real_proportions_always_fit(speaker_dir):
+    """Random warps of the digital speaker's marks toward a real face's proportions (tools/fold_free_fraction.py):
+    every order among the marks is kept, so every fit must come out without a flipped triangle."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("fff", Path(__file__).parents[2] / "tools" / "fold_free_fraction.py")
+    fff = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fff)
+    res = fff.measure(speaker_dir, n_warps=6, seed=5)
+    assert res["after"]["scans"] == 1.0, res
+    assert res["after"]["scans"] >= res["before"]["scans"]
