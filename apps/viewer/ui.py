@@ -290,7 +290,7 @@ class FaceViewer:
         """Fit the edited scan again with the edited marks; show its fit heatmap and numbers."""
         import tempfile
 
-        from facevis.fit.generic import read_generic
+        from facevis.fit.adapt import session_generic
         from facevis.fit.quality import fit_report
         from facevis.fit.stage import fit_generic_mesh
         from facevis.render.fit import render_fit_heatmaps
@@ -299,7 +299,7 @@ class FaceViewer:
         name = self._shape(s.edit_scan)
         marks = self._edited_marks()
         scan = self.session.read_scan(name)
-        generic = read_generic(self.session.generic_mesh, self.session.generic_contours)
+        generic, _ = session_generic(self.session)     # adapted to the session's markers, as the fit was
         fitted = fit_generic_mesh(scan, marks, generic=generic)
         rep = fit_report(scan, fitted, crosscheck=False)
         with tempfile.TemporaryDirectory() as tmp:

@@ -21,7 +21,7 @@ from facevis.figures.style import check_dpi, check_figure_path, figure_style, ne
 from facevis.fit.quality import distance_statistics
 from facevis.render.colors import distance_colormap, nice_ceil
 
-__all__ = ["plot_fit_histograms", "plot_fold_conflict"]
+__all__ = ["plot_fit_histograms", "plot_fold_conflict", "plot_generic_adaptation"]
 
 log = logging.getLogger(__name__)
 
@@ -244,5 +244,73 @@ def plot_fold_conflict(conflict, path: str | os.PathLike, *, texture=None, theta
         if conflict.marks_file:
             title += f": {Path(conflict.marks_file).name}"
         fig.suptitle(title)
+        save_figure(fig, path, dpi, who=who)
+    return path
+
+
+def plot_generic_adaptation(generic, adapted, report, path: str | os.PathLike, *, dpi: int = 150) -> Path:
+    """The generic mesh before and after :func:`facevis.fit.adapt.adapt_generic`, in its (theta, height) plane.
+
+    Both meshes' edges (before in light grey, after in dark grey), the contours,
+    the marker nodes before (grey crosses, with their names) and after (blue
+    dots: moved nodes; orange: new nodes from a split triangle), named.
+
+    Parameters
+    ----------
+    generic, adapted : facevis.fit.generic.GenericMesh
+    report : facevis.fit.adapt.Adaptation
+    path : str or os.PathLike
+        ``.png``, ``.pdf`` or ``.svg``; written atomically.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    from matplotlib.collections import LineCollection
+
+    from facevis.fit.sampler import ARC_RADIUS
+
+    who = "plot_generic_adaptation"
+    path = check_figure_path(path, who)
+    dpi = check_dpi(dpi, who)
+    aspect = 180.0 / (np.pi * ARC_RADIUS)
+
+    def plane(mesh):
+        p = np.asarray(mesh.points, dtype=np.float64)
+        return np.column_stack([np.degrees(p[:, 0]), p[:, 1]])
+
+    def edges(mesh):
+        t = np.asarray(mesh.regular_faces)
+        e = np.unique(np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1), axis=0)
+        return plane(mesh)[e]
+
+    before, after = plane(generic.mesh), plane(adapted.mesh)
+    with figure_style():
+        fig = new_figure((8.5, 8.0))
+        ax = fig.subplots()
+        ax.add_collection(LineCollection(edges(generic.mesh), colors="0.85", linewidths=0.5))
+        ax.add_collection(LineCollection(edges(adapted.mesh), colors="0.45", linewidths=0.5))
+        for k, (nodes, closed) in enumerate(adapted.contours.contours.values()):
+            idx = list(nodes) + ([nodes[0]] if closed else [])
+            ax.plot(after[idx, 0], after[idx, 1], "-", color=f"C{k % 10}", lw=1.2)
+        for name, node in generic.contours.markers.items():
+            x, y = before[node]
+            ax.plot(x, y, "x", ms=5, color="0.5")
+            if name not in adapted.contours.markers:
+                ax.annotate(name, (x, y), xytext=(-3, -9), textcoords="offset points", fontsize=6, color="0.45")
+        inserted = set(report.inserted)
+        for name, node in adapted.contours.markers.items():
+            x, y = after[node]
+            ax.plot(x, y, "o", ms=4.5, mec="white", mew=0.6, mfc="#e07b00" if name in inserted else "#1f5fbf")
+            ax.annotate(name, (x, y), xytext=(3, 3), textcoords="offset points", fontsize=7,
+                        color="#e07b00" if name in inserted else "#1f5fbf")
+        ax.autoscale()
+        ax.set_aspect(aspect)
+        ax.set_xlabel("theta (deg)")
+        ax.set_ylabel("height (mm)")
+        ax.set_title(f"Generic mesh adapted to {len(adapted.contours.markers)} markers, placed from the marks of "
+                     f"scan {report.reference_scan}\n{len(report.added)} placed (blue: a node moved, orange: a new "
+                     f"node), {len(report.kept)} kept, {len(report.dropped)} dropped (grey crosses: before)",
+                     fontsize=9)
         save_figure(fig, path, dpi, who=who)
     return path

@@ -43,7 +43,7 @@ UNTANGLE_MAX_ITERATIONS = 2000
 UNTANGLE_EPS_UPDATES = 12
 
 __all__ = ["BN_A", "BN_B", "BN_P", "UNTANGLE_EPS_UPDATES", "UNTANGLE_MAX_ITERATIONS", "FoldConflict", "FoldError",
-           "beier_neely", "flipped_triangles", "morph_points", "tps_warp", "untangle"]
+           "beier_neely", "flipped_triangles", "morph_points", "smooth_shapes", "tps_warp", "untangle"]
 
 
 @dataclass(frozen=True)
@@ -234,6 +234,8 @@ def _winslow(X, tri, M, w, eps):
     J = _jacobians(X, tri, M)
     D = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
     c = _chi(D, eps)
+    if not (c > 1e-200).all():          # so inverted that chi underflows: beyond the barrier, no step goes there
+        return np.inf, np.zeros_like(X), D
     cd = _chi_deriv(D, eps)
     f = np.einsum("tij,tij->t", J, J) / c
     g = (D * D + 1.0) / c
@@ -255,6 +257,42 @@ def _objective(z, X, idx, tri, M, w, eps):
     X[idx] = z.reshape(-1, 2)
     e, g, _ = _winslow(X, tri, M, w, eps)
     return e, g[idx].ravel()
+
+
+def smooth_shapes(points, triangles, fixed, *, reference, max_iterations: int = 500) -> np.ndarray:
+    """Lower the Winslow energy of :func:`untangle` over the free nodes of a mesh without folds.
+
+    The energy is a barrier (``eps`` tiny), so no triangle flips on the way:
+    the triangles come closer to their ``reference`` shapes.  Used after
+    nodes are moved on purpose (:func:`facevis.fit.adapt.adapt_generic`).
+
+    Raises
+    ------
+    InputError
+        If the mesh given has a flipped triangle.
+    """
+    from scipy.optimize import minimize
+
+    X = np.array(points, dtype=np.float64)
+    tri = np.asarray(triangles, dtype=np.int64)
+    free = ~np.asarray(fixed, dtype=bool)
+    if flipped_triangles(X, tri).any():
+        raise InputError("smooth_shapes: the mesh has flipped triangles; untangle it first")
+    act = free[tri].any(axis=1)
+    idx = np.nonzero(free)[0]
+    if idx.size == 0 or not act.any():
+        return X
+    inv, ref_area = _reference_inverses(reference, tri)
+    cur = X[tri]
+    cur_area = 0.5 * ((cur[:, 1, 0] - cur[:, 0, 0]) * (cur[:, 2, 1] - cur[:, 0, 1])
+                      - (cur[:, 1, 1] - cur[:, 0, 1]) * (cur[:, 2, 0] - cur[:, 0, 0]))
+    M = inv / np.sqrt(cur_area.sum() / ref_area.sum())
+    w = ref_area / ref_area.mean()
+    res = minimize(_objective, X[idx].ravel(), args=(X, idx, tri[act], M[act], w[act], 1e-6), jac=True,
+                   method="L-BFGS-B", options={"maxiter": int(max_iterations), "gtol": 1e-9})
+    Y = X.copy()
+    Y[idx] = res.x.reshape(-1, 2)
+    return Y if not flipped_triangles(Y, tri).any() else np.array(points, dtype=np.float64)
 
 
 def _rings(tri, seeds, k, n):

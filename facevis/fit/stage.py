@@ -18,11 +18,15 @@ import numpy as np
 
 from facevis.errors import InputError
 from facevis.fit.filters import FeatureMorphFilter, ScanSampler
-from facevis.fit.generic import GenericMesh, read_generic
+from facevis.fit.generic import GenericMesh
 from facevis.fit.marks import Marks, read_marks
 from facevis.fit.morph import BN_A, BN_B, BN_P, FoldError
 
-__all__ = ["fit_generic_mesh", "fit_session", "read_fitted_mesh", "read_fitted_meshes"]
+#: The adapted generic mesh and its contours in the fit folder, when the fit adapted it (:mod:`facevis.fit.adapt`).
+ADAPTED_MESH, ADAPTED_CONTOURS = "generic_mesh.vtp", "generic_contours.json"
+
+__all__ = ["ADAPTED_CONTOURS", "ADAPTED_MESH", "fit_generic_mesh", "fit_session", "read_fitted_mesh",
+           "read_fitted_meshes"]
 
 
 def fit_generic_mesh(scan, marks, *, generic: GenericMesh, method: str = "beier-neely", a: float = BN_A,
@@ -59,6 +63,7 @@ def fit_generic_mesh(scan, marks, *, generic: GenericMesh, method: str = "beier-
     >>> import facevis
     >>> from facevis.io.session import load_session
     >>> s = load_session(Path(facevis.__file__).parents[1] / "sample_data" / "digital_speaker")
+    >>> from facevis.fit.generic import read_generic
     >>> generic = read_generic(s.generic_mesh, s.generic_contours)
     >>> fitted = fit_generic_mesh(s.read_scan("a"), s.scans["a"].marks, generic=generic)
     >>> fitted.n_points == generic.mesh.n_points
@@ -108,8 +113,11 @@ def fit_session(session, out: str | os.PathLike, *, method: str = "beier-neely",
     """Fit the generic mesh to every basis scan of a session and measure the fits.
 
     Writes, under ``out/fit/``: ``<shape>.vtp`` (the fitted basis meshes, one
-    topology) and ``report.json`` (per scan :func:`facevis.fit.quality.fit_report`,
-    and the settings), every file atomically.  Nothing is rendered: the
+    topology), the generic mesh adapted to the session's markers when the
+    session's generic mesh lacks some of them
+    (:func:`facevis.fit.adapt.session_generic`; ``generic_mesh.vtp`` and
+    ``generic_contours.json``) and ``report.json`` (per scan
+    :func:`facevis.fit.quality.fit_report`, and the settings), every file atomically.  Nothing is rendered: the
     pictures of the fit (``heatmaps.png``, ``histogram.png``) are
     :func:`facevis.pipeline.figures.fit_figures`, made from this folder.
 
@@ -138,7 +146,9 @@ def fit_session(session, out: str | os.PathLike, *, method: str = "beier-neely",
     missing = [name for name, e in session.scans.items() if e.marks is None]
     if missing:
         raise InputError(f"{session.manifest}: scans {missing} have no feature marks ([scans.<name>] marks)")
-    generic = read_generic(session.generic_mesh, session.generic_contours)
+    from facevis.fit.adapt import session_generic, write_generic
+
+    generic, adaptation = session_generic(session)
     truth = None
     if session.truth_scan_markers is not None:
         from facevis.io.reference import read_scan_markers
@@ -146,6 +156,8 @@ def fit_session(session, out: str | os.PathLike, *, method: str = "beier-neely",
         truth = read_scan_markers(session.truth_scan_markers, session.shapes)
     folder = Path(out) / "fit"
     folder.mkdir(parents=True, exist_ok=True)
+    if adaptation is not None:      # the generic mesh the fits were made from, beside them
+        write_generic(generic, folder / ADAPTED_MESH, folder / ADAPTED_CONTOURS)
     reports = {}
     for name in progress(session.shapes, desc="fit", enable=show_progress):
         scan = session.read_scan(name)
@@ -177,7 +189,9 @@ def fit_session(session, out: str | os.PathLike, *, method: str = "beier-neely",
         "weights": {"a_mm": BN_A, "b": BN_B, "p": BN_P} if method == "beier-neely" else None,
         "generic": {"mesh": str(session.generic_mesh), "n_nodes": int(generic.mesh.n_points),
                     "n_triangles": int(generic.mesh.n_cells),
-                    "n_features": int((np.asarray(generic.mesh.point_data["feature_id"]) >= 0).sum())},
+                    "n_features": int((np.asarray(generic.mesh.point_data["feature_id"]) >= 0).sum()),
+                    "adapted": None if adaptation is None else {
+                        **adaptation.to_json(), "mesh": ADAPTED_MESH, "contours": ADAPTED_CONTOURS}},
         "summary": {
             "rms_mm_max": max(r["distance"]["rms"] for r in reports.values()),
             "n_flipped_total": int(sum(r["triangles"]["n_flipped"] for r in reports.values())),

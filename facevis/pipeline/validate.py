@@ -139,14 +139,19 @@ def check_session(session, *, stages=("info",), markers: str | os.PathLike | Non
     fit = "fit" in stages or "solve" in stages
     generic = None
     if fit:
-        from facevis.fit.generic import read_generic
-
         if session.generic_mesh is None or session.generic_contours is None:
             raise FileFormatError(session.manifest, "[generic] must name the generic mesh and its contours to fit")
         unmarked = [name for name, e in session.scans.items() if e.marks is None]
         if unmarked:
             raise FileFormatError(session.manifest, f"scans {unmarked} have no feature marks ([scans.<name>] marks)")
-        generic = read_generic(session.generic_mesh, session.generic_contours)
+        from facevis.fit.adapt import session_generic
+
+        generic, _ = session_generic(session)     # adapted to the session's markers, as the fit will
+    elif session.generic_mesh is not None and session.generic_contours is not None \
+            and all(e.marks is not None for e in session.scans.values()):
+        from facevis.fit.adapt import session_generic
+
+        generic, _ = session_generic(session)
     elif session.generic_mesh is not None and session.generic_contours is not None:
         from facevis.fit.generic import read_generic
 
