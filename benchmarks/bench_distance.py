@@ -1,4 +1,4 @@
-"""Benchmark: scan-to-mesh distance with VTK beside pymeshlab's Hausdorff filter, on the same pairs.
+"""Benchmark: scan-to-mesh distance with libigl and VTK beside pymeshlab's Hausdorff filter, on the same pairs.
 
 The pairs are the digital speaker's neutral scan, over its face region,
 against
@@ -8,12 +8,20 @@ against
 - the scan resampled on coarse grids (every 4th and every 2nd sample,
   :func:`facevis.fit.quality.subsampled_scan_mesh`): larger meshes.
 
-For each pair it times :func:`facevis.fit.quality.scan_to_mesh_distance`
-(vtkImplicitPolyDataDistance, on all cores, and on one) and
-:func:`facevis.fit.quality.hausdorff_pymeshlab` (``get_hausdorff_distance``),
-both from numpy arrays to per-point distances, and prints the medians, both
-RMS values and the largest per-point difference.  Target: VTK no slower than
-pymeshlab, the same values within sampling tolerance (1e-5 mm).
+For each pair it times, interleaved in one run, from numpy arrays to
+per-point distances:
+
+- :func:`facevis.fit.quality.scan_to_mesh_distance` with libigl
+  (``igl.signed_distance``, the fit report's main computation),
+- the same with VTK (``vtkImplicitPolyDataDistance``, on all cores and on one),
+- :func:`facevis.fit.quality.hausdorff_pymeshlab` (``get_hausdorff_distance``),
+- the whole :func:`facevis.fit.quality.fit_report` without its cross-check
+  (face region, distances, triangle quality),
+
+and prints the medians beside pymeshlab's, the RMS values and the largest
+per-point differences.  Targets: libigl, and the whole fit report, no slower
+than pymeshlab; the same values within sampling tolerance (1e-5 mm;
+pymeshlab works in single precision).
 
 Run it as ``python benchmarks/bench_distance.py``; ``benchmarks/run.py``
 calls :func:`main`.
@@ -29,7 +37,13 @@ from pathlib import Path
 import numpy as np
 
 from facevis.conventions import cylindrical_to_cartesian
-from facevis.fit.quality import face_region, hausdorff_pymeshlab, scan_to_mesh_distance, subsampled_scan_mesh
+from facevis.fit.quality import (
+    face_region,
+    fit_report,
+    hausdorff_pymeshlab,
+    scan_to_mesh_distance,
+    subsampled_scan_mesh,
+)
 from facevis.io.scans import read_scan
 
 REPO = Path(__file__).resolve().parents[1]
@@ -59,6 +73,10 @@ def _pairs(scan):
     return pairs
 
 
+def _fmt(x) -> str:
+    return "-" if x is None else f"{x:.1e}"
+
+
 def main(*, repeats: int = 9) -> dict:
     """Run the benchmark, print the result, and return it as a dict (times in ms, distances in mm)."""
     scan = read_scan(SPEAKER / "scans" / "neutral.echo")
@@ -67,35 +85,55 @@ def main(*, repeats: int = 9) -> dict:
         region = face_region(scan, mesh)
         lg, lt = np.nonzero(region)
         points = cylindrical_to_cartesian(scan.theta[lg], scan.height[lt], scan.radius[lg, lt])
-        d_vtk = np.abs(scan_to_mesh_distance(points, mesh))              # warm up (imports, first VTK calls)
+        # warm up (imports, first calls) and the values
+        d_igl = scan_to_mesh_distance(points, mesh)
+        d_vtk = scan_to_mesh_distance(points, mesh, method="vtk")
         pml = hausdorff_pymeshlab(points, mesh)
-        rms_vtk = float(np.sqrt(np.mean(d_vtk**2)))
-        point_diff = float(np.max(np.abs(d_vtk - pml["distances"]))) if pml["distances"] is not None else None
-        # interleave the three so that load from elsewhere on the machine hits them alike
-        times = {"vtk": [], "vtk_1": [], "pml": []}
-        runs = {"vtk": lambda p=points, m=mesh: scan_to_mesh_distance(p, m),
-                "vtk_1": lambda p=points, m=mesh: scan_to_mesh_distance(p, m, threads=False),
-                "pml": lambda p=points, m=mesh: hausdorff_pymeshlab(p, m)}
+        fit_report(scan, mesh, crosscheck=False)
+        a = np.abs(d_igl)
+        rms = {"libigl": float(np.sqrt(np.mean(a**2))), "vtk": float(np.sqrt(np.mean(d_vtk**2))),
+               "pymeshlab": pml["rms"]}
+        igl_vtk = float(np.max(np.abs(d_igl - d_vtk)))                           # signed
+        off = np.abs(d_vtk) > 1e-9                                              # on the mesh the sign is noise
+        sign_flips = int(np.count_nonzero(np.sign(d_igl[off]) != np.sign(d_vtk[off])))
+        igl_pml = float(np.max(np.abs(a - pml["distances"]))) if pml["distances"] is not None else None
+        # interleave the runs so that load from elsewhere on the machine hits them alike
+        runs = {"libigl": lambda p=points, m=mesh: scan_to_mesh_distance(p, m),
+                "vtk": lambda p=points, m=mesh: scan_to_mesh_distance(p, m, method="vtk"),
+                "vtk_1": lambda p=points, m=mesh: scan_to_mesh_distance(p, m, method="vtk", threads=False),
+                "pml": lambda p=points, m=mesh: hausdorff_pymeshlab(p, m),
+                "report": lambda m=mesh: fit_report(scan, m, crosscheck=False)}
+        times = {k: [] for k in runs}
         for _ in range(repeats):
             for key, run in runs.items():
                 times[key].append(_seconds(run))
         t = {k: 1000.0 * statistics.median(v) for k, v in times.items()}
-        same = abs(rms_vtk - pml["rms"]) <= TOLERANCE_MM and (point_diff is None or point_diff <= TOLERANCE_MM)
+        same = (igl_vtk <= TOLERANCE_MM and sign_flips == 0 and abs(rms["libigl"] - rms["pymeshlab"]) <= TOLERANCE_MM
+                and (igl_pml is None or igl_pml <= TOLERANCE_MM))
         r = {"pair": label, "n_points": int(len(points)), "n_triangles": int(mesh.n_cells),
-             "vtk_ms": t["vtk"], "vtk_one_thread_ms": t["vtk_1"], "pymeshlab_ms": t["pml"],
-             "rms_vtk_mm": rms_vtk, "rms_pymeshlab_mm": pml["rms"], "rms_diff_mm": rms_vtk - pml["rms"],
-             "max_point_diff_mm": point_diff, "same_values": same, "no_slower": t["vtk"] <= t["pml"]}
+             "libigl_ms": t["libigl"], "vtk_ms": t["vtk"], "vtk_one_thread_ms": t["vtk_1"],
+             "pymeshlab_ms": t["pml"], "fit_report_ms": t["report"],
+             "rms_libigl_mm": rms["libigl"], "rms_vtk_mm": rms["vtk"], "rms_pymeshlab_mm": rms["pymeshlab"],
+             "max_point_diff_libigl_vtk_mm": igl_vtk, "sign_differences_libigl_vtk": sign_flips,
+             "max_point_diff_libigl_pymeshlab_mm": igl_pml, "same_values": same,
+             "no_slower": t["libigl"] <= t["pml"], "report_no_slower": t["report"] <= t["pml"]}
         results.append(r)
-        print(f"{label}: {r['n_points']} scan samples vs {r['n_triangles']} triangles\n"
-              f"   VTK implicit distance {t['vtk']:.1f} ms (one thread {t['vtk_1']:.1f} ms)  "
-              f"| pymeshlab Hausdorff {t['pml']:.1f} ms   (median of {repeats})\n"
-              f"   RMS VTK {rms_vtk:.6f} mm, pymeshlab {pml['rms']:.6f} mm, difference {r['rms_diff_mm']:+.1e} mm, "
-              f"largest per-point difference {point_diff if point_diff is None else f'{point_diff:.1e}'} mm\n"
-              f"   target no slower: {'ok' if r['no_slower'] else 'MISSED'}; same values within "
-              f"{TOLERANCE_MM:g} mm: {'ok' if same else 'MISSED'}", flush=True)
+        pm = t["pml"]
+        print(f"{label}: {r['n_points']} scan samples vs {r['n_triangles']} triangles  (median of {repeats}, ms)\n"
+              f"   pymeshlab Hausdorff        {pm:7.1f}\n"
+              f"   libigl signed_distance     {t['libigl']:7.1f}  ({t['libigl'] / pm:.2f} x pymeshlab)  <- main\n"
+              f"   VTK implicit distance      {t['vtk']:7.1f}  ({t['vtk'] / pm:.2f} x; one thread "
+              f"{t['vtk_1']:.1f})\n"
+              f"   fit_report (no crosscheck) {t['report']:7.1f}  ({t['report'] / pm:.2f} x pymeshlab)\n"
+              f"   RMS libigl {rms['libigl']:.6f} mm, VTK {rms['vtk']:.6f}, pymeshlab {rms['pymeshlab']:.6f}; "
+              f"largest per-point difference libigl-VTK {igl_vtk:.1e} mm (signed; {sign_flips} sign "
+              f"differences off the mesh), libigl-pymeshlab {_fmt(igl_pml)} mm\n"
+              f"   targets: libigl no slower {'ok' if r['no_slower'] else 'MISSED'}, fit report no slower "
+              f"{'ok' if r['report_no_slower'] else 'MISSED'}, same values within {TOLERANCE_MM:g} mm "
+              f"{'ok' if same else 'MISSED'}", flush=True)
     ok = all(r["same_values"] for r in results)
     return {"benchmark": "scan_to_mesh_distance", "results": results, "ok": ok,
-            "no_slower": all(r["no_slower"] for r in results)}
+            "no_slower": all(r["no_slower"] and r["report_no_slower"] for r in results)}
 
 
 if __name__ == "__main__":

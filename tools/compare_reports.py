@@ -38,12 +38,19 @@ def report_numbers(report) -> dict[str, float]:
     return out
 
 
+#: Keys renamed since the reference was stored: (part of a path now, the same part then).
+RENAMED = (("/crosscheck/libigl/", "/crosscheck/vtk/"),)   # the fit report's main distance is libigl's (issue 13)
+
+
 def compare(reference: dict[str, float], numbers: dict[str, float], tol: float = 1e-9, *,
-            allow_new: tuple[str, ...] = ()) -> dict:
+            allow_new: tuple[str, ...] = (), renamed: tuple[tuple[str, str], ...] = RENAMED) -> dict:
     """The comparison of two path -> number maps: counts, the largest difference and what fails.
 
     Paths that start with one of ``allow_new`` may be new (numbers that later work added to the report).
+    ``renamed``: ``(now, then)`` parts of paths, so a renamed key compares with its old name.
     """
+    for now, then in renamed:
+        numbers = {p.replace(now, then): v for p, v in numbers.items()}
     common = sorted(set(reference) & set(numbers))
     worst, worst_path, bad = 0.0, None, []
     for p in common:

@@ -30,8 +30,10 @@ marker is far from the lower lip (the path goes round the mouth corner), so
 an error at one lip no longer leaks onto the other across the mouth slit.
 Paths over edges zig-zag; with the edges across each pair of neighbouring
 triangles (unfolded flat) added to the graph they overestimate the true
-geodesic by at most about 8 % (measured on a flat grid in the tests), which
-the Gaussian window of 20 mm hardly notices.
+geodesic by about 2 % on average and by up to 15-22 % on irregular meshes
+like the fitted face (8 % on a regular grid; docs: error fields), which the
+Gaussian window of 20 mm hardly notices; ``geodesic_distances`` also offers
+potpourri3d's exact and heat-method distances (``method=``).
 """
 
 from __future__ import annotations

@@ -1,14 +1,40 @@
-"""Geodesic distances along a triangle mesh: the shortest paths over its edges, and across its flat quads.
+"""Geodesic distances along a triangle mesh from a few source vertices (the marker nodes).
 
-:func:`geodesic_distances` runs Dijkstra on the mesh's edge graph from a
-few source vertices (the marker nodes), cut off at a given reach.  Paths
-over edges zig-zag; with the edges across each pair of neighbouring
-triangles (unfolded flat) added to the graph they overestimate the true
-geodesic by at most about 8 % (measured on a flat grid in the tests).
+:func:`geodesic_distances` measures, from each source to every vertex, the
+shortest path along the surface, cut off at a given reach, in one of three
+ways (:data:`GEODESIC_METHODS`):
+
+``"dijkstra"`` (the default)
+    Dijkstra (scipy) on the mesh's edge graph, with the straight line across
+    every pair of neighbouring triangles unfolded flat added to the graph.
+    Every path is a real path on the surface, so it never underestimates; on
+    a regular grid it overestimates the geodesic by at most about 8 %, on an
+    irregular triangulation of the fitted face's resolution (7-8 mm edges)
+    by about 2 % on average and up to 14-22 %, on a finer one (1.3 mm) by
+    1.8 % and up to 6-7 % (``benchmarks/bench_geodesics.py``).  About 2.5 ms
+    for 18 markers within 40 mm on the 544-node face.
+``"exact"``
+    The Dijkstra distances, then every vertex within the reach straightened
+    into a true geodesic by edge flips (potpourri3d's
+    ``EdgeFlipGeodesicSolver``, Sharp and Crane 2020): the exact
+    polyhedral geodesic (within 0.15 % of a cylinder's or a sphere's, the
+    chords' own error), 30-65 times slower than ``"dijkstra"`` on the face
+    (60-160 ms) and several hundred times on a 20 000-node mesh.
+``"heat"``
+    potpourri3d's heat method (``MeshHeatMethodDistanceSolver``, Crane et al.
+    2013): smooth, but on meshes as coarse as the face it errs by up to
+    20-27 % (3.5 % short on average) and costs 3-5 times ``"dijkstra"``; on
+    a fine mesh it is more accurate than Dijkstra (up to 4 %) but 4-8 times
+    slower.  Kept for comparison.
+
+The default stays Dijkstra: on meshes of the face's resolution neither
+potpourri3d method is more accurate at no more cost (the edge flips are
+exact but 30-65 times slower, the heat method is less accurate and 3-5
+times slower; the numbers are in the benchmark and the error-field docs).
 Along the skin an upper-lip marker is far from the lower lip (the path goes
-round the mouth corner), so an error field spread by these distances
-(:mod:`facevis.evaluation.fields`, :mod:`facevis.evaluation.filter`) does
-not leak across the mouth slit.
+round the mouth corner) with every method, so an error field spread by
+these distances (:mod:`facevis.evaluation.fields`,
+:mod:`facevis.evaluation.filter`) does not leak across the mouth slit.
 """
 
 from __future__ import annotations
@@ -17,11 +43,14 @@ import numpy as np
 
 from facevis.errors import InputError
 
-__all__ = ["geodesic_distances"]
+__all__ = ["GEODESIC_METHODS", "geodesic_distances"]
+
+#: The ways :func:`geodesic_distances` can measure (see the module docstring).
+GEODESIC_METHODS = ("dijkstra", "exact", "heat")
 
 
-def geodesic_distances(points, triangles, sources, *, limit: float = np.inf) -> np.ndarray:
-    """Shortest-path distances along a triangle mesh's edges from ``sources`` to every vertex.
+def geodesic_distances(points, triangles, sources, *, limit: float = np.inf, method: str = "dijkstra") -> np.ndarray:
+    """Distances along a triangle mesh from ``sources`` to every vertex.
 
     Parameters
     ----------
@@ -32,12 +61,34 @@ def geodesic_distances(points, triangles, sources, *, limit: float = np.inf) -> 
     limit : float
         Paths longer than this are not followed (their distance is ``inf``);
         a cut-off at the reach of a window keeps the search local and fast.
+    method : {"dijkstra", "exact", "heat"}
+        How to measure (:data:`GEODESIC_METHODS`, the module docstring):
+        Dijkstra over the edges and unfolded triangle pairs (the default),
+        those paths straightened into exact geodesics by potpourri3d's edge
+        flips, or potpourri3d's heat method.
 
     Returns
     -------
     ndarray, shape (n, m)
         Distance (mm) from source ``j`` to vertex ``i``; ``inf`` where the
         vertex is not connected to the source or farther than ``limit``.
+
+    Raises
+    ------
+    InputError
+        Points that are not finite ``(n, 3)``, triangles or sources that do
+        not index them, an unknown ``method``, or (``"exact"``) a mesh that
+        is not a manifold the edge flips can work on.
+
+    Notes
+    -----
+    ``"exact"`` straightens the path to every vertex whose straight-line
+    distance is within ``limit`` and whose Dijkstra distance is not already
+    that straight line, and keeps the shorter of the two (edge flips find a
+    locally shortest path, which is the global one except in rare cases);
+    vertices whose Dijkstra distance exceeds twice the limit are taken as
+    out of reach.  ``"heat"`` solves on the whole mesh and then cuts at
+    ``limit``; vertices in another connected component are ``inf``.
 
     Examples
     --------
@@ -49,6 +100,9 @@ def geodesic_distances(points, triangles, sources, *, limit: float = np.inf) -> 
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
 
+    if method not in GEODESIC_METHODS:
+        raise InputError(f"geodesic_distances: unknown method {method!r}; expected one of "
+                         f"{', '.join(GEODESIC_METHODS)}")
     p = np.asarray(points, dtype=np.float64)
     tri = np.asarray(triangles, dtype=np.int64)
     src = np.asarray(sources, dtype=np.int64).ravel()
@@ -59,12 +113,55 @@ def geodesic_distances(points, triangles, sources, *, limit: float = np.inf) -> 
         raise InputError(f"geodesic_distances: triangles must be (t, 3) indices into the {n} points")
     if src.size and (src.min() < 0 or src.max() >= n):
         raise InputError(f"geodesic_distances: source nodes must index the {n} points")
+    limit = float(limit)
     i, j, w = _geodesic_edges(p, tri)
     graph = coo_matrix((w, (i, j)), shape=(n, n)).tocsr()
     if src.size == 0:
         return np.empty((n, 0))
-    d = dijkstra(graph, directed=False, indices=src, limit=float(limit))
-    return np.ascontiguousarray(d.T)
+    if method == "heat":
+        return _heat(p, tri, src, limit, graph)
+    reach = limit if method == "dijkstra" else 2.0 * limit
+    d = np.ascontiguousarray(dijkstra(graph, directed=False, indices=src, limit=reach).T)
+    if method == "exact":
+        d = _straightened(p, tri, src, limit, d)
+    return d
+
+
+def _straightened(p: np.ndarray, tri: np.ndarray, src: np.ndarray, limit: float, d0: np.ndarray) -> np.ndarray:
+    """The Dijkstra distances ``d0`` with every vertex within ``limit`` replaced by its edge-flip geodesic."""
+    import potpourri3d as pp3d
+
+    try:
+        solver = pp3d.EdgeFlipGeodesicSolver(p, tri)
+    except (RuntimeError, ValueError) as exc:
+        raise InputError(f"geodesic_distances: exact geodesics need a manifold, oriented triangle mesh: {exc}") from exc
+    d = d0.copy()
+    for col, s in enumerate(src):
+        straight = np.linalg.norm(p - p[s], axis=1)
+        todo = np.nonzero(np.isfinite(d0[:, col]) & (straight <= limit) & (d0[:, col] > straight * (1.0 + 1e-12)))[0]
+        for k in todo[todo != s]:
+            try:
+                path = solver.find_geodesic_path(int(s), int(k))
+            except RuntimeError:                                          # coincident vertices and the like
+                continue
+            length = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+            if length < d[k, col]:
+                d[k, col] = length
+    d[d > limit] = np.inf
+    return d
+
+
+def _heat(p: np.ndarray, tri: np.ndarray, src: np.ndarray, limit: float, graph) -> np.ndarray:
+    """potpourri3d's heat-method distances from each source, cut at ``limit``, ``inf`` off its component."""
+    import potpourri3d as pp3d
+    from scipy.sparse.csgraph import connected_components
+
+    solver = pp3d.MeshHeatMethodDistanceSolver(p, tri)
+    d = np.stack([np.asarray(solver.compute_distance(int(s)), dtype=np.float64) for s in src], axis=1)
+    _, label = connected_components(graph, directed=False)
+    d = np.where(label[:, None] == label[src][None, :], np.maximum(d, 0.0), np.inf)
+    d[~np.isfinite(d) | (d > limit)] = np.inf
+    return d
 
 
 def _geodesic_edges(p: np.ndarray, tri: np.ndarray):

@@ -18,8 +18,10 @@ mouth between the lips is left out):
 
 - the signed distance of the scan to the fitted mesh, positive where the
   scan lies outside the mesh (in front of it, away from the axis), with
-  VTK (:func:`scan_to_mesh_distance`) and, as a cross-check, with
-  pymeshlab's Hausdorff filter (:func:`hausdorff_pymeshlab`);
+  libigl's ``signed_distance`` (:func:`scan_to_mesh_distance`; VTK's
+  implicit distance gives the same values, ``method="vtk"``) and, as a
+  cross-check, with pymeshlab's Hausdorff filter
+  (:func:`hausdorff_pymeshlab`);
 - the triangles: flipped in (theta, height), smallest angles, degenerate
   (:func:`triangle_quality`);
 - the nodes that landed in a void, and the error of the marker nodes
@@ -42,6 +44,7 @@ from facevis.fit.generic import marker_nodes, mesh_marker_names
 from facevis.io.scan import CylindricalScan
 
 __all__ = [
+    "DISTANCE_METHODS",
     "THETA_SCALE_MM",
     "distance_statistics",
     "face_region",
@@ -59,6 +62,10 @@ log = logging.getLogger(__name__)
 #: Millimetres per radian of theta used to measure angles in the (theta, height)
 #: plane: about the radius of a face, so the plane is roughly isometric to it.
 THETA_SCALE_MM = 90.0
+
+#: The libraries :func:`scan_to_mesh_distance` can measure with: ``"libigl"`` (the default, the fastest:
+#: ``benchmarks/bench_distance.py``) and ``"vtk"`` (the same values, a cross-check).
+DISTANCE_METHODS = ("libigl", "vtk")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -155,37 +162,53 @@ def triangles_cover_grid(u: np.ndarray, v: np.ndarray, tris: np.ndarray, shape: 
     covered = np.zeros(shape, dtype=bool)
     if len(tris) == 0:
         return covered
-    uu, vv = u[tris], v[tris]                                           # (m, 3)
-    twice = _signed_areas_2d(u, v, tris)
-    keep = np.abs(twice) > eps * np.maximum(np.ptp(uu, axis=1) * np.ptp(vv, axis=1), 1e-300)
-    uu, vv, twice = uu[keep], vv[keep], twice[keep]
-    i0, i1 = np.ceil(uu.min(axis=1) - eps).astype(np.int64), np.floor(uu.max(axis=1) + eps).astype(np.int64)
-    j0, j1 = np.ceil(vv.min(axis=1) - eps).astype(np.int64), np.floor(vv.max(axis=1) + eps).astype(np.int64)
-    ni, nj = np.maximum(i1 - i0 + 1, 0), np.maximum(j1 - j0 + 1, 0)
-    count = ni * nj
+    tris = np.asarray(tris, dtype=np.int64)
+    us = [np.asarray(u, dtype=np.float64)[tris[:, k]] for k in range(3)]       # per corner: (m,) arrays
+    vs = [np.asarray(v, dtype=np.float64)[tris[:, k]] for k in range(3)]
+    umin, umax = np.minimum(np.minimum(us[0], us[1]), us[2]), np.maximum(np.maximum(us[0], us[1]), us[2])
+    vmin, vmax = np.minimum(np.minimum(vs[0], vs[1]), vs[2]), np.maximum(np.maximum(vs[0], vs[1]), vs[2])
+    twice = (us[1] - us[0]) * (vs[2] - vs[0]) - (us[2] - us[0]) * (vs[1] - vs[0])
+    keep = np.nonzero(np.abs(twice) > eps * np.maximum((umax - umin) * (vmax - vmin), 1e-300))[0]
+    us, vs, umin, umax = [a[keep] for a in us], [a[keep] for a in vs], umin[keep], umax[keep]
+    # scanlines: every (triangle, grid column i) pair of the triangles' u ranges ...
+    i0, i1 = np.ceil(umin - eps).astype(np.int64), np.floor(umax + eps).astype(np.int64)
+    count = np.maximum(i1 - i0 + 1, 0)
     total = int(count.sum())
     if total == 0:
         return covered
-    # every (triangle, candidate node) pair of the triangles' bounding boxes
     tri_of = np.repeat(np.arange(len(count)), count)
-    start = np.cumsum(count) - count
-    local = np.arange(total) - np.repeat(start, count)
-    ii = i0[tri_of] + local // nj[tri_of]
-    jj = j0[tri_of] + local % nj[tri_of]
-    pu, pv = ii.astype(np.float64), jj.astype(np.float64)
-    a_u, a_v = uu[tri_of, 0], vv[tri_of, 0]
-    b_u, b_v = uu[tri_of, 1], vv[tri_of, 1]
-    c_u, c_v = uu[tri_of, 2], vv[tri_of, 2]
-    area = twice[tri_of]
-    w0 = ((b_u - pu) * (c_v - pv) - (c_u - pu) * (b_v - pv)) / area
-    w1 = ((c_u - pu) * (a_v - pv) - (a_u - pu) * (c_v - pv)) / area
-    w2 = 1.0 - w0 - w1
-    inside = (w0 >= -eps) & (w1 >= -eps) & (w2 >= -eps)
-    ii, jj = ii[inside], jj[inside]
+    ii = i0[tri_of] + np.arange(total) - np.repeat(np.cumsum(count) - count, count)
+    x = ii.astype(np.float64)
+    # ... and the interval [lo, hi] of v where the column line u = i crosses the triangle (its three edges)
+    lo = np.full(total, np.inf)
+    hi = np.full(total, -np.inf)
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        du_t = us[b] - us[a]
+        # an edge along the column (|du| <= eps) gives its first end only: the other end comes from the next edge
+        slope_t = (vs[b] - vs[a]) / np.where(np.abs(du_t) <= eps, np.inf, du_t)
+        elo_t, ehi_t = np.minimum(us[a], us[b]) - eps, np.maximum(us[a], us[b]) + eps
+        vlo_t, vhi_t = np.minimum(vs[a], vs[b]), np.maximum(vs[a], vs[b])
+        # v on the edge at u = x, kept within the edge's own v range (x may be eps beyond its end)
+        at = np.clip(vs[a][tri_of] + (x - us[a][tri_of]) * slope_t[tri_of], vlo_t[tri_of], vhi_t[tri_of])
+        miss = np.where((x >= elo_t[tri_of]) & (x <= ehi_t[tri_of]), 0.0, np.inf)    # the column misses the edge
+        lo = np.minimum(lo, at + miss)
+        hi = np.maximum(hi, at - miss)
+    j0 = np.ceil(lo - eps)
+    j1 = np.floor(hi + eps)
     if wrap_u:
         ii = np.mod(ii, nu)
-    ok = (ii >= 0) & (ii < nu) & (jj >= 0) & (jj < nv)
-    covered[ii[ok], jj[ok]] = True
+    ok = (j1 >= j0) & (ii >= 0) & (ii < nu) & (j1 >= 0) & (j0 <= nv - 1)
+    ii, j0, j1 = ii[ok], np.maximum(j0[ok], 0).astype(np.int64), np.minimum(j1[ok], nv - 1).astype(np.int64)
+    if ii.size == 0:
+        return covered
+    # mark the runs j0..j1 of each column: +1 at the start, -1 past the end, and a running sum along v,
+    # within the bounding box of the runs
+    a0, a1, b0 = int(ii.min()), int(ii.max()) + 1, int(j0.min())
+    width = int(j1.max()) + 2 - b0
+    rows = (ii - a0) * width
+    size = (a1 - a0) * width
+    edges = np.bincount(rows + (j0 - b0), minlength=size) - np.bincount(rows + (j1 + 1 - b0), minlength=size)
+    covered[a0:a1, b0:b0 + width - 1] = np.cumsum(edges.reshape(a1 - a0, width), axis=1)[:, :width - 1] > 0
     return covered
 
 
@@ -239,23 +262,33 @@ def face_region(scan: CylindricalScan, fitted) -> np.ndarray:
 # distances
 
 
-def _outward_polydata(mesh):
-    """A new vtkPolyData of the mesh's triangles, wound and with cell normals pointing away from the y axis."""
-    import pyvista as pv
+def _outward_triangles(mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The mesh's points, its triangles wound so that their normals point away from the y axis, and those normals.
 
+    New arrays: ``(n, 3)`` float64 points, ``(t, 3)`` int64 triangles (reversed when most of the
+    area faces the axis) and ``(t, 3)`` unit normals (zero for a degenerate triangle).
+    """
     mesh = _as_polydata(mesh, "mesh")
     tris = _triangles(mesh, "mesh")
-    pts = np.asarray(mesh.points, dtype=np.float64)
+    pts = np.array(mesh.points, dtype=np.float64)
     p0, p1, p2 = pts[tris[:, 0]], pts[tris[:, 1]], pts[tris[:, 2]]
     fn = np.cross(p1 - p0, p2 - p0)                          # twice the area times the unit normal
     centre = (p0 + p1 + p2) / 3.0
     radial = centre * np.array([1.0, 0.0, 1.0])
     if float(np.einsum("ij,ij->", fn, radial)) < 0.0:         # wound toward the axis: reverse
-        tris = tris[:, [0, 2, 1]]
+        tris = np.ascontiguousarray(tris[:, [0, 2, 1]])
         fn = -fn
     norm = np.linalg.norm(fn, axis=1)
     unit = fn / np.where(norm > 0, norm, 1.0)[:, None]
-    out = pv.PolyData.from_regular_faces(pts.copy(), tris)
+    return pts, tris, unit
+
+
+def _outward_polydata(mesh):
+    """A new vtkPolyData of the mesh's triangles, wound and with cell normals pointing away from the y axis."""
+    import pyvista as pv
+
+    pts, tris, unit = _outward_triangles(mesh)
+    out = pv.PolyData.from_regular_faces(pts, tris)
     out.cell_data["Normals"] = unit
     out.cell_data.active_normals_name = "Normals"
     return out
@@ -278,8 +311,9 @@ def _smp_backend(name: str | None):
             vtkSMPTools.SetBackend(before)
 
 
-def scan_to_mesh_distance(points, mesh, *, signed: bool = True, threads: bool = True) -> np.ndarray:
-    """Distance of points to the surface of a mesh, with VTK.
+def scan_to_mesh_distance(points, mesh, *, signed: bool = True, method: str = "libigl",
+                          threads: bool = True) -> np.ndarray:
+    """Distance of points to the surface of a mesh, with libigl (or VTK).
 
     Parameters
     ----------
@@ -293,24 +327,44 @@ def scan_to_mesh_distance(points, mesh, *, signed: bool = True, threads: bool = 
         Keep the sign: positive where a point lies outside the mesh (in
         front of it along the normal that points away from the cylinder
         axis), negative behind it.  Else the absolute distance.
+    method : {"libigl", "vtk"}
+        The library that measures (:data:`DISTANCE_METHODS`): libigl's
+        ``signed_distance`` (the default, 1.5-3 times faster) or VTK's
+        ``vtkImplicitPolyDataDistance``.  Both give the exact distance to
+        the closest point of the triangles, signed by the angle-weighted
+        pseudo-normal there; they agree to about 1e-13 mm
+        (``benchmarks/bench_distance.py``).
     threads : bool
-        Evaluate on all cores (VTK's ``STDThread`` SMP backend, chosen for
-        the call and restored after it).  Else on VTK's current backend.
+        ``"vtk"`` only: evaluate on all cores (VTK's ``STDThread`` SMP
+        backend, chosen for the call and restored after it), else on VTK's
+        current backend.  libigl always runs on its own thread pool (all
+        cores, or ``IGL_NUM_THREADS``).
 
     Returns
     -------
     ndarray, shape (n,), float64
         Distances in mm.
 
+    Raises
+    ------
+    InputError
+        The points are not finite ``(n, 3)``, the mesh is not a triangle
+        :class:`pyvista.PolyData`, or ``method`` is unknown.
+
     Notes
     -----
-    :class:`vtkImplicitPolyDataDistance` over all points in one call
-    (``FunctionValue`` on a ``vtkDoubleArray``): the exact distance to the
-    closest point of the triangles, signed by the angle-weighted
-    pseudo-normal there.  The mesh is first given cell normals that point
-    away from the y axis (the triangles' winding is reversed when most of
-    the area faces the axis), so the sign does not depend on how the mesh
-    was wound.  Neither input is modified.
+    The mesh is first wound so that its normals point away from the y axis
+    (the triangles' winding is reversed when most of the area faces the
+    axis), so the sign does not depend on how the mesh was wound.
+    ``"libigl"``: ``igl.signed_distance(points, V, F,
+    SIGNED_DISTANCE_TYPE_PSEUDONORMAL)`` (an AABB tree, then the
+    pseudo-normal of the closest face, edge or vertex; Baerentzen and
+    Aanaes 2005), ``SIGNED_DISTANCE_TYPE_UNSIGNED`` when ``signed`` is
+    false.  ``"vtk"``: :class:`vtkImplicitPolyDataDistance` over all points
+    in one call (``FunctionValue`` on a ``vtkDoubleArray``), with cell
+    normals on the oriented mesh.  On a point that lies on the mesh
+    (``|d|`` about 1e-14 mm) the two may give opposite signs.  Neither
+    input is modified.
 
     Examples
     --------
@@ -318,12 +372,31 @@ def scan_to_mesh_distance(points, mesh, *, signed: bool = True, threads: bool = 
     >>> square = pv.Plane(center=(0, 0, 100), direction=(0, 0, 1), i_size=10, j_size=10).triangulate()
     >>> scan_to_mesh_distance([[0, 0, 100.5], [1, 1, 99.0]], square).round(6)
     array([ 0.5, -1. ])
+    >>> scan_to_mesh_distance([[0, 0, 100.5], [1, 1, 99.0]], square, method="vtk").round(6)
+    array([ 0.5, -1. ])
     """
+    if method not in DISTANCE_METHODS:
+        raise InputError(f"scan_to_mesh_distance: unknown method {method!r}; expected one of "
+                         f"{', '.join(DISTANCE_METHODS)}")
+    p = _as_points(points)
+    if method == "vtk":
+        return _vtk_distance(p, mesh, signed=signed, threads=threads)
+    import igl
+
+    pts, tris, _ = _outward_triangles(mesh)
+    if len(p) == 0:
+        return np.empty(0, dtype=np.float64)
+    kind = igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL if signed else igl.SIGNED_DISTANCE_TYPE_UNSIGNED
+    d = igl.signed_distance(np.ascontiguousarray(p), pts, tris, kind)[0]
+    return np.asarray(d, dtype=np.float64)
+
+
+def _vtk_distance(p: np.ndarray, mesh, *, signed: bool, threads: bool) -> np.ndarray:
+    """:func:`scan_to_mesh_distance` with ``vtkImplicitPolyDataDistance`` (checked points ``p``)."""
     from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
     from vtkmodules.vtkCommonCore import vtkDoubleArray
     from vtkmodules.vtkFiltersCore import vtkImplicitPolyDataDistance
 
-    p = _as_points(points)
     surface = _outward_polydata(mesh)
     if len(p) == 0:
         return np.empty(0, dtype=np.float64)
@@ -364,7 +437,8 @@ def hausdorff_pymeshlab(points, mesh) -> dict:
     samplevert=True, sampleedge=False, sampleface=False, samplenum=n)``
     with ``maxdist`` set beyond the bounding box diagonal, so no point is
     dropped.  On face scans the values agree with the unsigned
-    :func:`scan_to_mesh_distance` to about 1e-7 mm.
+    :func:`scan_to_mesh_distance` to 1e-7 mm or better (4e-14 mm on the
+    fitted face).
     """
     import pymeshlab
 
@@ -428,16 +502,27 @@ def distance_statistics(d) -> dict:
 # triangles
 
 
-def _angles(p0, p1, p2) -> np.ndarray:
-    """The three interior angles (degrees) of triangles given by vertex arrays ``(m, k)``."""
-    def angle(a, b, c):                       # angle at a
-        u, v = b - a, c - a
-        nu, nv = np.linalg.norm(u, axis=1), np.linalg.norm(v, axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            cos = np.einsum("ij,ij->i", u, v) / (nu * nv)
-        return np.degrees(np.arccos(np.clip(np.nan_to_num(cos, nan=1.0), -1.0, 1.0)))
+def _triangle_measures(p0, p1, p2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Twice the area, the smallest interior angle (degrees) and the longest edge of triangles ``(m, 2 or 3)``.
 
-    return np.stack([angle(p0, p1, p2), angle(p1, p2, p0), angle(p2, p0, p1)], axis=1)
+    The smallest angle is the one opposite the shortest edge: ``atan2(2 area, u . v)`` with
+    ``u . v`` from the law of cosines, ``(|u|^2 + |v|^2 - |shortest|^2) / 2`` (accurate for thin
+    triangles too, the area is computed directly); 0 for a triangle with a zero-length edge.
+    """
+    u, v, w = p1 - p0, p2 - p0, p2 - p1
+    l0 = np.einsum("ij,ij->i", w, w)                                  # squared edge lengths
+    l1 = np.einsum("ij,ij->i", v, v)
+    l2 = np.einsum("ij,ij->i", u, u)
+    if u.shape[1] == 2:
+        twice = np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0])
+    else:
+        cx = u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1]
+        cy = u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2]
+        cz = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+        twice = np.sqrt(cx * cx + cy * cy + cz * cz)
+    shortest = np.minimum(np.minimum(l0, l1), l2)
+    angle = np.degrees(np.arctan2(twice, 0.5 * (l0 + l1 + l2) - shortest))
+    return twice, angle, np.sqrt(np.maximum(np.maximum(l0, l1), l2))
 
 
 def triangle_quality(fitted, *, theta_scale: float = THETA_SCALE_MM, degenerate_tol: float = 1e-6) -> dict:
@@ -482,13 +567,9 @@ def triangle_quality(fitted, *, theta_scale: float = THETA_SCALE_MM, degenerate_
     twice = _signed_areas_2d(theta, height, tris)
     flipped = np.nonzero(twice <= 0.0)[0]
     plane = np.stack([theta * theta_scale, height], axis=1)
-    ang2 = _angles(plane[tris[:, 0]], plane[tris[:, 1]], plane[tris[:, 2]]).min(axis=1)
+    _, ang2, _ = _triangle_measures(plane[tris[:, 0]], plane[tris[:, 1]], plane[tris[:, 2]])
     pts = np.asarray(fitted.points, dtype=np.float64)
-    p0, p1, p2 = pts[tris[:, 0]], pts[tris[:, 1]], pts[tris[:, 2]]
-    ang3 = _angles(p0, p1, p2).min(axis=1)
-    area2 = np.linalg.norm(np.cross(p1 - p0, p2 - p0), axis=1)
-    longest = np.max(np.stack([np.linalg.norm(p1 - p0, axis=1), np.linalg.norm(p2 - p1, axis=1),
-                               np.linalg.norm(p0 - p2, axis=1)], axis=1), axis=1)
+    area2, ang3, longest = _triangle_measures(pts[tris[:, 0]], pts[tris[:, 1]], pts[tris[:, 2]])
     repeated = (tris[:, 0] == tris[:, 1]) | (tris[:, 1] == tris[:, 2]) | (tris[:, 2] == tris[:, 0])
     degenerate = np.nonzero(repeated | (area2 <= degenerate_tol * longest**2))[0]
     k2, k3 = int(np.argmin(ang2)), int(np.argmin(ang3))
@@ -578,10 +659,11 @@ def fit_report(scan: CylindricalScan, fitted, *, true_markers: dict | None = Non
         (mesh minus truth), their ``rms_mm``, ``mean_mm``, ``max_mm``, and
         the names found on one side only (None without ``true_markers``);
         ``crosscheck``: pymeshlab's ``rms``, ``mean``, ``max``,
-        ``n_samples``, VTK's unsigned ``rms``, ``mean``, ``max`` beside
-        them, their differences ``rms_diff``, ``mean_diff``, ``max_diff``
-        (VTK minus pymeshlab) and ``max_abs_point_diff`` (None when
-        pymeshlab gave no per-point values); None without ``crosscheck``.
+        ``n_samples``, the unsigned ``rms``, ``mean``, ``max`` of the
+        distances above (``libigl``) beside them, their differences
+        ``rms_diff``, ``mean_diff``, ``max_diff`` (libigl minus pymeshlab)
+        and ``max_abs_point_diff`` (None when pymeshlab gave no per-point
+        values); None without ``crosscheck``.
 
     Raises
     ------
@@ -589,6 +671,13 @@ def fit_report(scan: CylindricalScan, fitted, *, true_markers: dict | None = Non
         The mesh lacks ``theta``/``height`` (or ``marker``/``marker_names``
         when ``true_markers`` is given), is not a triangle mesh, or covers
         no valid scan sample.
+
+    Notes
+    -----
+    The distances are :func:`scan_to_mesh_distance` (libigl).  Without the
+    cross-check the whole report takes less time than pymeshlab's Hausdorff
+    filter alone on the same pair, on a quiet machine
+    (``benchmarks/bench_distance.py``, docs: fit quality).
     """
     fitted = _as_polydata(fitted)
     region = face_region(scan, fitted)
@@ -622,11 +711,11 @@ def fit_report(scan: CylindricalScan, fitted, *, true_markers: dict | None = Non
     if crosscheck:
         pml = hausdorff_pymeshlab(points, fitted)
         a = np.abs(d)
-        vtk_stats = {"rms": float(np.sqrt(np.mean(a * a))), "mean": float(a.mean()), "max": float(a.max())}
+        main = {"rms": float(np.sqrt(np.mean(a * a))), "mean": float(a.mean()), "max": float(a.max())}
         report["crosscheck"] = {
             "pymeshlab": {k: pml[k] for k in ("rms", "mean", "max", "n_samples")},
-            "vtk": vtk_stats,
-            **{f"{k}_diff": vtk_stats[k] - pml[k] for k in ("rms", "mean", "max")},
+            "libigl": main,
+            **{f"{k}_diff": main[k] - pml[k] for k in ("rms", "mean", "max")},
             "max_abs_point_diff": (float(np.max(np.abs(a - pml["distances"])))
                                    if pml["distances"] is not None else None),
         }

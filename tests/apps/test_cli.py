@@ -96,7 +96,7 @@ def test_fit_meets_the_targets_on_the_digital_speaker(speaker_dir, tmp_path, cap
     for name, r in report["scans"].items():
         assert r["distance"]["rms"] <= 0.6, name
         assert r["triangles"]["n_flipped"] == 0, name
-        assert abs(r["crosscheck"]["rms_diff"]) < 0.05, name  # VTK and pymeshlab agree
+        assert abs(r["crosscheck"]["rms_diff"]) < 0.05, name  # libigl and pymeshlab agree
         assert (fit / f"{name}.vtp").is_file()
     assert report["summary"]["marker_rms_mm"] <= 1.0
     for png in ("heatmaps.png", "histogram.png"):

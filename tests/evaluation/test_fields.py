@@ -12,6 +12,7 @@ from facevis.evaluation.fields import (
     frame_marker_residuals,
     marker_error_field,
 )
+from facevis.evaluation.geodesics import GEODESIC_METHODS, geodesic_distances
 from facevis.render.colors import fixed_scale
 
 RNG = np.random.default_rng(7)
@@ -95,6 +96,23 @@ def test_precomputed_distances_stop_leakage_across_the_mouth():
     geodesic = np.array([[3.0, 60.0], [60.0, 3.0]])             # around the mouth corner
     eg, _ = marker_error_field(verts, markers, e, radius=10.0, distances=geodesic)
     np.testing.assert_allclose(eg, [4.0, 0.0], atol=1e-9)
+
+
+@pytest.mark.parametrize("method", GEODESIC_METHODS)
+def test_geodesics_of_every_method_keep_the_field_exact_and_on_its_side_of_a_slit(method):
+    import pyvista as pv
+
+    arms = [pv.Plane(center=(0, y, 0), i_size=40, j_size=10, i_resolution=20, j_resolution=5).triangulate()
+            for y in (6, -6)]
+    bridge = pv.Plane(center=(-22, 0, 0), i_size=4, j_size=22, i_resolution=2, j_resolution=11).triangulate()
+    mesh = (arms[0] + arms[1] + bridge).clean(tolerance=1e-6)
+    pts = np.asarray(mesh.points)
+    nodes = [int(np.argmin(np.linalg.norm(pts - q, axis=1))) for q in ([18, 1, 0], [18, -1, 0])]
+    d = geodesic_distances(pts, mesh.regular_faces, nodes, limit=10.0, method=method)
+    field, _ = marker_error_field(pts, pts[nodes], [4.0, 0.0], radius=5.0, distances=d)
+    np.testing.assert_allclose(field[nodes], [4.0, 0.0], atol=1e-12)          # exact at the markers
+    lower = (pts[:, 1] < 0) & np.isfinite(field)
+    assert lower.sum() > 10 and np.all(field[lower] == 0.0)                 # nothing leaks onto the lower arm
 
 
 def test_inputs_are_not_modified():

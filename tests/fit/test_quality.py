@@ -25,6 +25,7 @@ from _meshes import (
 from facevis import CylindricalScan
 from facevis.errors import FacevisError, InputError
 from facevis.fit.quality import (
+    DISTANCE_METHODS,
     distance_statistics,
     face_region,
     fit_report,
@@ -103,11 +104,75 @@ def test_unsigned_is_the_absolute_value_and_threads_change_nothing(scan100):
     np.testing.assert_array_equal(scan_to_mesh_distance(pts, mesh, threads=False), signed)
 
 
-def test_vtk_distance_matches_the_closest_point_of_a_static_cell_locator(speaker_scan, speaker_mesh):
+@pytest.mark.parametrize("method", DISTANCE_METHODS)
+def test_distance_matches_the_closest_point_of_a_static_cell_locator(speaker_scan, speaker_mesh, method):
     pts = region_points(speaker_scan, face_region(speaker_scan, speaker_mesh))[::97]
     _, closest = speaker_mesh.find_closest_cell(pts, return_closest_point=True)   # vtkStaticCellLocator, one by one
-    np.testing.assert_allclose(scan_to_mesh_distance(pts, speaker_mesh, signed=False),
+    np.testing.assert_allclose(scan_to_mesh_distance(pts, speaker_mesh, signed=False, method=method),
                                np.linalg.norm(pts - closest, axis=1), atol=1e-9)
+
+
+def _jittered_plane(z0: float = 100.0, n: int = 15, size: float = 60.0):
+    """An irregular triangulation of the square |x|, |y| <= size / 2 in the plane z = z0 (normal +z, away from y)."""
+    from scipy.spatial import Delaunay
+
+    g = np.linspace(-size / 2, size / 2, n)
+    xy = np.stack(np.meshgrid(g, g, indexing="ij"), axis=-1).reshape(-1, 2)
+    inner = np.all(np.abs(xy) < size / 2 - 1e-9, axis=1)
+    xy[inner] += np.random.default_rng(3).uniform(-0.3, 0.3, (int(inner.sum()), 2)) * (g[1] - g[0])
+    return pv.PolyData.from_regular_faces(np.c_[xy, np.full(len(xy), z0)], Delaunay(xy).simplices)
+
+
+@pytest.mark.parametrize("method", DISTANCE_METHODS)
+def test_points_above_and_below_a_plane_are_at_their_height(method):
+    plane = _jittered_plane()
+    rng = np.random.default_rng(4)
+    xy = rng.uniform(-29.0, 29.0, (500, 2))
+    dz = rng.uniform(-5.0, 5.0, 500)
+    pts = np.c_[xy, 100.0 + dz]
+    # over the square the closest point is straight below (or above): the distance is the height, signed by it
+    d = scan_to_mesh_distance(pts, plane, method=method)
+    np.testing.assert_allclose(d, dz, atol=1e-12)
+    # beside the square the closest point is on its border: sqrt(out^2 + dz^2), still signed by the side
+    out = rng.uniform(0.5, 10.0, 500)
+    beside = np.c_[30.0 + out, xy[:, 1], 100.0 + dz]
+    np.testing.assert_allclose(scan_to_mesh_distance(beside, plane, method=method), np.sign(dz) * np.hypot(out, dz),
+                               atol=1e-12)
+
+
+@pytest.mark.parametrize("method", DISTANCE_METHODS)
+def test_points_inside_and_outside_a_sphere_lie_between_its_inradius_and_radius(method):
+    sphere = pv.Sphere(radius=100.0, theta_resolution=48, phi_resolution=48)
+    pts = np.asarray(sphere.points)
+    tris = sphere.regular_faces
+    n = np.cross(pts[tris[:, 1]] - pts[tris[:, 0]], pts[tris[:, 2]] - pts[tris[:, 0]])
+    inradius = float(np.min(np.abs(np.einsum("ij,ij->i", n / np.linalg.norm(n, axis=1)[:, None], pts[tris[:, 0]]))))
+    assert 99.5 < inradius < 100.0
+    u = np.random.default_rng(5).normal(size=(400, 3))
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    rho = np.r_[np.full(200, 103.0), np.full(200, 95.0)]
+    d = scan_to_mesh_distance(u * rho[:, None], sphere, method=method)
+    # outside (103 mm): 103 - 100 <= d <= 103 - inradius; inside (95 mm): -(100 - 95) <= d <= -(inradius - 95)
+    assert np.all(d[:200] >= 3.0 - 1e-9) and np.all(d[:200] <= 103.0 - inradius + 1e-9)
+    assert np.all(d[200:] >= -5.0 - 1e-9) and np.all(d[200:] <= -(inradius - 95.0) + 1e-9)
+
+
+def test_libigl_vtk_and_pymeshlab_give_the_same_distances(speaker_scan, speaker_mesh):
+    pts = region_points(speaker_scan, face_region(speaker_scan, speaker_mesh))
+    d_igl = scan_to_mesh_distance(pts, speaker_mesh)
+    d_vtk = scan_to_mesh_distance(pts, speaker_mesh, method="vtk")
+    # the same exact closest-point distance in double precision: round-off only (the scan is ~100 mm out)
+    np.testing.assert_allclose(d_igl, d_vtk, rtol=0.0, atol=1e-10)
+    off = np.abs(d_vtk) > 1e-9                  # on the mesh itself the sign of a ~1e-14 mm distance is noise
+    np.testing.assert_array_equal(np.sign(d_igl[off]), np.sign(d_vtk[off]))
+    assert np.count_nonzero(d_igl < -1e-3) > 100 and np.count_nonzero(d_igl > 1e-3) > 100   # both signs occur
+    res = hausdorff_pymeshlab(pts, speaker_mesh)
+    np.testing.assert_allclose(res["distances"], np.abs(d_igl), rtol=0.0, atol=1e-6)    # pymeshlab works in floats
+
+
+def test_unknown_distance_method_is_refused(mesh995):
+    with pytest.raises(InputError, match="unknown method 'embree'"):
+        scan_to_mesh_distance(np.zeros((1, 3)), mesh995, method="embree")
 
 
 def test_pymeshlab_agrees_on_the_cylinder(scan100, mesh995):
@@ -199,6 +264,34 @@ def test_cover_kernel_counts_the_samples_of_a_right_triangle():
     np.testing.assert_array_equal(flipped, covered)
 
 
+@pytest.mark.parametrize("snap", [None, 1.0, 0.5])
+def test_cover_kernel_matches_a_barycentric_test_of_every_node(snap):
+    # random triangles, some with corners on grid nodes and edges along grid columns (snap), folded or not,
+    # some beyond the grid and across the wrap: the scanline kernel against the plain point-in-triangle test
+    rng = np.random.default_rng(11)
+    nu, nv = 30, 20
+    ii, jj = np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij")
+    for _ in range(40):
+        u, v = rng.uniform(-4, nu + 4, 12), rng.uniform(-4, nv + 4, 12)
+        if snap is not None:
+            u, v = np.round(u / snap) * snap, np.round(v / snap) * snap
+        tris = rng.integers(0, 12, (8, 3))
+        for wrap in (False, True):
+            expect = np.zeros((nu, nv), dtype=bool)
+            for t in tris:
+                (a_u, b_u, c_u), (a_v, b_v, c_v) = u[t], v[t]
+                area = (b_u - a_u) * (c_v - a_v) - (c_u - a_u) * (b_v - a_v)
+                if abs(area) <= 1e-9 * max(np.ptp(u[t]) * np.ptp(v[t]), 1e-300):
+                    continue                                             # degenerate: covers nothing
+                for shift in ((-nu, 0, nu) if wrap else (0,)):
+                    pu, pv = ii + shift, jj
+                    w0 = ((b_u - pu) * (c_v - pv) - (c_u - pu) * (b_v - pv)) / area
+                    w1 = ((c_u - pu) * (a_v - pv) - (a_u - pu) * (c_v - pv)) / area
+                    expect |= (w0 >= -1e-9) & (w1 >= -1e-9) & (1.0 - w0 - w1 >= -1e-9)
+            got = triangles_cover_grid(u, v, tris, (nu, nv), wrap_u=wrap)
+            np.testing.assert_array_equal(got, expect)
+
+
 # ---------------------------------------------------------------------------------------------
 # triangles
 
@@ -287,6 +380,8 @@ def test_report_on_the_cylinder_is_json_and_carries_every_key(scan100, mesh995):
     assert report["void"] == {"n_nodes": 2, "node_ids": [3, 7]}
     assert report["markers"] is None
     cc = report["crosscheck"]
+    assert set(cc) == {"pymeshlab", "libigl", "rms_diff", "mean_diff", "max_diff", "max_abs_point_diff"}
+    assert cc["libigl"]["rms"] == pytest.approx(d["rms"], abs=1e-12)             # d > 0 here: |d| is d
     assert abs(cc["rms_diff"]) < 1e-6 and abs(cc["max_diff"]) < 1e-6 and cc["max_abs_point_diff"] < 1e-6
     assert cc["pymeshlab"]["n_samples"] == d["n_samples"] == report["face_region"]["n_samples"]
 
