@@ -177,13 +177,77 @@ def measure(session_dir, *, n_warps: int = 40, seed: int = 13) -> dict:
     return result
 
 
+def _crosses_any(p, q, segments) -> bool:
+    A, B = segments[:, 0], segments[:, 1]
+
+    def orient(a, b, c):
+        return (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])
+
+    return bool(((orient(A, B, p) * orient(A, B, q) < 0) & (orient(p, q, A) * orient(p, q, B) < 0)).any())
+
+
+def measure_spots(session_dir, *, n_trials: int = 20, radius_mm: float = 4.0, seed: int = 13) -> dict:
+    """Other, equally reasonable marker spots: fits with the generic mesh as it is, and adapted to the spots.
+
+    Each trial moves every marker's marks by one random offset (uniform in a
+    disk of ``radius_mm``, the same (theta, height) offset on every scan, so
+    the marks stay consistent: an offset that would carry a marker across a
+    contour on any scan is drawn again).  Before: the fit with
+    the generic mesh's own marker nodes; after: with the mesh adapted to the
+    spots (:func:`facevis.fit.adapt.adapt_generic`, from the first scan's marks).
+    """
+    from facevis.fit.adapt import adapt_generic
+    from facevis.fit.marks import read_marks
+
+    session = load_session(session_dir)
+    generic = read_generic(session.generic_mesh, session.generic_contours)
+    marks = {name: read_marks(session.scans[name].marks) for name in session.shapes}
+    first = marks[session.shapes[0]]
+    segs = {k: np.concatenate([np.stack([v[:-1], v[1:]], axis=1) for v in m.contours.values()]) * [ARC_RADIUS, 1]
+            for k, m in marks.items()}
+    rng = np.random.default_rng(seed)
+    ok = {"before": [], "after": []}
+    t0 = time.perf_counter()
+    for _ in range(n_trials):
+        offset = {}
+        for name in first.markers:
+            while True:
+                r, a = radius_mm * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
+                d = np.array([r * np.cos(a), r * np.sin(a)])
+                if not any(_crosses_any(np.asarray(m.markers[name]) * [ARC_RADIUS, 1],
+                                        np.asarray(m.markers[name]) * [ARC_RADIUS, 1] + d, segs[k])
+                           for k, m in marks.items()):
+                    offset[name] = d / [ARC_RADIUS, 1]
+                    break
+        moved = {k: Marks(contours=m.contours, markers={n: v + offset[n] for n, v in m.markers.items()},
+                          scan=m.scan, source=m.source) for k, m in marks.items()}
+        ok["before"].append([_fits(generic, m) for m in moved.values()])
+        try:
+            adapted, _ = adapt_generic(generic, moved[session.shapes[0]], list(first.markers), replace=True)
+            ok["after"].append([_fits(adapted, m) for m in moved.values()])
+        except InputError:
+            ok["after"].append([False] * len(moved))
+    return {k: {"scans": float(np.mean(v)), "sessions": float(np.all(v, axis=1).mean()), "n": int(np.size(v)),
+                "seconds": time.perf_counter() - t0} for k, v in ok.items()}
+
+
 def main(argv=None) -> int:
     """Print the fractions before and after (see the module docstring)."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("session", nargs="?", default=str(REPO / "sample_data" / "digital_speaker"))
     ap.add_argument("--warps", type=int, default=40)
     ap.add_argument("--seed", type=int, default=13)
+    ap.add_argument("--spots", type=int, default=0, metavar="N",
+                    help="also N trials of other marker spots (the generic layout as it is vs adapted)")
     args = ap.parse_args(argv)
+    if args.spots:
+        res = measure_spots(args.session, n_trials=args.spots, seed=args.seed)
+        n_scans = len(load_session(args.session).shapes)
+        print(f"{args.spots} trials of marker spots moved up to 4 mm (consistent), x {n_scans} scans")
+        print(f"{'':22} {'scans that fit':>15} {'sessions that fit':>18}")
+        for label, text in (("before", "generic layout as is"), ("after", "adapted to the spots")):
+            r = res[label]
+            print(f"{text:22} {100 * r['scans']:14.1f}% {100 * r['sessions']:17.1f}%")
     res = measure(args.session, n_warps=args.warps, seed=args.seed)
     print(f"{args.warps} random consistent warps toward real proportions x {res['after']['n'] // args.warps} scans")
     print(f"{'':8} {'scans that fit':>15} {'sessions that fit':>18} {'time (s)':>9}")

@@ -55,13 +55,16 @@ class Adaptation:
     inserted: tuple[str, ...] = ()
     node_shift_mm: dict = field(default_factory=dict)
     max_neighbour_shift_mm: float = 0.0
+    replaced: bool = False
+    split_edges: int = 0
 
     def to_json(self) -> dict:
         """The adaptation as a JSON object (for report.json)."""
         return {"reference_scan": self.reference_scan, "kept": list(self.kept), "added": list(self.added),
                 "dropped": list(self.dropped), "inserted": list(self.inserted),
                 "marker_node_shift_mm": {k: float(v) for k, v in self.node_shift_mm.items()},
-                "max_neighbour_shift_mm": float(self.max_neighbour_shift_mm)}
+                "max_neighbour_shift_mm": float(self.max_neighbour_shift_mm), "replaced": bool(self.replaced),
+                "split_edges": int(self.split_edges)}
 
 
 def missing_markers(generic: GenericMesh, markers: Sequence[str]) -> list[str]:
@@ -119,6 +122,44 @@ def _in_generic_plane(generic: GenericMesh, marks: Marks, names: Sequence[str]) 
         if _containing_triangle(gen_mm, tri, out[i])[0] < 0:
             out[i] = _into_mesh(gen_mm, tri, out[i])
     return out
+
+
+def _split_fixed_edges(points, reference, tri, fixed, feature, contour_edges):
+    """Split every edge between two feature nodes that is not a contour edge at its midpoint.
+
+    A triangle of three feature nodes keeps its orientation only while the
+    three marks keep theirs, which a marker a few millimetres from a contour
+    need not do from one scan to the next, though it never crosses the
+    contour; and a chord between two contours is a wall a marker cannot
+    pass, though nothing on the face stops it.  With a free node on each such
+    edge, only the contours themselves bind.  ``feature`` marks the feature
+    nodes (contours and markers); ``fixed`` (what the untangler holds) grows
+    with the new, free nodes.  Returns the new points, reference points,
+    triangles and fixed mask.
+    """
+    pts, ref, t = points.copy(), reference.copy(), tri.copy()
+    fixed, feature = fixed.copy(), feature.copy()
+    keep = {tuple(sorted(e)) for e in np.asarray(contour_edges).tolist()}
+    while True:
+        e = np.unique(np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1), axis=0)
+        bad = feature[e].all(axis=1)
+        bad &= np.array([tuple(x) not in keep for x in e.tolist()], dtype=bool)
+        if not bad.any():
+            return pts, ref, t, fixed
+        a, b = e[np.nonzero(bad)[0][0]]
+        m = len(pts)
+        pts = np.vstack([pts, 0.5 * (pts[a] + pts[b])])
+        ref = np.vstack([ref, 0.5 * (ref[a] + ref[b])])
+        fixed, feature = np.append(fixed, False), np.append(feature, False)
+        rows = []
+        for k, tri_k in enumerate(t.tolist()):
+            for s in range(3):
+                u, v = tri_k[s], tri_k[(s + 1) % 3]
+                if {u, v} == {a, b}:
+                    w = tri_k[(s + 2) % 3]
+                    rows.append((k, [[u, m, w], [m, v, w]]))
+                    break
+        t = np.vstack([np.delete(t, [k for k, _ in rows], axis=0), np.array([r for _, pair in rows for r in pair])])
 
 
 def _outline_edges(tri) -> np.ndarray:
@@ -303,7 +344,7 @@ def adapt_generic(generic: GenericMesh, marks: Marks, markers: Sequence[str], *,
         fixed[list(keep.values())] = True
         for m in split:                   # a new node where no ordinary node can go: split its triangle
             p = targets[place.index(m)]
-            cell, _ = _containing_triangle(new_pts, t, p)
+            cell, _ = _containing_triangle(ref, t, p)
             a, b, c = t[cell]
             new = len(new_pts)
             new_pts, ref = np.vstack([new_pts, p]), np.vstack([ref, p])
@@ -311,6 +352,10 @@ def adapt_generic(generic: GenericMesh, marks: Marks, markers: Sequence[str], *,
             t = np.vstack([np.delete(t, cell, axis=0), [[a, b, new], [b, c, new], [c, a, new]]])
             node_of[m] = new
             shift[m] = 0.0
+        feature = np.zeros(len(new_pts), bool)
+        feature[:n] = contour_node
+        feature[list(node_of.values())] = True
+        new_pts, ref, t, fixed = _split_fixed_edges(new_pts, ref, t, fixed, feature, seg)
         try:
             new_pts, _ = untangle(new_pts, t, fixed, reference=ref)
             break
@@ -360,7 +405,8 @@ def adapt_generic(generic: GenericMesh, marks: Marks, markers: Sequence[str], *,
                                source=f"{gc.source} (adapted to the session's markers)" if gc.source else "")
     report = Adaptation(reference_scan=reference_scan or marks.scan, kept=tuple(keep), added=tuple(place),
                         dropped=tuple(m for m in gc.markers if m not in markers), inserted=tuple(inserted),
-                        node_shift_mm=shift, max_neighbour_shift_mm=neighbour_shift)
+                        node_shift_mm=shift, max_neighbour_shift_mm=neighbour_shift, replaced=bool(replace),
+                        split_edges=int(n_new - n - len(inserted)))
     return GenericMesh(mesh=out, contours=contours), report
 
 

@@ -139,7 +139,6 @@ def fit_session(session, out: str | os.PathLike, *, method: str = "beier-neely",
     """
     from facevis.files import atomic_path, write_json
     from facevis.fit.quality import fit_report
-    from facevis.progress import progress
 
     if session.generic_mesh is None or session.generic_contours is None:
         raise InputError(f"{session.manifest}: [generic] must name the generic mesh and its contours to fit")
@@ -154,33 +153,18 @@ def fit_session(session, out: str | os.PathLike, *, method: str = "beier-neely",
         from facevis.io.reference import read_scan_markers
 
         truth = read_scan_markers(session.truth_scan_markers, session.shapes)
+    fitted, generic, adaptation, reason = _fit_all(session, generic, adaptation, method, show_progress)
     folder = Path(out) / "fit"
     folder.mkdir(parents=True, exist_ok=True)
     if adaptation is not None:      # the generic mesh the fits were made from, beside them
         write_generic(generic, folder / ADAPTED_MESH, folder / ADAPTED_CONTOURS)
     reports = {}
-    for name in progress(session.shapes, desc="fit", enable=show_progress):
-        scan = session.read_scan(name)
-        try:
-            fitted = fit_generic_mesh(scan, session.scans[name].marks, generic=generic, method=method)
-        except FoldError as exc:
-            entry = session.scans[name]
-            conflict = None if exc.conflict is None else replace(exc.conflict, scan=name,
-                                                                  marks_file=str(entry.marks))
-            raise FoldError(f"{entry.marks}: {exc} (scan {name}, {entry.file.name})", exc.triangles,
-                            conflict=conflict) from None
-        except InputError as exc:
-            entry, msg = session.scans[name], str(exc)
-            if msg.startswith(f"scan {name!r}:"):
-                raise InputError(f"{entry.file}: {msg.split(': ', 1)[1]} where the marks {entry.marks} place the "
-                                 f"feature nodes") from None
-            if not Path(msg.split(": ", 1)[0]).exists():      # a message that names no file: the marks are at fault
-                raise InputError(f"{entry.marks}: {msg} (scan {name}, {entry.file.name})") from None
-            raise
+    for name in session.shapes:
         with atomic_path(folder / f"{name}.vtp") as tmp:
-            fitted.save(tmp)
+            fitted[name].save(tmp)
         true_markers = None if truth is None else truth.get(name)
-        reports[name] = fit_report(scan, fitted, true_markers=true_markers, crosscheck=crosscheck)
+        reports[name] = fit_report(session.read_scan(name), fitted[name], true_markers=true_markers,
+                                   crosscheck=crosscheck)
     marker_errors = [m["error_mm"] for r in reports.values() if r["markers"]
                      for m in r["markers"]["per_marker"].values()]
     report = {
@@ -191,7 +175,7 @@ def fit_session(session, out: str | os.PathLike, *, method: str = "beier-neely",
                     "n_triangles": int(generic.mesh.n_cells),
                     "n_features": int((np.asarray(generic.mesh.point_data["feature_id"]) >= 0).sum()),
                     "adapted": None if adaptation is None else {
-                        **adaptation.to_json(), "mesh": ADAPTED_MESH, "contours": ADAPTED_CONTOURS}},
+                        **adaptation.to_json(), "mesh": ADAPTED_MESH, "contours": ADAPTED_CONTOURS, "why": reason}},
         "summary": {
             "rms_mm_max": max(r["distance"]["rms"] for r in reports.values()),
             "n_flipped_total": int(sum(r["triangles"]["n_flipped"] for r in reports.values())),
@@ -201,6 +185,55 @@ def fit_session(session, out: str | os.PathLike, *, method: str = "beier-neely",
     }
     write_json(folder / "report.json", report)
     return report
+
+
+def _fit_one(session, name, generic, method):
+    """One scan's fit, its errors naming the scan's files."""
+    scan = session.read_scan(name)
+    entry = session.scans[name]
+    try:
+        return fit_generic_mesh(scan, entry.marks, generic=generic, method=method)
+    except FoldError as exc:
+        conflict = None if exc.conflict is None else replace(exc.conflict, scan=name, marks_file=str(entry.marks))
+        raise FoldError(f"{entry.marks}: {exc} (scan {name}, {entry.file.name})", exc.triangles,
+                        conflict=conflict, proven=exc.proven) from None
+    except InputError as exc:
+        msg = str(exc)
+        if msg.startswith(f"scan {name!r}:"):
+            raise InputError(f"{entry.file}: {msg.split(': ', 1)[1]} where the marks {entry.marks} place the "
+                             f"feature nodes") from None
+        if not Path(msg.split(": ", 1)[0]).exists():      # a message that names no file: the marks are at fault
+            raise InputError(f"{entry.marks}: {msg} (scan {name}, {entry.file.name})") from None
+        raise
+
+
+def _fit_all(session, generic, adaptation, method, show_progress):
+    """Every scan's fit; marker nodes of the generic layout that fold a scan are re-placed from the marks, once.
+
+    Returns ``(fitted, generic, adaptation, reason)``: the meshes by shape, the
+    generic mesh they come from, its :class:`~facevis.fit.adapt.Adaptation`
+    (None: the session's generic mesh as it is) and why it was adapted.
+    """
+    from facevis.fit.adapt import session_generic
+    from facevis.progress import progress
+
+    reason = None if adaptation is None else "the generic mesh lacks some of the session's face markers"
+    while True:
+        fitted = {}
+        try:
+            for name in progress(session.shapes, desc="fit", enable=show_progress):
+                fitted[name] = _fit_one(session, name, generic, method)
+            return fitted, generic, adaptation, reason
+        except FoldError as exc:
+            labels = {} if exc.conflict is None else exc.conflict.labels
+            markers = sorted({v.split(" ", 1)[1] for v in labels.values() if v.startswith("marker ")})
+            if not markers or not session.face_markers or (adaptation is not None and adaptation.replaced):
+                raise
+            # the generic mesh's own marker nodes sit elsewhere, relative to the contours, than this face's
+            generic, adaptation = session_generic(session, replace=True)
+            reason = (f"the generic mesh's nodes of markers {', '.join(markers)} fold scan "
+                      f"{exc.conflict.scan}: every marker node placed again from the marks of scan "
+                      f"{adaptation.reference_scan}")
 
 
 def read_fitted_mesh(path: str | os.PathLike):
