@@ -39,6 +39,24 @@ def fran_dir() -> Path:
     return FRAN
 
 
+@pytest.fixture(scope="session")
+def speaker_variant(tmp_path_factory):
+    """Variant name -> the folder of that digital-speaker variant (``facevis sample build --variant``), no video.
+
+    Built on first use, once per test run, and shared by every test module.
+    """
+    from facevis.speaker.build import build_session
+
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = build_session(tmp_path_factory.mktemp(name) / "session", video=False, variant=name)
+        return cache[name]
+
+    return get
+
+
 @pytest.fixture()
 def session_copy(tmp_path):
     """A copy of the digital speaker's manifest beside links to its real files, to damage at will.

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import importlib
 import os
+from pathlib import Path
 
 import numpy as np
 
@@ -70,7 +71,14 @@ SURFACE_RESOLUTION = 2.0
 
 
 def load_reference(session):
-    """The module of a session's reference surface (``[truth] surface``), or None when it names none.
+    """The reference surface of a session (``[truth] surface``), or None when it names none.
+
+    The manifest names a module.  A module that serves more than one session
+    (a family of synthetic speakers, say) may also provide
+    ``reference_for(session_root: pathlib.Path)``: it is then called with the
+    session's folder (the manifest's folder, ``session.root``) and its answer
+    (any object with the functions of the protocol, or the module itself) is
+    the reference.  Otherwise the module itself is.
 
     Parameters
     ----------
@@ -78,14 +86,15 @@ def load_reference(session):
 
     Returns
     -------
-    module or None
-        The imported module; it provides :data:`REFERENCE_PROTOCOL`.
+    module, object or None
+        The reference; it provides :data:`REFERENCE_PROTOCOL`.
 
     Raises
     ------
     FileFormatError
-        Naming the manifest, when the module cannot be imported or lacks a
-        function of the protocol.
+        Naming the manifest, when the module cannot be imported, when its
+        ``reference_for`` fails, or when the reference lacks a function of the
+        protocol.
 
     Examples
     --------
@@ -107,12 +116,25 @@ def load_reference(session):
     except Exception as exc:                # the module itself fails: still the manifest's choice to report
         raise FileFormatError(session.manifest, f"[truth] surface = {name!r}: the module fails to import "
                                                 f"({type(exc).__name__}: {exc})") from None
-    missing = [f for f in REFERENCE_PROTOCOL if not callable(getattr(module, f, None))]
+    reference, what = module, "the module"
+    reference_for = getattr(module, "reference_for", None)
+    if callable(reference_for):
+        root = Path(getattr(session, "root", None) or Path(session.manifest).parent)
+        try:
+            reference = reference_for(root)
+        except FileFormatError:
+            raise
+        except Exception as exc:            # the module's own failure: still reported against the manifest
+            raise FileFormatError(session.manifest, f"[truth] surface = {name!r}: reference_for({str(root)!r}) "
+                                                    f"fails ({type(exc).__name__}: {exc})") from None
+        what = f"reference_for({str(root)!r}) returns an object that"
+    missing = [f for f in REFERENCE_PROTOCOL if not callable(getattr(reference, f, None))]
     if missing:
-        raise FileFormatError(session.manifest, f"[truth] surface = {name!r}: the module lacks "
+        lacks = "lacks" if what == "the module" else "has no"
+        raise FileFormatError(session.manifest, f"[truth] surface = {name!r}: {what} {lacks} "
                                                 f"{' and '.join(missing)} (a reference surface provides "
                                                 f"{', '.join(REFERENCE_PROTOCOL)}; docs: session.toml)")
-    return module
+    return reference
 
 
 def _head_pose(reference, time: float) -> tuple[np.ndarray, np.ndarray]:

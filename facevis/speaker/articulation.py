@@ -28,8 +28,8 @@ from dataclasses import astuple, dataclass
 
 import numpy as np
 
-from ..conventions import cylindrical_to_cartesian
-from .head import ARC_RADIUS, MOUTH_HALF_WIDTH, mouth_profile, radius0, slit_height
+from .head import MOUTH_HALF_WIDTH, mouth_profile, radius0, slit_height
+from .warp import place
 
 __all__ = ["Articulation", "HINGE", "POSTURES", "deform", "jaw_angle", "rotate_about_hinge", "side_of", "smoothstep"]
 
@@ -107,16 +107,20 @@ def rotate_about_hinge(p, angle):
     return np.stack([p[:, 0], y + HINGE[1], z + HINGE[2]], axis=1)
 
 
-def jaw_angle(jaw):
-    """The jaw rotation (radians) about the hinge that lowers the chin by ``jaw`` mm (along its arc)."""
-    chin = cylindrical_to_cartesian(np.pi, CHIN[1], radius0(*CHIN)) - HINGE
+def jaw_angle(jaw, warp=None):
+    """The jaw rotation (radians) about the hinge that lowers the chin by ``jaw`` mm (along its arc).
+
+    ``warp`` (:class:`~facevis.speaker.warp.MaterialWarp` or None) places the chin point.
+    """
+    chin = place(0.0, CHIN[1], radius0(*CHIN), warp) - HINGE
     return jaw / np.hypot(chin[1], chin[2])
 
 
-def _lip_stage(s, h, side, art, r0=None):
+def _lip_stage(s, h, side, art, r0=None, warp=None):
     """Lateral and radial lip shaping (rounding, spreading) in material space; cartesian points.
 
-    ``r0`` is the neutral radius at ``(s, h)`` when already known.
+    ``r0`` is the neutral radius at ``(s, h)`` when already known; ``warp`` places the points
+    (:func:`~facevis.speaker.warp.place`).
     """
     hs = slit_height(s)
     w_lip = np.exp(-0.5 * ((s / 30.0) ** 2 + ((h - hs) / 11.0) ** 2))
@@ -125,10 +129,10 @@ def _lip_stage(s, h, side, art, r0=None):
     dr = (7.0 * art.rounding - 1.5 * art.spread) * w_lip
     dh = 1.0 * art.spread * w_lip * np.clip(np.abs(s) / MOUTH_HALF_WIDTH, 0, 1) ** 2
     r = (radius0(s, h) if r0 is None else r0) + dr
-    return cylindrical_to_cartesian(np.pi + (s + ds) / ARC_RADIUS, h + dh, r)
+    return place(s + ds, h + dh, r, warp)
 
 
-def deform(s, h, side, art: Articulation, *, neutral_radius=None) -> np.ndarray:
+def deform(s, h, side, art: Articulation, *, neutral_radius=None, warp=None) -> np.ndarray:
     """Head-frame positions ``(n, 3)`` of material points ``(s, h, side)`` under ``art``.
 
     Parameters
@@ -141,6 +145,8 @@ def deform(s, h, side, art: Articulation, *, neutral_radius=None) -> np.ndarray:
     art : Articulation
     neutral_radius : array_like, shape (n,), optional
         ``radius0(s, h)``, when the caller has it (it does not depend on ``art``).
+    warp : MaterialWarp, optional
+        Where the neutral material points are placed (:mod:`facevis.speaker.warp`); None: today's speaker.
 
     Returns
     -------
@@ -150,8 +156,8 @@ def deform(s, h, side, art: Articulation, *, neutral_radius=None) -> np.ndarray:
     s = np.asarray(s, dtype=np.float64).ravel()
     h = np.asarray(h, dtype=np.float64).ravel()
     side = np.asarray(side).ravel()
-    alpha = jaw_angle(art.jaw)
-    p = rotate_about_hinge(_lip_stage(s, h, side, art, neutral_radius), alpha * _jaw_weight(s, h, side))
+    alpha = jaw_angle(art.jaw, warp)
+    p = rotate_about_hinge(_lip_stage(s, h, side, art, neutral_radius, warp), alpha * _jaw_weight(s, h, side))
 
     # Lip opening: the gap the jaw leaves at the slit, corrected to aperture * profile.  It depends
     # on s only, so it is evaluated once per distinct s of the points on the lower lip side.
@@ -166,7 +172,7 @@ def deform(s, h, side, art: Articulation, *, neutral_radius=None) -> np.ndarray:
         n = su.size
         both = np.concatenate([su, su])
         sides = np.concatenate([np.ones(n), -np.ones(n)])
-        slit_pts = rotate_about_hinge(_lip_stage(both, np.concatenate([hu, hu]), sides, art),
+        slit_pts = rotate_about_hinge(_lip_stage(both, np.concatenate([hu, hu]), sides, art, warp=warp),
                              alpha * _jaw_weight(both, np.concatenate([hu, hu]), sides))
         jaw_gap = slit_pts[:n, 1] - slit_pts[n:, 1]
         lift_lower[lower] = (jaw_gap + 0.25 * max(art.aperture, 0.0) * mouth_profile(su)

@@ -26,11 +26,12 @@ from ..conventions import BASIS_SHAPES, cartesian_to_cylindrical
 from ..errors import InputError
 from .articulation import POSTURES, Articulation, deform
 from .generic import GENERIC_SCALE, build_generic_mesh
-from .layout import FACE_MARKERS, HEAD_MARKERS, LIP_MARKERS, MARKERS, MOUTH_CORNERS, contour_points, marker_points
-from .model import LAB_ROTATION, LAB_TRANSLATION, apply, scan_poses, simulate_scan
+from .layout import DEFAULT_LAYOUT, MOUTH_CORNERS, contour_points, marker_points
+from .model import apply, scan_poses, simulate_scan
 from .scanner import ScannerModel
 from .surface import cavity_sheet, skin_sheet
 from .timeline import RECORDING_S, SENTENCE, articulation_at, head_pose_at, phoneme_segments
+from .variants import DEFAULT, Variant, get_variant
 
 __all__ = ["GENERATOR_VERSION", "SEED", "build_session", "session_toml"]
 
@@ -48,11 +49,10 @@ VIDEO_DURATION_S = RECORDING_S + 0.2
 MARKER_NOISE_MM = 0.1
 MARK_ERROR_MM = 0.4  # per axis in (theta*r, height): 0.57 mm RMS in the plane
 #: Marker dropouts: (marker, first frame, number of frames).
-DROPOUTS = (("LCL", 130, 12), ("CLR", 200, 6), ("LLC", 251, 3), ("HTL", 40, 7), ("ULR", 270, 2))
+DROPOUTS = DEFAULT_LAYOUT.dropouts
 #: Markers left out of the registration of the basis scans: those that move with the jaw and the lips
 #: between postures (the paper left out the chin tip); the cheek markers CU* and CM* remain.
-REGISTRATION_EXCLUDE = ("ULC", "ULR", "ULL", "LLC", "LLR", "LLL", "LCR", "LCL", "CLR", "CLL", "JWR", "JWL", "MNT",
-                        "CHN")
+REGISTRATION_EXCLUDE = DEFAULT_LAYOUT.registration_exclude
 
 
 def _umask() -> int:
@@ -66,9 +66,9 @@ def _rngs(seed):
     return dict(zip(names, (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(names)))))
 
 
-def _posture_points(art, pose, s, h, side):
+def _posture_points(art, pose, s, h, side, warp=None):
     R, t = pose
-    return apply(R, t, deform(s, h, side, art))
+    return apply(R, t, deform(s, h, side, art, warp=warp))
 
 
 def _group_contours(point_contours, theta, height) -> dict:
@@ -120,7 +120,8 @@ def _marks_json(name, contours_theta_h, markers_theta_h):
     }
 
 
-def build_session(out: str | Path, *, seed: int = SEED, video: bool = True, show_progress=None) -> Path:
+def build_session(out: str | Path, *, seed: int = SEED, video: bool = True, show_progress=None,
+                  variant: str | Variant = "default") -> Path:
     """Generate the digital-speaker session into the folder ``out``.
 
     The session is written into a temporary folder beside ``out`` and moved
@@ -135,6 +136,8 @@ def build_session(out: str | Path, *, seed: int = SEED, video: bool = True, show
         The one seed everything is derived from.
     video : bool
         Render the frontal video (the slowest part, about 20 s).
+    variant : str or Variant
+        Which digital speaker (:data:`facevis.speaker.variants.VARIANTS`; default today's).
 
     Returns
     -------
@@ -150,13 +153,14 @@ def build_session(out: str | Path, *, seed: int = SEED, video: bool = True, show
     from .video import frontal_camera, render_video
     from .voice import synthesize
 
+    v = get_variant(variant) if isinstance(variant, str) else variant
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise InputError(f"{out}: output folder exists and is not empty")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
-        _build_into(tmp, seed=seed, video=video, show_progress=show_progress,
+        _build_into(tmp, seed=seed, video=video, show_progress=show_progress, variant=v,
                     io_funcs=(write_wav, write_camera, write_echo, MarkerData, write_markers, write_texture,
                               frontal_camera, render_video, synthesize))
         if out.exists():
@@ -169,14 +173,20 @@ def build_session(out: str | Path, *, seed: int = SEED, video: bool = True, show
     return out
 
 
-def _build_into(root: Path, *, seed, video, show_progress, io_funcs):
+def _build_into(root: Path, *, seed, video, show_progress, io_funcs, variant: Variant = DEFAULT):
     (write_wav, write_camera, write_echo, MarkerData, write_markers, write_texture,
      frontal_camera, render_video, synthesize) = io_funcs
+    v = variant
+    warp, layout = v.warp, v.layout
+    lab_R, lab_t = np.asarray(v.lab_rotation, dtype=np.float64), np.asarray(v.lab_translation, dtype=np.float64)
+    video = video and v.video
     rng = _rngs(seed)
     model = ScannerModel()
-    skin, cav = skin_sheet(), cavity_sheet()
+    skin, cav = skin_sheet(warp=warp), cavity_sheet(warp=warp)
     names = list(BASIS_SHAPES)
     poses = scan_poses(names, rng["poses"])
+    if v.shared_frame:  # one scanner frame: every scan has the first scan's pose, exactly
+        poses = {n: poses[names[0]] for n in names}
 
     # --- generic mesh -----------------------------------------------------------------
     generic = build_generic_mesh()
@@ -188,20 +198,21 @@ def _build_into(root: Path, *, seed, video, show_progress, io_funcs):
 
     # --- scans, marks and their truth ---------------------------------------------------
     c_names, _, c_s, c_h, c_side = contour_points()
-    face_names = list(FACE_MARKERS)
-    all_names = list(MARKERS)
-    m_s, m_h, m_side = marker_points(all_names)
+    face_names = list(layout.face)
+    all_names = list(layout.markers)
+    m_s, m_h, m_side = marker_points(all_names, markers=layout.markers)
     truth_scans = {}
     (root / "scans").mkdir()
     (root / "marks").mkdir()
     for name in progress(names, desc="scans", enable=show_progress):
         art = POSTURES[name]
-        scan, diag = simulate_scan(name, art, poses[name], skin=skin, cavity=cav, model=model, rng=rng["scans"])
+        scan, diag = simulate_scan(name, art, poses[name], skin=skin, cavity=cav, model=model, rng=rng["scans"],
+                                   markers=layout.markers)
         write_echo(scan, root / "scans" / f"{name}.echo")
         write_texture(scan.texture, root / "scans" / f"{name}.png")
         # marks: true contour and marker points in this scan, plus a careful human's error
-        cpts = _posture_points(art, poses[name], c_s, c_h, c_side)
-        mpts = _posture_points(art, poses[name], m_s, m_h, m_side)
+        cpts = _posture_points(art, poses[name], c_s, c_h, c_side, warp)
+        mpts = _posture_points(art, poses[name], m_s, m_h, m_side, warp)
         face_pts = mpts[[all_names.index(n) for n in face_names]]
         marks = _marks_json(name, _group_contours(c_names, *_human_error(cpts, rng["marks"], MARK_ERROR_MM)),
                             dict(zip(face_names, zip(*_human_error(face_pts, rng["marks"], MARK_ERROR_MM)))))
@@ -222,11 +233,11 @@ def _build_into(root: Path, *, seed, video, show_progress, io_funcs):
     times = np.arange(n_frames) / MARKER_RATE_HZ
     arts = articulation_at(times)
     Rh, th_ = head_pose_at(times)
-    head_pts = np.stack([deform(m_s, m_h, m_side, Articulation(*a)) for a in arts])  # (n, 23, 3)
-    lab_clean = np.einsum("ij,nkj->nki", LAB_ROTATION, np.einsum("nij,nkj->nki", Rh, head_pts) + th_[:, None, :]) \
-        + LAB_TRANSLATION
+    head_pts = np.stack([deform(m_s, m_h, m_side, Articulation(*a), warp=warp) for a in arts])  # (n, 23, 3)
+    lab_clean = np.einsum("ij,nkj->nki", lab_R, np.einsum("nij,nkj->nki", Rh, head_pts) + th_[:, None, :]) \
+        + lab_t
     lab = lab_clean + rng["markers"].normal(scale=MARKER_NOISE_MM, size=lab_clean.shape)
-    for mname, first, length in DROPOUTS:
+    for mname, first, length in layout.dropouts:
         lab[first:first + length, all_names.index(mname)] = np.nan
     rec = root / "recording"
     rec.mkdir()
@@ -237,8 +248,9 @@ def _build_into(root: Path, *, seed, video, show_progress, io_funcs):
                                                 [[p, float(a), float(b)] for p, a, b in phoneme_segments()]))
     samples = synthesize(AUDIO_RATE_HZ, duration_s=RECORDING_S, seed=int(rng["audio"].integers(2**31)))
     write_wav(rec / "audio.wav", samples, AUDIO_RATE_HZ)
-    camera = frontal_camera(*VIDEO_SIZE)
-    write_camera(camera, rec / "camera.json")
+    if v.video:  # the no-video variant has neither a video nor a camera
+        camera = frontal_camera(*VIDEO_SIZE, lab_rotation=lab_R, lab_translation=lab_t)
+        write_camera(camera, rec / "camera.json")
     if video:
         n_video = int(round(VIDEO_DURATION_S * VIDEO_FPS))
         vtimes = VIDEO_START_S + np.arange(n_video) / VIDEO_FPS
@@ -246,7 +258,7 @@ def _build_into(root: Path, *, seed, video, show_progress, io_funcs):
         vaudio = np.interp(vtimes[0] + np.arange(int(VIDEO_DURATION_S * AUDIO_RATE_HZ)) / AUDIO_RATE_HZ,
                            np.arange(samples.size) / AUDIO_RATE_HZ, samples, left=0.0, right=0.0)
         render_video(rec / "video.mp4", camera, vtimes, audio=vaudio, audio_rate=AUDIO_RATE_HZ,
-                     show_progress=show_progress)
+                     show_progress=show_progress, variant=None if v.is_default else v)
 
     # --- ground truth -------------------------------------------------------------------
     truth = root / "truth"
@@ -254,8 +266,8 @@ def _build_into(root: Path, *, seed, video, show_progress, io_funcs):
     _write_text(truth / "articulation.csv",
                 _csv_text(["time_s", *Articulation.fields()],
                           [[float(t), *map(float, a)] for t, a in zip(times, arts)]))
-    R_lab = np.einsum("ij,njk->nik", LAB_ROTATION, Rh)
-    t_lab = th_ @ LAB_ROTATION.T + LAB_TRANSLATION
+    R_lab = np.einsum("ij,njk->nik", lab_R, Rh)
+    t_lab = th_ @ lab_R.T + lab_t
     rv = Rotation.from_matrix(R_lab).as_rotvec()
     _write_text(truth / "head_pose.csv",
                 _csv_text(["time_s", "rx", "ry", "rz", "tx_mm", "ty_mm", "tz_mm"],
@@ -267,44 +279,66 @@ def _build_into(root: Path, *, seed, video, show_progress, io_funcs):
     _write_json(truth / "scans.json", truth_scans)
     _write_json(truth / "model.json", {
         "generator": "facevis.speaker", "generator_version": GENERATOR_VERSION, "seed": seed,
+        **({} if v.is_default else {"variant": v.params()}),
         "frames": {
             "head": "head model frame: y up, face along +z (docs: conventions)",
             "scan": "p_scan = R p_head + t, per scan (scans.json)",
             "lab": "p_lab = R(t) p_head + t(t) (head_pose.csv, R as rotation vector)",
         },
-        "lab_from_reference_head": {"R": LAB_ROTATION.tolist(), "t": LAB_TRANSLATION.tolist()},
+        "lab_from_reference_head": {"R": lab_R.tolist(), "t": lab_t.tolist()},
         "scanner": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(model).items()},
         "marker_noise_mm": MARKER_NOISE_MM, "mark_error_mm": MARK_ERROR_MM,
-        "dropouts": [list(d) for d in DROPOUTS],
+        "dropouts": [list(d) for d in layout.dropouts],
         "generic_layout_scale": list(GENERIC_SCALE),
         "rebuild_surface": "facevis.speaker.truth.true_surface(time_s) or "
-                           "facevis.speaker.surface.true_surface(Articulation(*row of articulation.csv))",
+                           "facevis.speaker.surface.true_surface(Articulation(*row of articulation.csv))"
+                           if v.is_default else
+                           "facevis.speaker.truth.reference_for(session folder).true_surface(time_s)",
     })
-    _write_text(root / "session.toml", session_toml(names, face_names, list(HEAD_MARKERS), video))
-    _write_text(root / "README.md", _README)
+    _write_text(root / "session.toml", session_toml(names, face_names, list(layout.head), video, variant=v))
+    _write_text(root / "README.md", _README if v.is_default else _README + _variant_readme(v))
 
 
 def _toml_list(items):
     return "[" + ", ".join(f'"{i}"' for i in items) + "]"
 
 
-def _lab_axis(head_axis) -> str:
-    """The lab axis (``"+z"``, ``"-y"``, ...) that a head-frame axis is carried onto by ``LAB_ROTATION``."""
-    v = LAB_ROTATION @ np.asarray(head_axis, dtype=np.float64)
+def _lab_axis(head_axis, lab_rotation=None) -> str:
+    """The lab axis (``"+z"``, ``"-y"``, ...) that a head-frame axis is carried onto by the lab rotation.
+
+    ``lab_rotation`` defaults to today's ``LAB_ROTATION``; it must carry the axis onto a lab axis.
+    """
+    from .model import LAB_ROTATION
+
+    R = LAB_ROTATION if lab_rotation is None else np.asarray(lab_rotation, dtype=np.float64)
+    v = R @ np.asarray(head_axis, dtype=np.float64)
     k = int(np.argmax(np.abs(v)))
+    if abs(abs(v[k]) - 1.0) > 1e-9:
+        raise ValueError(f"the lab rotation carries head axis {list(head_axis)} onto {v.tolist()}, not a lab axis")
     return ("+" if v[k] > 0 else "-") + "xyz"[k]
 
 
-def session_toml(names, face, head, video) -> str:
-    """The digital speaker's ``session.toml``: basis shapes ``names``, markers ``face`` and ``head``, video or not."""
+def session_toml(names, face, head, video, *, variant: Variant = DEFAULT) -> str:
+    """The digital speaker's ``session.toml``: basis shapes ``names``, markers ``face`` and ``head``, video or not.
+
+    ``variant`` gives the lips, the registration exclusions, the lab axes (or none) and the session's name.
+    """
+    v = variant
+    lab_axes = ""
+    if v.lab_axes_in_manifest:
+        up, front = _lab_axis([0, 1, 0], v.lab_rotation), _lab_axis([0, 0, 1], v.lab_rotation)
+        lab_axes = (f"up = \"{up}\"  # the lab's up direction\n"
+                    f"front = \"{front}\"  # the direction the face looks in the lab\n")
+    name = "digital_speaker" if v.is_default else f"digital_speaker_{v.name.replace('-', '_')}"
+    variant_note = "" if v.is_default else f", variant {v.name}"
     scans = "\n".join(
         f'[scans.{n}]\nfile = "scans/{n}.echo"\ntexture = "scans/{n}.png"\nmarks = "marks/{n}.json"\n' for n in names)
     video_block = (f'[video]\nfile = "recording/video.mp4"\ncamera = "recording/camera.json"\n'
                    f"start_time_s = {VIDEO_START_S}  # marker-clock time of the first video frame\n") if video else ""
     return f'''# facevis session manifest (docs: session.toml).  Paths are relative to this file.
 [session]
-name = "digital_speaker"
-speaker = "the facevis digital speaker (procedural head, seed {SEED}, generator v{GENERATOR_VERSION})"
+name = "{name}"
+speaker = "the facevis digital speaker (procedural head, seed {SEED}, generator v{GENERATOR_VERSION}{variant_note})"
 sentence = "{SENTENCE}"
 shapes = {_toml_list(names)}
 
@@ -317,11 +351,9 @@ contours = "generic/contours.json"
 file = "recording/markers.c3d"
 face = {_toml_list(face)}
 head = {_toml_list(head)}
-registration_exclude = {_toml_list(REGISTRATION_EXCLUDE)}
-lips = {_toml_list(LIP_MARKERS)}  # the upper and lower lip midline markers
-up = "{_lab_axis([0, 1, 0])}"  # the lab's up direction
-front = "{_lab_axis([0, 0, 1])}"  # the direction the face looks in the lab
-
+registration_exclude = {_toml_list(v.layout.registration_exclude)}
+lips = {_toml_list(v.layout.lips)}  # the upper and lower lip midline markers
+{lab_axes}
 [audio]
 file = "recording/audio.wav"
 start_time_s = 0.0  # marker-clock time of the first sample
@@ -358,3 +390,8 @@ knows the truth. Regenerate it with `facevis sample build --out DIR`.
 
 Licence: CC0 1.0 (public domain dedication); generated data, no person depicted.
 """
+
+
+def _variant_readme(v: Variant) -> str:
+    return (f"\n## Variant `{v.name}`\n\n{v.summary}. Built with `facevis sample build --variant {v.name}`; "
+            f"`truth/model.json` records the variant and its parameters (docs: digital_speaker, Variants).\n")

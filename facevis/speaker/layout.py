@@ -8,12 +8,14 @@ frame ``x < 0``).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .head import EYE, MOUTH_HALF_WIDTH, brow_height, slit_height, vermilion_borders
 
-__all__ = ["CONTOURS", "FACE_MARKERS", "HEAD_MARKERS", "LIP_MARKERS", "MARKERS", "MOUTH_CORNERS", "contour_points",
-           "marker_points"]
+__all__ = ["CONTOURS", "DEFAULT_LAYOUT", "FACE_MARKERS", "HEAD_MARKERS", "LAYOUT_24", "LIP_MARKERS", "MARKERS",
+           "MOUTH_CORNERS", "MarkerLayout", "contour_points", "marker_points"]
 
 
 def _lr(name, s, h):
@@ -136,10 +138,83 @@ def contour_points():
     return names, np.array(idx), s, h, side
 
 
-def marker_points(names=None):
-    """Material coordinates ``(s, h, side)`` of markers (all, in :data:`MARKERS` order, by default)."""
+def marker_points(names=None, markers=None):
+    """Material coordinates ``(s, h, side)`` of markers (all, in :data:`MARKERS` order, by default).
+
+    ``markers`` is the name -> ``(s, h)`` table to look the names up in (default :data:`MARKERS`).
+    """
     from .articulation import side_of
 
-    names = list(MARKERS) if names is None else list(names)
-    sh = np.array([MARKERS[n] for n in names], dtype=np.float64)
+    markers = MARKERS if markers is None else markers
+    names = list(markers) if names is None else list(names)
+    sh = np.array([markers[n] for n in names], dtype=np.float64)
     return sh[:, 0], sh[:, 1], side_of(sh[:, 0], sh[:, 1])
+
+
+@dataclass(frozen=True)
+class MarkerLayout:
+    """A marker set of the digital speaker: where the markers sit and what the session says about them.
+
+    Attributes
+    ----------
+    name : str
+    face, head : dict
+        Marker name -> material ``(s, h)`` (mm), face and head markers.
+    lips : tuple of str
+        The upper and lower lip midline markers (``[markers] lips``).
+    registration_exclude : tuple of str
+        Markers left out of the registration of the basis scans: those that move with the jaw and the lips.
+    dropouts : tuple
+        ``(marker, first frame, number of frames)`` gaps of the recording.
+    """
+
+    name: str
+    face: dict
+    head: dict
+    lips: tuple
+    registration_exclude: tuple
+    dropouts: tuple
+
+    @property
+    def markers(self) -> dict:
+        """Face then head markers, name -> ``(s, h)``."""
+        return {**self.face, **self.head}
+
+
+#: Today's 18 face and 5 head markers.
+DEFAULT_LAYOUT = MarkerLayout(
+    name="default", face=FACE_MARKERS, head=HEAD_MARKERS, lips=LIP_MARKERS,
+    registration_exclude=("ULC", "ULR", "ULL", "LLC", "LLR", "LLL", "LCR", "LCL", "CLR", "CLL", "JWR", "JWL", "MNT",
+                          "CHN"),
+    dropouts=(("LCL", 130, 12), ("CLR", 200, 6), ("LLC", 251, 3), ("HTL", 40, 7), ("ULR", 270, 2)))
+
+
+def _rl(name, s, h):
+    return {f"R_{name}": (s, h), f"L_{name}": (-s, h)}
+
+
+#: Another lab's scheme: 24 face markers (lips, mouth corners, nasolabial folds, cheeks,
+#: cheekbones, brows, lower cheeks and jaw that move with the jaw, chin) and 4 head markers.
+LAYOUT_24 = MarkerLayout(
+    name="markers24",
+    face={
+        "UPLIP": (0.0, -29.3), **_rl("UPLIP", 10.0, -28.8),
+        "LOLIP": (0.0, -36.6), **_rl("LOLIP", 10.0, -35.9),
+        **_rl("MCOR", 30.0, -30.6),       # mouth corners
+        **_rl("NLF", 26.0, -16.0),        # nasolabial folds
+        **_rl("CHEEK", 42.0, -2.0),
+        **_rl("ZYGO", 50.0, 14.0),        # cheekbones
+        **_rl("BROW", 30.0, 45.0),
+        **_rl("LCHEEK", 36.0, -46.0),     # lower cheeks: they move with the jaw
+        **_rl("JAW", 55.0, -52.0),
+        **_rl("CHINS", 18.0, -58.0),      # chin sides
+        "MENTO": (0.0, -48.0),
+        "CHIN": (0.0, -63.0),
+    },
+    head={**_rl("FHEAD", 30.0, 60.0), **_rl("TEMP", 66.0, 30.0)},
+    lips=("UPLIP", "LOLIP"),
+    registration_exclude=("UPLIP", "R_UPLIP", "L_UPLIP", "LOLIP", "R_LOLIP", "L_LOLIP", "R_MCOR", "L_MCOR",
+                          "R_NLF", "L_NLF", "R_LCHEEK", "L_LCHEEK", "R_JAW", "L_JAW", "R_CHINS", "L_CHINS", "MENTO",
+                          "CHIN"),
+    dropouts=(("L_MCOR", 130, 12), ("R_LCHEEK", 200, 6), ("LOLIP", 251, 3), ("L_TEMP", 40, 7),
+              ("R_UPLIP", 270, 2)))

@@ -54,11 +54,13 @@ def _marker_dots():
 
 
 def simulate_scan(name: str, art: Articulation, pose, *, skin: MaterialSheet, cavity: MaterialSheet,
-                  model: ScannerModel, rng: np.random.Generator) -> tuple[CylindricalScan, dict]:
+                  model: ScannerModel, rng: np.random.Generator, markers=None) -> tuple[CylindricalScan, dict]:
     """Scan the speaker in posture ``art`` sitting at ``pose``.
 
     Returns the scan (radius with voids and noise, quantized; texture on the
-    grid) and a dict of diagnostics (void counts by cause).
+    grid) and a dict of diagnostics (void counts by cause).  ``markers`` is the
+    name -> material ``(s, h)`` table of the marker dots painted on the skin
+    (default: :data:`~facevis.speaker.layout.MARKERS`).
     """
     R, t = pose
     pts = [apply(R, t, skin.positions(art)), apply(R, t, cavity.positions(art))]
@@ -86,7 +88,8 @@ def simulate_scan(name: str, art: Articulation, pose, *, skin: MaterialSheet, ca
     tex = np.zeros(r.shape + (3,), dtype=np.uint8)
     skin_px = valid & (a[..., 2] < 0.5)
     cav_px = valid & (a[..., 2] >= 0.5)
-    tex[skin_px] = np.round(255 * color0(a[..., 0][skin_px], a[..., 1][skin_px], markers=_marker_dots()))
+    dots = _marker_dots() if markers is None else list(markers.values())
+    tex[skin_px] = np.round(255 * color0(a[..., 0][skin_px], a[..., 1][skin_px], markers=dots))
     tex[cav_px] = np.round(255 * CAVITY_COLOR).astype(np.uint8)
 
     lg = np.nonzero(cut.any(axis=1))[0]

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..conventions import cylindrical_to_cartesian
 from .articulation import Articulation, deform, jaw_angle, rotate_about_hinge, side_of, smoothstep
 from .head import ARC_RADIUS, MOUTH_HALF_WIDTH, radius0, slit_height
+from .warp import MaterialWarp, place
 
 __all__ = ["MaterialSheet", "cavity_sheet", "skin_sheet", "true_surface"]
 
@@ -37,6 +37,8 @@ class MaterialSheet:
         Vertex indices, counter-clockwise seen from outside the head.
     kind : str
         ``"skin"`` or ``"cavity"``.
+    warp : MaterialWarp or None
+        Where the neutral material points are placed (:mod:`facevis.speaker.warp`); None: today's speaker.
     """
 
     s: np.ndarray
@@ -44,6 +46,7 @@ class MaterialSheet:
     side: np.ndarray
     triangles: np.ndarray
     kind: str
+    warp: MaterialWarp | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "_r0", radius0(self.s, self.h))
@@ -51,8 +54,8 @@ class MaterialSheet:
     def positions(self, art: Articulation) -> np.ndarray:
         """Head-frame positions ``(n, 3)`` under articulation ``art``."""
         if self.kind == "skin":
-            return deform(self.s, self.h, self.side, art, neutral_radius=self._r0)
-        return _cavity_positions(self.s, self.h, art, self._r0)
+            return deform(self.s, self.h, self.side, art, neutral_radius=self._r0, warp=self.warp)
+        return _cavity_positions(self.s, self.h, art, self._r0, self.warp)
 
 
 def _grid_triangles(idx: np.ndarray) -> np.ndarray:
@@ -71,8 +74,11 @@ def _grid_triangles(idx: np.ndarray) -> np.ndarray:
 
 
 def skin_sheet(*, ds: float = 0.5, dh: float = 0.4, s_max: float = 1.7 * ARC_RADIUS,
-               h_min: float = -128.0, h_max: float = 118.0) -> MaterialSheet:
-    """The skin as a material grid with spacing ``ds`` x ``dh`` mm and a cut along the mouth slit."""
+               h_min: float = -128.0, h_max: float = 118.0, warp: MaterialWarp | None = None) -> MaterialSheet:
+    """The skin as a material grid with spacing ``ds`` x ``dh`` mm and a cut along the mouth slit.
+
+    ``warp`` places the material points (:mod:`facevis.speaker.warp`); the grid itself is material.
+    """
     ncol = int(round(2 * s_max / ds)) + 1
     s_col = np.linspace(-s_max, s_max, ncol)
     j_lo = int(np.ceil((_SLIT_ROW_H - h_min) / dh))
@@ -100,7 +106,7 @@ def skin_sheet(*, ds: float = 0.5, dh: float = 0.4, s_max: float = 1.7 * ARC_RAD
     above = idx[:, j_slit:]
     tri_parts = [_grid_triangles(below), _grid_triangles(above)]
     tris = np.concatenate(tri_parts).astype(np.int64)
-    return MaterialSheet(s=s, h=h, side=side, triangles=tris, kind="skin")
+    return MaterialSheet(s=s, h=h, side=side, triangles=tris, kind="skin", warp=warp)
 
 
 _CAV_S = 30.0
@@ -108,7 +114,7 @@ _CAV_H = (-54.0, -14.0)
 _CAV_DEPTH = 7.0
 
 
-def cavity_sheet(*, ds: float = 1.0, dh: float = 1.0) -> MaterialSheet:
+def cavity_sheet(*, ds: float = 1.0, dh: float = 1.0, warp: MaterialWarp | None = None) -> MaterialSheet:
     """The oral cavity: a dark sheet 7 mm behind the lips, stretched by the jaw."""
     s_col = np.arange(-_CAV_S, _CAV_S + ds / 2, ds)
     h_row = np.arange(_CAV_H[0], _CAV_H[1] + dh / 2, dh)
@@ -116,25 +122,26 @@ def cavity_sheet(*, ds: float = 1.0, dh: float = 1.0) -> MaterialSheet:
     idx = np.arange(S.size).reshape(S.shape)
     tris = _grid_triangles(idx).astype(np.int64)
     return MaterialSheet(s=S.ravel(), h=H.ravel(), side=np.zeros(S.size, np.int8), triangles=tris,
-                         kind="cavity")
+                         kind="cavity", warp=warp)
 
 
-def _cavity_positions(s, h, art, r0):
+def _cavity_positions(s, h, art, r0, warp=None):
     r = r0 - _CAV_DEPTH
-    p = cylindrical_to_cartesian(np.pi + s / ARC_RADIUS, h, r)
+    p = place(s, h, r, warp)
     w = smoothstep((slit_height(s) + 4.0 - h) / 8.0)
-    return rotate_about_hinge(p, jaw_angle(art.jaw) * w)
+    return rotate_about_hinge(p, jaw_angle(art.jaw, warp) * w)
 
 
-def true_surface(art: Articulation, *, resolution: float = 1.0):
+def true_surface(art: Articulation, *, resolution: float = 1.0, warp: MaterialWarp | None = None):
     """The true skin surface (a :class:`pyvista.PolyData`, head frame) for articulation ``art``.
 
-    ``resolution`` scales the material grid spacing (1.0: 0.5 x 0.4 mm).
-    Point data ``s``, ``h`` (material coordinates) and ``side`` come along.
+    ``resolution`` scales the material grid spacing (1.0: 0.5 x 0.4 mm);
+    ``warp`` is the variant's material warp (None: today's speaker).  Point
+    data ``s``, ``h`` (material coordinates) and ``side`` come along.
     """
     import pyvista as pv
 
-    sheet = skin_sheet(ds=0.5 * resolution, dh=0.4 * resolution)
+    sheet = skin_sheet(ds=0.5 * resolution, dh=0.4 * resolution, warp=warp)
     pts = sheet.positions(art)
     mesh = pv.PolyData.from_regular_faces(pts, sheet.triangles)
     mesh.point_data["s"] = sheet.s

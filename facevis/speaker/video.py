@@ -19,29 +19,41 @@ from .timeline import articulation_at, head_pose_at
 __all__ = ["frontal_camera", "render_video"]
 
 
-def frontal_camera(width: int = 640, height: int = 480, *, distance: float = 1000.0, focal: float = 2300.0) -> Camera:
-    """A camera ``distance`` mm in front of the face (reference head pose), looking at it, in the lab frame."""
+def frontal_camera(width: int = 640, height: int = 480, *, distance: float = 1000.0, focal: float = 2300.0,
+                   lab_rotation=None, lab_translation=None) -> Camera:
+    """A camera ``distance`` mm in front of the face (reference head pose), looking at it, in the lab frame.
+
+    ``lab_rotation``, ``lab_translation``: the lab frame (``p_lab = R p_head + t``; default today's).
+    """
+    R_lab = LAB_ROTATION if lab_rotation is None else np.asarray(lab_rotation, dtype=np.float64)
+    t_lab = LAB_TRANSLATION if lab_translation is None else np.asarray(lab_translation, dtype=np.float64)
     c_head = np.array([0.0, -8.0, 100.0 + distance])
     r_cam_head = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # x right, y down, z forward
-    R = r_cam_head @ LAB_ROTATION.T
-    c_lab = LAB_ROTATION @ c_head + LAB_TRANSLATION
+    R = r_cam_head @ R_lab.T
+    c_lab = R_lab @ c_head + t_lab
     return Camera(width=width, height=height, fx=focal, fy=focal, cx=width / 2, cy=height / 2, R=R, t=-R @ c_lab)
 
 
 def render_video(path, camera: Camera, times, *, audio=None, audio_rate=None, resolution: float = 2.0,
-                 show_progress=None) -> int:
+                 show_progress=None, variant=None) -> int:
     """Render the face at marker-clock ``times`` (one frame each) into an MP4 at ``path``.
 
-    ``resolution`` scales the skin grid (2.0: 1.0 x 0.8 mm).  Returns the number of frames.
+    ``resolution`` scales the skin grid (2.0: 1.0 x 0.8 mm); ``variant``
+    (:class:`~facevis.speaker.variants.Variant`, default today's speaker) gives
+    the warp, the marker dots and the lab frame.  Returns the number of frames.
     """
+    warp = None if variant is None else variant.warp
+    markers = MARKERS if variant is None else variant.layout.markers
+    R_ref = LAB_ROTATION if variant is None else variant.lab_rotation
+    t_ref = LAB_TRANSLATION if variant is None else variant.lab_translation
     ensure_offscreen()
     import pyvista as pv
 
     times = np.asarray(times, dtype=np.float64)
     fps = 1.0 / np.median(np.diff(times))
-    skin = skin_sheet(ds=0.5 * resolution, dh=0.4 * resolution)
-    cav = cavity_sheet()
-    rgb = np.round(255 * color0(skin.s, skin.h, markers=list(MARKERS.values()))).astype(np.uint8)
+    skin = skin_sheet(ds=0.5 * resolution, dh=0.4 * resolution, warp=warp)
+    cav = cavity_sheet(warp=warp)
+    rgb = np.round(255 * color0(skin.s, skin.h, markers=list(markers.values()))).astype(np.uint8)
     arts = articulation_at(times)
     Rh, th = head_pose_at(times)
 
@@ -61,8 +73,8 @@ def render_video(path, camera: Camera, times, *, audio=None, audio_rate=None, re
                          audio_rate=audio_rate) as writer:
             for k in progress(range(times.size), desc="video", enable=show_progress):
                 art = Articulation(*arts[k])
-                R_lab = LAB_ROTATION @ Rh[k]
-                t_lab = LAB_ROTATION @ th[k] + LAB_TRANSLATION
+                R_lab = R_ref @ Rh[k]
+                t_lab = R_ref @ th[k] + t_ref
                 for mesh, sheet in ((skin_mesh, skin), (cav_mesh, cav)):
                     mesh.points = apply(R_lab, t_lab, sheet.positions(art))
                     if mesh is skin_mesh:
