@@ -70,7 +70,9 @@ def format_text(d: dict) -> str:
 
 
 def _direction(v) -> str:
-    """A lab direction as text: ``+z`` for an axis, else its three components."""
+    """A lab direction as text: ``+z`` for an axis, else its three components; "not given" for None."""
+    if v is None:
+        return "not given (the views use the face's own frame)"
     for i, axis in enumerate("xyz"):
         for sign in (1, -1):
             if all(abs(c - (sign if j == i else 0)) < 1e-9 for j, c in enumerate(v)):

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from facevis.conventions import LAB_FRONT, LAB_UP, axis_vector
+from facevis.conventions import axis_vector
 from facevis.errors import FileFormatError, InputError
 from facevis.files import read_regular_file
 
@@ -77,9 +77,10 @@ class Session:
     video_start_s: float
     truth: Path | None
     truth_recordings: tuple[Path, ...] = ()
-    #: The lab's up direction and the direction the face looks in the lab (unit 3-vectors, lab frame).
-    lab_up: tuple[float, float, float] = tuple(axis_vector(LAB_UP))
-    lab_front: tuple[float, float, float] = tuple(axis_vector(LAB_FRONT))
+    #: The lab's up direction and the direction the face looks in the lab (unit 3-vectors, lab frame), or
+    #: None where the manifest does not say (the views then come from the face's own frame).
+    lab_up: tuple[float, float, float] | None = None
+    lab_front: tuple[float, float, float] | None = None
     #: The upper and lower lip midline markers (``[markers] lips``), or () when the session does not name them.
     lip_markers: tuple[str, ...] = ()
     #: The phoneme intervals of the recording (``[annotations] phonemes``, a CSV), or None.
@@ -141,7 +142,8 @@ class Session:
             "generic": {"mesh": rel(self.generic_mesh), "contours": rel(self.generic_contours)},
             "markers": {"file": rel(self.markers), "face": list(self.face_markers), "head": list(self.head_markers),
                         "registration_exclude": list(self.registration_exclude), "lips": list(self.lip_markers),
-                        "up": list(self.lab_up), "front": list(self.lab_front)},
+                        "up": None if self.lab_up is None else list(self.lab_up),
+                        "front": None if self.lab_front is None else list(self.lab_front)},
             "audio": {"file": rel(self.audio), "start_time_s": self.audio_start_s},
             "video": {"file": rel(self.video), "camera": rel(self.camera), "start_time_s": self.video_start_s},
             "truth": rel(self.truth),
@@ -205,9 +207,11 @@ def _float(manifest: Path, table: str, tbl: dict, key: str) -> float:
     return float(v)
 
 
-def _direction(manifest: Path, tbl: dict, key: str, default: str) -> np.ndarray:
+def _direction(manifest: Path, tbl: dict, key: str) -> np.ndarray | None:
+    if key not in tbl:
+        return None
     try:
-        return axis_vector(tbl.get(key, default))
+        return axis_vector(tbl[key])
     except ValueError as exc:
         raise FileFormatError(manifest, f"[markers] {key}: {exc}") from None
 
@@ -294,8 +298,8 @@ def load_session(path: str | os.PathLike) -> Session:
     if lips and (len(lips) != 2 or set(lips) - set(face)):
         raise FileFormatError(manifest, f"[markers] lips must name two face markers (upper, lower lip midline), got "
                                         f"{list(lips)}")
-    up, front = _direction(manifest, mk, "up", LAB_UP), _direction(manifest, mk, "front", LAB_FRONT)
-    if abs(float(np.dot(up, front))) > 1e-6:
+    up, front = _direction(manifest, mk, "up"), _direction(manifest, mk, "front")
+    if up is not None and front is not None and abs(float(np.dot(up, front))) > 1e-6:
         raise FileFormatError(manifest, f"[markers] up {list(up)} and front {list(front)} must be perpendicular")
     au = _table(raw, "audio", manifest)
     vi = _table(raw, "video", manifest)
@@ -337,7 +341,8 @@ def load_session(path: str | os.PathLike) -> Session:
         video=_path(root, manifest, "video", vi, "file"), camera=_path(root, manifest, "video", vi, "camera"),
         video_start_s=_float(manifest, "video", vi, "start_time_s"),
         truth=truth, truth_recordings=truth_recordings,
-        lab_up=tuple(float(x) for x in up), lab_front=tuple(float(x) for x in front), lip_markers=lips,
+        lab_up=None if up is None else tuple(float(x) for x in up),
+        lab_front=None if front is None else tuple(float(x) for x in front), lip_markers=lips,
         phonemes=_path(root, manifest, "annotations", an, "phonemes"),
         truth_scan_markers=_path(root, manifest, "truth", tr, "scan_markers"), truth_surface=surface,
         raw=raw,

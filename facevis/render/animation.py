@@ -49,7 +49,9 @@ class AnimationData:
     front and up, :meth:`facevis.kinematics.solve.SolveResult.face_axes`), so
     that a view without a camera is frontal and upright whatever the lab's
     axes; a solve without registrations falls back to the session's
-    ``lab_front`` and ``lab_up`` (``view_source`` says which); ``texture`` is
+    ``lab_front`` and ``lab_up``, and without those to the usual Z-up lab
+    (:data:`facevis.conventions.LAB_UP`; ``view_source`` says which:
+    ``"registration"``, ``"session"`` or ``"default"``); ``texture`` is
     the neutral scan's colour map
     with its voids filled (:func:`facevis.render.scene.fill_void_texture`),
     or None.
@@ -71,9 +73,14 @@ class AnimationData:
         if axes is not None:
             self.front, self.up = (tuple(float(x) for x in v) for v in axes)
             self.view_source = "registration"
-        else:
+        elif session.lab_front is not None and session.lab_up is not None:
             self.front, self.up = tuple(session.lab_front), tuple(session.lab_up)
             self.view_source = "session"
+        else:               # neither registrations nor the manifest's directions: the usual Z-up C3D lab
+            from facevis.conventions import LAB_FRONT, LAB_UP, axis_vector
+
+            self.front, self.up = tuple(axis_vector(LAB_FRONT)), tuple(axis_vector(LAB_UP))
+            self.view_source = "default"
         scan = session.read_scan(session.shapes[0])
         self.texture = fill_void_texture(scan.texture, scan.valid) if scan.texture is not None else None
 

@@ -142,7 +142,8 @@ def test_a_session_without_the_new_keys_gets_the_defaults(copy):
     copy.write_text(text.replace("[annotations]\n", ""))
     s = load_session(copy.parent)
     assert s.lip_markers == () and s.phonemes is None and s.truth_scan_markers is None and s.truth_surface is None
-    assert s.lab_up == (0.0, 0.0, 1.0) and s.lab_front == (0.0, -1.0, 0.0)
+    assert s.lab_up is None and s.lab_front is None        # not said: the views come from the face's own frame
+    assert s.summary()["markers"]["up"] is None
 
 
 @pytest.mark.parametrize("old, new, message", [

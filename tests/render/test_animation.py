@@ -136,11 +136,11 @@ def test_a_lab_with_other_axes_still_shows_the_face_frontal_and_upright(session_
     text = text[:text.index("[video]")] + text[text.index("[truth]"):]                 # no video, no camera
     session_copy.manifest.write_text(text)
     session = load_session(session_copy.path)
-    assert session.camera is None and session.lab_up == (0.0, 0.0, 1.0)              # the defaults, wrong here
+    assert session.camera is None and session.lab_up is None                          # nothing said about the lab
     out = tmp_path / "run"
     assert main(["solve", str(session_copy.path), "--out", str(out)]) == 0
     true_front, true_up = Q @ LAB_ROTATION @ [0.0, 0.0, 1.0], Q @ LAB_ROTATION @ [0.0, 1.0, 0.0]
-    assert _angle_deg(session.lab_front, true_front) > 45                             # what a fixed lab view would do
+    assert _angle_deg([0.0, -1.0, 0.0], true_front) > 45                # what the usual Z-up lab's view would do
     data = load_animation(session, out / "solve")
     assert data.view_source == "registration"
     assert _angle_deg(data.front, true_front) < 10 and _angle_deg(data.up, true_up) < 10
