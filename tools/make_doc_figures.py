@@ -238,6 +238,8 @@ def main():
     """Write every figure into docs/_static/; ``via``: the via-point ones only, ``heatmaps``: those with a bar."""
     if sys.argv[1:] == ["via"]:  # only the via-point figures
         return via_points(load_session(SESSION))
+    if sys.argv[1:] == ["own"]:  # only the figures of "a speaker of your own" (builds three variants)
+        return own_speaker()
     if sys.argv[1:] == ["heatmaps"]:  # only the figures with a colour bar
         session = load_session(SESSION)
         fran(ROOT)
@@ -253,6 +255,38 @@ def main():
     error_figures(session)
     lip_closures(session)
     via_points(session)
+    own_speaker()
+
+
+def own_speaker():
+    """docs/own_speaker.rst: a fold and its picture, an adapted generic mesh, variants' fits and views."""
+    import json as _json
+    import shutil
+    import tempfile
+
+    from facevis.speaker.build import build_session
+    from facevis_apps.cli import main as cli
+
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        roots = {n: build_session(tmp / n, video=False, variant=n) for n in ("real-proportions", "markers24",
+                                                                            "lab-rotated")}
+        # a fold: the upper and lower lip midline markers swapped on scan o of the default speaker
+        bad = tmp / "swapped"
+        shutil.copytree(roots["lab-rotated"], bad)
+        marks = bad / "marks" / "o.json"
+        d = _json.loads(marks.read_text())
+        upper, lower = load_session(bad).lip_markers
+        d["markers"][upper], d["markers"][lower] = d["markers"][lower], d["markers"][upper]
+        marks.write_text(_json.dumps(d))
+        cli(["fit", str(bad), "--out", str(tmp / "fold"), "--no-crosscheck", "--no-figures"])
+        _shrink(tmp / "fold" / "fit_fold_o.png", STATIC / "own_fold.png", 0.7)
+        cli(["generic", "adapt", str(roots["markers24"]), "--out", str(tmp / "adapted")])
+        _shrink(tmp / "adapted" / "adaptation.png", STATIC / "own_adaptation.png", 0.7)
+        cli(["fit", str(roots["real-proportions"]), "--out", str(tmp / "real"), "--no-crosscheck"])
+        _shrink(tmp / "real" / "fit" / "heatmaps.png", STATIC / "own_real_fit.png", 0.55)
+        cli(["run", str(roots["lab-rotated"]), "--out", str(tmp / "rotated"), "--no-crosscheck"])
+        _shrink(tmp / "rotated" / "figures" / "error_heatmap.png", STATIC / "own_rotated_heatmap.png", 0.4)
 
 
 def via_points(session):

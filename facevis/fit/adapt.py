@@ -39,7 +39,7 @@ from facevis.fit.marks import CONTOURS_FORMAT, GenericContours, Marks, match_mar
 from facevis.fit.morph import morph_points, smooth_shapes, untangle
 from facevis.fit.sampler import ARC_RADIUS
 
-__all__ = ["Adaptation", "adapt_generic", "missing_markers", "session_generic", "write_generic"]
+__all__ = ["Adaptation", "adapt_generic", "crossings", "missing_markers", "session_generic", "write_generic"]
 
 _SCALE = np.array([ARC_RADIUS, 1.0])
 
@@ -462,3 +462,46 @@ def write_generic(generic: GenericMesh, mesh_path: str | os.PathLike, contours_p
                      for k, (nodes, closed) in gc.contours.items()},
         "markers": {k: int(v) for k, v in gc.markers.items()},
     })
+
+
+def crossings(marks: Marks, reference: Marks, *, markers: Sequence[str] = (), reach_mm: float = 6.0) -> list[str]:
+    """What in ``marks`` is out of the order ``reference`` (another scan's marks of the same face) has.
+
+    Two kinds: two contours whose polylines cross here (not at a shared
+    point), and a marker on the other side of a nearby contour than on the
+    reference (the nearest segment within ``reach_mm``, in both scans away
+    from the contour's ends).  Returns one phrase per finding, e.g.
+    ``"marker ULC lies below contour lips_inner_upper here, above it on scan neutral"``.
+    """
+    found = []
+    polys = {k: np.asarray(v, dtype=np.float64) * _SCALE for k, v in marks.contours.items()}
+    names = list(polys)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            A, B = polys[a], polys[b]
+            pa, pb = np.stack([A[:-1], A[1:]], 1), np.stack([B[:-1], B[1:]], 1)
+            hit = _crosses(pa[:, None, 0], pa[:, None, 1], pb[None, :, 0], pb[None, :, 1])
+            shared = (np.linalg.norm(pa[:, None, :, None] - pb[None, :, None, :], axis=-1) < 1e-9).any(axis=(2, 3))
+            if (hit & ~shared).any():
+                found.append(f"contours {a} and {b} cross here")
+    ref_polys = {k: np.asarray(v, dtype=np.float64) * _SCALE for k, v in reference.contours.items()}
+    for m in markers:
+        if m not in marks.markers or m not in reference.markers:
+            continue
+        p = np.asarray(marks.markers[m], dtype=np.float64) * _SCALE
+        q = np.asarray(reference.markers[m], dtype=np.float64) * _SCALE
+        for c, P in polys.items():
+            R = ref_polys.get(c)
+            if R is None or len(P) < 2 or len(R) != len(P):
+                continue
+            k, u, side, dist = _nearest_segment(p, P[:-1], P[1:])
+            kr, ur, side_r, dist_r = _nearest_segment(q, R[:-1], R[1:])
+            ends = (k == 0 and u == 0.0) or (k == len(P) - 2 and u == 1.0) or \
+                   (kr == 0 and ur == 0.0) or (kr == len(R) - 2 and ur == 1.0)
+            if side != side_r and side and side_r and dist < reach_mm and dist_r < reach_mm and not ends:
+                d = P[k + 1] - P[k]
+                here = "below" if (side > 0) == (d[0] < 0) else "above"
+                there = "above" if here == "below" else "below"
+                found.append(f"marker {m} lies {here} contour {c} here, {there} it on scan "
+                             f"{reference.scan or 'the reference'}")
+    return found

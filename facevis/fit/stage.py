@@ -228,12 +228,36 @@ def _fit_all(session, generic, adaptation, method, show_progress):
             labels = {} if exc.conflict is None else exc.conflict.labels
             markers = sorted({v.split(" ", 1)[1] for v in labels.values() if v.startswith("marker ")})
             if not markers or not session.face_markers or (adaptation is not None and adaptation.replaced):
-                raise
+                raise _with_crossings(session, exc, markers) from None
             # the generic mesh's own marker nodes sit elsewhere, relative to the contours, than this face's
             generic, adaptation = session_generic(session, replace=True)
             reason = (f"the generic mesh's nodes of markers {', '.join(markers)} fold scan "
                       f"{exc.conflict.scan}: every marker node placed again from the marks of scan "
                       f"{adaptation.reference_scan}")
+
+
+def _with_crossings(session, exc, markers):
+    """The fold error, told what crosses: contours that cross, markers on the other side of a contour than on
+    the first scan (:func:`facevis.fit.adapt.crossings`)."""
+    from facevis.fit.adapt import crossings
+    from facevis.fit.marks import read_marks
+
+    conflict = exc.conflict
+    if conflict is None or not conflict.scan:
+        return exc
+    first = session.shapes[0]
+    try:
+        here = read_marks(session.scans[conflict.scan].marks)
+        found = crossings(here, read_marks(session.scans[first].marks), markers=markers) \
+            if conflict.scan != first else crossings(here, here)
+    except InputError:
+        return exc
+    if not found:
+        return exc
+    msg = str(exc)
+    cut = msg.rfind(" (scan ")
+    text = f"{msg[:cut]}: {'; '.join(found)}{msg[cut:]}" if cut > 0 else f"{msg}: {'; '.join(found)}"
+    return FoldError(text, exc.triangles, conflict=conflict, proven=exc.proven)
 
 
 def read_fitted_mesh(path: str | os.PathLike):

@@ -188,7 +188,8 @@ def test_marks_that_fold_the_mesh_are_refused_naming_the_scan_the_features_and_t
     marks.write_text(json.dumps(d))
     out = tmp_path / "out"
     line = _one_line(_facevis("fit", session_copy.path, "--out", out, "--no-crosscheck", "--no-figures"),
-                     "marks/o.json", "fold the mesh", "marker ULC", "marker LLC", "scan o")
+                     "marks/o.json", "fold the mesh", "marker ULC", "marker LLC", "scan o",
+                     "marker ULC lies below contour lips_inner_lower here, above it on scan neutral")
     theta, height = (float(v) for v in re.search(r"theta ([-0-9.]+) rad .*height ([-0-9.]+) mm", line).groups())
     # the place is between the two swapped marks (the lips' midline, in theta and in height)
     (t_u, h_u), (t_l, h_l) = d["markers"]["LLC"], d["markers"]["ULC"]

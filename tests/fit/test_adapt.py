@@ -137,3 +137,22 @@ def test_facevis_generic_adapt_writes_the_mesh_its_report_and_picture(speaker_di
                           str(tmp_path / "x"), "--reference-scan", "nope"], capture_output=True, text=True,
                          cwd=speaker_dir.parents[1])
     assert bad.returncode == 2 and "no scan 'nope'" in bad.stderr and not (tmp_path / "x").exists()
+
+
+def test_crossings_name_what_is_out_of_order(speaker):
+    from facevis.fit.adapt import crossings
+
+    session, _, _ = speaker
+    neutral = read_marks(session.scans["neutral"].marks)
+    o = read_marks(session.scans["o"].marks)
+    assert crossings(o, neutral, markers=list(session.face_markers)) == []          # consistent marks: nothing
+    swapped = _renamed(o, {"ULC": "LLC", "LLC": "ULC"})
+    found = crossings(swapped, neutral, markers=["ULC", "LLC"])
+    assert "marker ULC lies below contour lips_inner_lower here, above it on scan neutral" in found
+    assert any(f.startswith("marker LLC lies above contour lips_inner_upper here") for f in found)
+    # a brow pulled down through the eye: two contours cross
+    brow = {k: v.copy() for k, v in o.contours.items()}
+    eye = brow["eye_right"]
+    brow["brow_right"][2] = [eye[:, 0].mean(), eye[:, 1].min() - 2.0]
+    crossed = Marks(contours=brow, markers=o.markers, scan="o")
+    assert "contours eye_right and brow_right cross here" in crossings(crossed, neutral)
