@@ -237,8 +237,10 @@ def _fit_all(session, generic, adaptation, method, show_progress):
 
 
 def _with_crossings(session, exc, markers):
-    """The fold error, told what crosses: contours that cross, markers on the other side of a contour than on
-    the first scan (:func:`facevis.fit.adapt.crossings`)."""
+    """The fold error, told what crosses (:func:`facevis.fit.adapt.crossings`).
+
+    Contours that cross, markers on the other side of a contour than on the first scan.
+    """
     from facevis.fit.adapt import crossings
     from facevis.fit.marks import read_marks
 
