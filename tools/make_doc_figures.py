@@ -264,13 +264,14 @@ def own_speaker():
     import shutil
     import tempfile
 
-    from facevis.speaker.build import build_session
     from facevis_apps.cli import main as cli
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        roots = {n: build_session(tmp / n, video=False, variant=n) for n in ("real-proportions", "markers24",
-                                                                            "lab-rotated")}
+        roots = {}
+        for n in ("real-proportions", "markers24", "lab-rotated"):     # as a user builds them
+            cli(["sample", "build", "--variant", n, "--no-video", "--out", str(tmp / n)])
+            roots[n] = tmp / n
         # a fold: the upper and lower lip midline markers swapped on scan o of the default speaker
         bad = tmp / "swapped"
         shutil.copytree(roots["lab-rotated"], bad)

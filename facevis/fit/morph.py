@@ -252,6 +252,17 @@ def _winslow(X, tri, M, w, eps):
     return energy, grad, D
 
 
+def _one_blas_thread():
+    """BLAS on one thread while L-BFGS-B runs: its many tiny BLAS calls cost ~10x more with threads.
+
+    Measured (benchmarks/bench_untangle.py): a 26-variable L-BFGS-B solve 47 ms with OpenBLAS's threads,
+    0.46 ms with one; the fit of a folded 544-node scan 66-360 ms against 29 ms.
+    """
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 def _objective(z, X, idx, tri, M, w, eps):
     """The energy and gradient in the free coordinates ``z`` (``X[idx]`` flattened); ``X`` is updated."""
     X[idx] = z.reshape(-1, 2)
@@ -288,8 +299,9 @@ def smooth_shapes(points, triangles, fixed, *, reference, max_iterations: int = 
                       - (cur[:, 1, 1] - cur[:, 0, 1]) * (cur[:, 2, 0] - cur[:, 0, 0]))
     M = inv / np.sqrt(cur_area.sum() / ref_area.sum())
     w = ref_area / ref_area.mean()
-    res = minimize(_objective, X[idx].ravel(), args=(X, idx, tri[act], M[act], w[act], 1e-6), jac=True,
-                   method="L-BFGS-B", options={"maxiter": int(max_iterations), "gtol": 1e-9})
+    with _one_blas_thread():
+        res = minimize(_objective, X[idx].ravel(), args=(X, idx, tri[act], M[act], w[act], 1e-6), jac=True,
+                       method="L-BFGS-B", options={"maxiter": int(max_iterations), "gtol": 1e-9})
     Y = X.copy()
     Y[idx] = res.x.reshape(-1, 2)
     return Y if not flipped_triangles(Y, tri).any() else np.array(points, dtype=np.float64)
@@ -410,8 +422,9 @@ def untangle(points, triangles, fixed, *, reference=None,
                 if positive_rounds > 1 or budget <= 0:
                     break
             eps = np.sqrt(1e-12 + 0.04 * min(mindet, 0.0) ** 2)
-            res = minimize(_objective, X[idx].ravel(), args=(X, idx, t_act, M_act, w_act, eps), jac=True,
-                           method="L-BFGS-B", options={"maxiter": max(budget, 1), "gtol": 1e-9})
+            with _one_blas_thread():
+                res = minimize(_objective, X[idx].ravel(), args=(X, idx, t_act, M_act, w_act, eps), jac=True,
+                               method="L-BFGS-B", options={"maxiter": max(budget, 1), "gtol": 1e-9})
             X[idx] = res.x.reshape(-1, 2)
             total += int(res.nit)
             budget -= int(res.nit)
