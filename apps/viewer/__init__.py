@@ -19,6 +19,8 @@ Marks
     with its feature contours and marker points; drag them, save the marks
     (the same file format, into ``RUN/view/marks/``: the session's files are
     never overwritten), refit that scan and see its fit heatmap change.
+    Points of a low confidence (automatic marks) are drawn hollow and
+    counted in the editor's note; a point dragged gets confidence 1.
 
 Export: the current 3D view as PNG and the figure set, into
 ``RUN/view/exports/``, offered as downloads.
@@ -50,7 +52,10 @@ are imported here: ``from facevis_apps.viewer import FaceViewer, resolve_run``.
 
 from .data import (
     contour_polylines,
+    drop_point,
+    dropped_point,
     editor_image,
+    low_confidence_count,
     marks_to_points,
     missing_run_files,
     points_to_marks,
@@ -59,5 +64,6 @@ from .data import (
 )
 from .ui import COLORMAPS, VIEW_SIZE, FaceViewer
 
-__all__ = ["COLORMAPS", "VIEW_SIZE", "FaceViewer", "contour_polylines", "editor_image", "marks_to_points",
-           "missing_run_files", "points_to_marks", "resolve_run", "time_plots"]
+__all__ = ["COLORMAPS", "VIEW_SIZE", "FaceViewer", "contour_polylines", "drop_point", "dropped_point", "editor_image",
+           "low_confidence_count", "marks_to_points", "missing_run_files", "points_to_marks", "resolve_run",
+           "time_plots"]

@@ -5,7 +5,9 @@ images and figures as ``data:`` URLs, the way they reach the page (:func:`png_da
 :func:`jpeg_data_url`, :func:`read_image`); the weights and waveform plots with their time axes
 (:func:`time_plots`); the mark editor's unwrapped texture (:func:`editor_image`) and the conversions
 between marks and the editor's SVG points (:func:`marks_to_points`, :func:`points_to_marks`,
-:func:`contour_polylines`).
+:func:`contour_polylines`), with the marks' confidences: low-confidence points (:func:`low_confidence_count`)
+are drawn hollow, and a point the user drags gets confidence 1 (:func:`drop_point`, which moves the
+contour points at the same place with it: the shared mouth corners).
 """
 
 from __future__ import annotations
@@ -21,8 +23,9 @@ import numpy as np
 
 from facevis.errors import InputError
 
-__all__ = ["contour_polylines", "editor_image", "jpeg_data_url", "marks_to_points", "missing_run_files",
-           "png_data_url", "points_to_marks", "read_image", "resolve_run", "time_plots"]
+__all__ = ["contour_polylines", "drop_point", "dropped_point", "editor_image", "jpeg_data_url", "low_confidence_count",
+           "marks_to_points", "missing_run_files", "png_data_url", "points_to_marks", "read_image", "resolve_run",
+           "time_plots"]
 
 log = logging.getLogger("facevis")
 
@@ -183,24 +186,82 @@ def editor_image(scan, marks, *, margin_rad=0.25, margin_mm=15.0, scale_mm_per_r
 
 
 def marks_to_points(marks, mapping) -> list[dict]:
-    """Every contour point and marker as an editable point in SVG coordinates."""
+    """Every contour point and marker as an editable point in SVG coordinates.
+
+    Each point is ``{"kind": "contour" | "marker", "name", "index", "x", "y",
+    "confidence", "low"}``: ``confidence`` the mark's (1 for hand marks),
+    ``low`` whether it is below :data:`facevis.fit.marks.LOW_CONFIDENCE` (the
+    editor draws those hollow).
+    """
+    from facevis.fit.marks import LOW_CONFIDENCE
+
     out = []
     for name, pts in marks.contours.items():
+        conf = marks.contour_confidence[name]
         for i, (th, h) in enumerate(np.asarray(pts)):
+            c = float(conf[i])
             out.append({"kind": "contour", "name": name, "index": i,
-                        "x": (mapping["theta_max"] - th) * mapping["sx"], "y": mapping["height_max"] - h})
+                        "x": (mapping["theta_max"] - th) * mapping["sx"], "y": mapping["height_max"] - h,
+                        "confidence": c, "low": c < LOW_CONFIDENCE})
     for name, (th, h) in marks.markers.items():
+        c = float(marks.marker_confidence[name])
         out.append({"kind": "marker", "name": name, "index": 0,
-                    "x": (mapping["theta_max"] - th) * mapping["sx"], "y": mapping["height_max"] - h})
+                    "x": (mapping["theta_max"] - th) * mapping["sx"], "y": mapping["height_max"] - h,
+                    "confidence": c, "low": c < LOW_CONFIDENCE})
     return out
 
 
+def dropped_point(point: dict, x: float, y: float, mapping) -> dict:
+    """An editor point dragged to SVG ``(x, y)`` (kept inside the image): a person placed it, confidence 1."""
+    return {**point, "x": float(np.clip(float(x), 0, mapping["width"])),
+            "y": float(np.clip(float(y), 0, mapping["height"])), "confidence": 1.0, "low": False}
+
+
+def drop_point(points, i: int, x: float, y: float, mapping) -> list[dict]:
+    """The editor's points after point ``i`` was dragged to SVG ``(x, y)`` (:func:`dropped_point`).
+
+    Contour points that sat exactly where point ``i`` sat move with it: the
+    mouth corners are points of three contours (``lips_outer`` and both
+    inner-lip chains) that must stay at one place for the fit.
+    """
+    pts = list(points)
+    if not 0 <= int(i) < len(pts):
+        raise InputError(f"no mark number {i}")
+    i = int(i)
+    old = pts[i]
+    pts[i] = dropped_point(old, x, y, mapping)
+    if old["kind"] == "contour":
+        for k, p in enumerate(pts):
+            if (k != i and p["kind"] == "contour" and abs(p["x"] - old["x"]) < 1e-9
+                    and abs(p["y"] - old["y"]) < 1e-9):
+                pts[k] = {**dropped_point(p, x, y, mapping), "x": pts[i]["x"], "y": pts[i]["y"]}
+    return pts
+
+
+def low_confidence_count(points) -> int:
+    """How many editor points are low-confidence (drawn hollow)."""
+    return sum(1 for p in points if p.get("low"))
+
+
+#: A point farther than this from its template position (rad or mm) was moved, so a person placed it.
+_MOVED = 1e-7
+
+
 def points_to_marks(points, mapping, template):
-    """The marks of edited points (the inverse of :func:`marks_to_points`)."""
+    """The marks of edited points (the inverse of :func:`marks_to_points`).
+
+    Confidences come from the points (``confidence``; the template's when a
+    point has none), and a point that is not where the template has it
+    was moved by a person: its confidence is 1.  Contour points that the
+    template has at one place (the mouth corners) move together.  The
+    result keeps the template's ``marked_by``.
+    """
     from facevis.fit.marks import Marks
 
     contours = {k: np.array(v, dtype=np.float64, copy=True) for k, v in template.contours.items()}
     markers = {k: np.array(v, dtype=np.float64, copy=True) for k, v in template.markers.items()}
+    contour_conf = {k: np.array(v, dtype=np.float64, copy=True) for k, v in template.contour_confidence.items()}
+    marker_conf = dict(template.marker_confidence)
     for p in points:
         th = mapping["theta_max"] - float(p["x"]) / mapping["sx"]
         h = mapping["height_max"] - float(p["y"])
@@ -209,12 +270,41 @@ def points_to_marks(points, mapping, template):
         if p["kind"] == "contour":
             if p["name"] not in contours or not 0 <= int(p["index"]) < len(contours[p["name"]]):
                 raise InputError(f"no contour point {p['name']!r}[{p['index']}] in the marks")
-            contours[p["name"]][int(p["index"])] = (th, h)
+            k = int(p["index"])
+            moved = np.abs(contours[p["name"]][k] - (th, h)).max() > _MOVED
+            contours[p["name"]][k] = (th, h)
+            contour_conf[p["name"]][k] = 1.0 if moved else float(p.get("confidence", contour_conf[p["name"]][k]))
         else:
             if p["name"] not in markers:
                 raise InputError(f"no marker {p['name']!r} in the marks")
+            moved = np.abs(markers[p["name"]] - (th, h)).max() > _MOVED
             markers[p["name"]] = np.array([th, h])
-    return Marks(contours=contours, markers=markers, scan=template.scan, source=template.source)
+            marker_conf[p["name"]] = 1.0 if moved else float(p.get("confidence", marker_conf[p["name"]]))
+    _move_shared_points(template, contours, contour_conf)
+    return Marks(contours=contours, markers=markers, scan=template.scan, source=template.source,
+                 contour_confidence=contour_conf, marker_confidence=marker_conf, marked_by=template.marked_by)
+
+
+def _move_shared_points(template, contours, contour_conf) -> None:
+    """Contour points the template has at one place (a mouth corner of three contours) move together.
+
+    When some of them were moved, all take the position of the first moved
+    one (in file order) and confidence 1, so the marks stay consistent for
+    the fit (:func:`facevis.fit.marks.match_marks`).
+    """
+    groups: dict[tuple, list] = {}
+    for name, pts in template.contours.items():
+        for k, (th, h) in enumerate(np.asarray(pts, dtype=np.float64)):
+            groups.setdefault((float(th), float(h)), []).append((name, k))
+    for (th, h), members in groups.items():
+        if len(members) < 2:
+            continue
+        moved = [(n, k) for n, k in members if np.abs(contours[n][k] - (th, h)).max() > _MOVED]
+        if moved:
+            to = contours[moved[0][0]][moved[0][1]].copy()
+            for n, k in members:
+                contours[n][k] = to
+                contour_conf[n][k] = 1.0
 
 
 def contour_polylines(points) -> list[dict]:

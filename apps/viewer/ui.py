@@ -18,11 +18,14 @@ from pathlib import Path
 import numpy as np
 
 from facevis.errors import FacevisError, InputError
+from facevis.fit.marks import LOW_CONFIDENCE
 
 from .data import (
     contour_polylines,
+    drop_point,
     editor_image,
     jpeg_data_url,
+    low_confidence_count,
     marks_to_points,
     png_data_url,
     points_to_marks,
@@ -38,6 +41,8 @@ log = logging.getLogger("facevis")
 COLORMAPS = ("viridis", "cividis", "magma", "inferno", "plasma")
 #: The size of the 3D views in the page, in pixels (width, height).
 VIEW_SIZE = (640, 480)
+#: The mark editor's colours: contour points, markers, and the ring of a low-confidence point.
+MARK_COLOURS = {"contour": "yellow", "marker": "cyan", "low": "#ff5a1f"}
 
 
 def _page_script() -> str:
@@ -268,7 +273,9 @@ class FaceViewer:
         s.edit_img, s.edit_map = url, mapping
         pts = marks_to_points(marks, mapping)
         s.edit_points, s.edit_lines = pts, contour_polylines(pts)
-        s.edit_note = f"{name}: {len(pts)} points from {marks.source}"
+        by = f" (marked by {marks.marked_by})" if marks.marked_by else ""
+        s.edit_note = (f"{name}: {len(pts)} points from {marks.source}{by}, {low_confidence_count(pts)} of low "
+                       f"confidence (below {LOW_CONFIDENCE:g}, hollow)")
         s.edit_heat = ""
 
     def _edited_marks(self):
@@ -283,7 +290,9 @@ class FaceViewer:
         path.parent.mkdir(parents=True, exist_ok=True)
         write_marks(marks, path)
         read_marks(path)  # what was written reads back
-        self.state.edit_note = f"saved {path}"
+        self.state.edit_note = (f"saved {path}"
+                                + (f", {len(marks.low_confidence())} points of low confidence left to check"
+                                   if not marks.all_confident else ""))
         return path
 
     def refit(self):
@@ -301,7 +310,7 @@ class FaceViewer:
         scan = self.session.read_scan(name)
         generic, _ = session_generic(self.session)     # adapted to the session's markers, as the fit was
         fitted = fit_generic_mesh(scan, marks, generic=generic)
-        rep = fit_report(scan, fitted, crosscheck=False)
+        rep = fit_report(scan, fitted, crosscheck=False, marks=marks)
         with tempfile.TemporaryDirectory() as tmp:
             render_fit_heatmaps([(name, scan, fitted)], Path(tmp) / "h.png")
             s.edit_heat = png_data_url(read_image(Path(tmp) / "h.png"))
@@ -309,7 +318,9 @@ class FaceViewer:
         b = before.get("distance", {}).get("rms")
         s.edit_note = (f"refitted {name}: scan-to-mesh RMS {rep['distance']['rms']:.3f} mm"
                        + (f" (run's fit: {b:.3f} mm)" if b is not None else "")
-                       + f", {rep['triangles']['n_flipped']} flipped triangles")
+                       + f", {rep['triangles']['n_flipped']} flipped triangles"
+                       + (f", {rep['low_confidence']['n_points']} marks of low confidence"
+                          if rep["low_confidence"]["n_points"] else ""))
         return rep
 
     # -- export -----------------------------------------------------------------------------
@@ -458,12 +469,8 @@ class FaceViewer:
         @ctrl.trigger("mark_drop")
         def _drop(i, x, y):
             def run():
-                pts = list(state.edit_points)
-                i_ = int(i)
-                if not 0 <= i_ < len(pts):
-                    raise InputError(f"no mark number {i}")
-                w, h = state.edit_map["width"], state.edit_map["height"]
-                pts[i_] = {**pts[i_], "x": float(np.clip(float(x), 0, w)), "y": float(np.clip(float(y), 0, h))}
+                # a person placed it (confidence 1); a shared mouth corner moves in all its contours
+                pts = drop_point(state.edit_points, int(i), x, y, state.edit_map)
                 state.edit_points = pts
                 state.edit_lines = contour_polylines(pts)
             g(run)()
@@ -609,11 +616,23 @@ class FaceViewer:
                                     _svg_element("circle", ["cx", "cy", "r", "fill", "stroke",
                                                             ("stroke_width", "stroke-width")], ["pointerdown"],
                                                  v_for="(p, i) in edit_points", key="i", cx=("p.x",), cy=("p.y",),
-                                                 r=("p.kind == 'marker' ? 2.2 : 1.4",),
-                                                 fill=("p.kind == 'marker' ? 'cyan' : 'yellow'",),
-                                                 stroke="black", stroke_width=0.3,
-                                                 classes=("p.kind == 'marker' ? 'mark marker' : 'mark contour'",),
+                                                 # low confidence: a hollow orange ring (its inside still
+                                                 # takes the pointer: a transparent fill, not none)
+                                                 r=("(p.kind == 'marker' ? 2.2 : 1.4) + (p.low ? 0.4 : 0)",),
+                                                 fill=(f"p.low ? 'rgba(0,0,0,0)' : (p.kind == 'marker' ? "
+                                                       f"'{MARK_COLOURS['marker']}' : '{MARK_COLOURS['contour']}')",),
+                                                 stroke=(f"p.low ? '{MARK_COLOURS['low']}' : 'black'",),
+                                                 stroke_width=("p.low ? 0.7 : 0.3",),
+                                                 classes=("'mark ' + p.kind + (p.low ? ' low' : '')",),
                                                  pointerdown="drag = i;")
+                                html.Div(
+                                    f"<span style='color:{MARK_COLOURS['contour']}'>&#9679;</span> contour point "
+                                    f"&nbsp; <span style='color:{MARK_COLOURS['marker']}'>&#9679;</span> marker "
+                                    f"&nbsp; <span style='color:{MARK_COLOURS['low']}'>&#9675;</span> low "
+                                    f"confidence (below {LOW_CONFIDENCE:g}; check it, a dragged point gets 1): "
+                                    "{{ edit_points.filter((p) => p.low).length }}", v_if=("edit_img",),
+                                    classes="text-caption",
+                                    style="background:#222;color:#ddd;padding:2px 6px", id="edit-legend")
                             with v.VCol(cols="auto"):
                                 html.Img(src=("edit_heat",), v_if=("edit_heat",), style="max-width:520px",
                                          id="edit-heatmap")

@@ -6,13 +6,20 @@ the same number of points, in the same order, and the marker positions.
 :func:`match_marks` pairs them with the generic mesh's feature nodes, which is
 what fitting needs: source points (generic), target points (scan), and the
 line segments of the contours for line-pair morphing.
+
+Marks may carry a *confidence* per point in [0, 1] (1, the default, is the
+mark of a careful person; automatic marks come with less): fitting does not
+use it (feature nodes land on their marks whatever it is), the fit report
+lists the points below :data:`LOW_CONFIDENCE` and the viewer's mark editor
+draws them hollow so that a person checks them.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -20,37 +27,171 @@ import numpy as np
 from facevis.errors import FileFormatError, InputError
 from facevis.files import read_regular_file, write_json
 
-__all__ = ["FeatureCorrespondence", "GenericContours", "Marks", "match_marks", "read_generic_contours",
-           "read_marks", "write_marks"]
+__all__ = ["LOW_CONFIDENCE", "FeatureCorrespondence", "GenericContours", "Marks", "match_marks",
+           "read_generic_contours", "read_marks", "write_marks"]
 
 MARKS_FORMAT = "facevis-feature-marks"
 CONTOURS_FORMAT = "facevis-generic-contours"
 
 
+#: Points of a confidence below this are *low-confidence*: listed by the fit report, drawn hollow by the editor.
+LOW_CONFIDENCE = 0.5
+
+
+def _confidence_value(value) -> float | None:
+    """``value`` as a float when it is a finite number in [0, 1] (not a bool), else None."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        return None
+    v = float(value)
+    return v if math.isfinite(v) and 0.0 <= v <= 1.0 else None
+
+
 @dataclass(frozen=True)
 class Marks:
-    """Feature marks of one scan: contour polylines and marker points in (theta rad, height mm)."""
+    """Feature marks of one scan: contour polylines and marker points in (theta rad, height mm).
+
+    Attributes
+    ----------
+    contours : dict of str to ndarray (n, 2)
+        Every contour's points, in the order of the generic contours.
+    markers : dict of str to ndarray (2,)
+        Every marker's point.
+    scan : str
+        The scan's name.
+    source : str
+        The file the marks were read from ("" when made in memory), for messages.
+    contour_confidence : dict of str to ndarray (n,)
+        The confidence in [0, 1] of every contour point (1: a careful person's
+        mark).  Given for some contours or none; the others get ones.  Stored
+        as read-only arrays for every contour.
+    marker_confidence : dict of str to float
+        The confidence of the markers; missing markers get 1.
+    marked_by : str
+        Who or what placed the marks: ``"hand"``, a model's name, or ""
+        (not said).
+
+    Raises
+    ------
+    InputError
+        A confidence of a contour or marker the marks do not have, a count that
+        is not the contour's, or a value that is not a finite number in [0, 1].
+    """
 
     contours: dict[str, np.ndarray]
     markers: dict[str, np.ndarray]
     scan: str = ""
     source: str = ""
+    contour_confidence: dict[str, np.ndarray] = field(default_factory=dict)
+    marker_confidence: dict[str, float] = field(default_factory=dict)
+    marked_by: str = ""
+
+    def __post_init__(self):
+        src = self.source or "marks"
+        unknown = sorted(set(self.contour_confidence) - set(self.contours))
+        if unknown:
+            raise InputError(f"{src}: confidence of contours {unknown} that the marks do not have")
+        unknown = sorted(set(self.marker_confidence) - set(self.markers))
+        if unknown:
+            raise InputError(f"{src}: confidence of markers {unknown} that the marks do not have")
+        contour_conf = {}
+        for name, pts in self.contours.items():
+            n = len(pts)
+            if name in self.contour_confidence:
+                c = np.array(self.contour_confidence[name], dtype=np.float64, copy=True).reshape(-1)
+                if c.size != n:
+                    raise InputError(f"{src}: contour {name!r} has {n} points but {c.size} confidences")
+                bad = np.nonzero(~(np.isfinite(c) & (c >= 0) & (c <= 1)))[0]
+                if bad.size:
+                    raise InputError(f"{src}: confidence of contour {name!r} point {int(bad[0])} is "
+                                     f"{float(c[bad[0]])!r}, not in [0, 1]")
+            else:
+                c = np.ones(n)
+            c.setflags(write=False)
+            contour_conf[name] = c
+        marker_conf = {}
+        for name in self.markers:
+            v = _confidence_value(self.marker_confidence.get(name, 1.0))
+            if v is None:
+                raise InputError(f"{src}: confidence of marker {name!r} is {self.marker_confidence[name]!r}, "
+                                 f"not a number in [0, 1]")
+            marker_conf[name] = v
+        object.__setattr__(self, "contour_confidence", contour_conf)
+        object.__setattr__(self, "marker_confidence", marker_conf)
+
+    def confidence(self, *, contour=None, marker=None, index=0) -> float:
+        """The confidence of one contour point (``contour``, ``index``) or of one marker."""
+        if contour is not None:
+            return float(self.contour_confidence[contour][index])
+        return self.marker_confidence[marker]
+
+    def low_confidence(self, threshold: float = LOW_CONFIDENCE) -> list[dict]:
+        """The points of a confidence below ``threshold``, contours first, in file order.
+
+        Each is ``{"contour": name, "index": k, "confidence": c, "at": [theta, height]}``
+        or ``{"marker": name, "confidence": c, "at": [theta, height]}``.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> m = Marks({"jaw": np.zeros((3, 2))}, {"ULC": np.ones(2)},
+        ...           contour_confidence={"jaw": [1, 0.2, 1]}, marker_confidence={"ULC": 0.6})
+        >>> [(p.get("contour") or p["marker"], p.get("index"), p["confidence"]) for p in m.low_confidence()]
+        [('jaw', 1, 0.2)]
+        """
+        out = []
+        for name, c in self.contour_confidence.items():
+            for k in np.nonzero(c < threshold)[0]:
+                out.append({"contour": name, "index": int(k), "confidence": float(c[k]),
+                            "at": np.asarray(self.contours[name][k], float).tolist()})
+        for name, c in self.marker_confidence.items():
+            if c < threshold:
+                out.append({"marker": name, "confidence": c, "at": np.asarray(self.markers[name], float).tolist()})
+        return out
+
+    @property
+    def all_confident(self) -> bool:
+        """Whether every point has confidence 1 (hand marks)."""
+        return (all(bool(np.all(c == 1.0)) for c in self.contour_confidence.values())
+                and all(c == 1.0 for c in self.marker_confidence.values()))
 
     def to_json(self) -> dict:
-        """The marks as the JSON object of the file format."""
-        return {"format": MARKS_FORMAT, "version": 1, "scan": self.scan, "coordinates": ["theta_rad", "height_mm"],
-                "contours": {k: np.asarray(v, float).tolist() for k, v in self.contours.items()},
-                "markers": {k: np.asarray(v, float).tolist() for k, v in self.markers.items()}}
+        """The marks as the JSON object of the file format.
+
+        ``confidence`` is written only when some point's is below 1, and then
+        only for the contours and markers that have such a point, with
+        ``"version": 2``; hand marks are version 1, as before.  ``marked_by``
+        only when set.
+        """
+        version = 1 if self.all_confident else 2
+        d = {"format": MARKS_FORMAT, "version": version, "scan": self.scan,
+             "coordinates": ["theta_rad", "height_mm"]}
+        if self.marked_by:
+            d["marked_by"] = self.marked_by
+        d["contours"] = {k: np.asarray(v, float).tolist() for k, v in self.contours.items()}
+        d["markers"] = {k: np.asarray(v, float).tolist() for k, v in self.markers.items()}
+        if not self.all_confident:
+            d["confidence"] = {
+                "contours": {k: c.tolist() for k, c in self.contour_confidence.items() if np.any(c < 1.0)},
+                "markers": {k: c for k, c in self.marker_confidence.items() if c < 1.0}}
+        return d
 
     def moved(self, *, contour=None, marker=None, index=0, to=None) -> Marks:
-        """A copy with one contour point (``contour``, ``index``) or one marker moved to ``to``."""
+        """A copy with one contour point (``contour``, ``index``) or one marker moved to ``to``.
+
+        The moved point's confidence becomes 1: a person placed it.
+        """
         contours = {k: v.copy() for k, v in self.contours.items()}
         markers = {k: v.copy() for k, v in self.markers.items()}
+        contour_conf = {k: v.copy() for k, v in self.contour_confidence.items()}
+        marker_conf = dict(self.marker_confidence)
         if contour is not None:
             contours[contour][index] = to
+            contour_conf[contour][index] = 1.0
         if marker is not None:
             markers[marker] = np.asarray(to, dtype=np.float64)
-        return Marks(contours=contours, markers=markers, scan=self.scan, source=self.source)
+            marker_conf[marker] = 1.0
+        return Marks(contours=contours, markers=markers, scan=self.scan, source=self.source,
+                     contour_confidence=contour_conf, marker_confidence=marker_conf, marked_by=self.marked_by)
 
 
 @dataclass(frozen=True)
@@ -78,15 +219,19 @@ def _load_json(path, what):
         raise FileFormatError(path, f"not valid JSON ({exc})") from None
 
 
-#: The versions of the marks and contours formats this facevis reads.
+#: The versions of the contours format this facevis reads.
 FORMAT_VERSIONS = (1,)
+#: The versions of the marks format this facevis reads: 2 is a file with confidences (a version-1
+#: reader would take its points for hand marks, so it must refuse it), 1 every other.
+MARKS_VERSIONS = (1, 2)
 
 
-def _check_version(path, d: dict) -> None:
+def _check_version(path, d: dict, versions=FORMAT_VERSIONS) -> int:
     version = d.get("version", 1)
-    if isinstance(version, bool) or version not in FORMAT_VERSIONS:
+    if isinstance(version, bool) or version not in versions:
         raise FileFormatError(path, f"format version {version!r}; this facevis reads version "
-                                    f"{', '.join(map(str, FORMAT_VERSIONS))}")
+                                    f"{', '.join(map(str, versions))}")
+    return version
 
 
 def _points(path, where, value, shape_tail):
@@ -99,18 +244,57 @@ def _points(path, where, value, shape_tail):
     return a
 
 
+def _read_confidence(path, d: dict, contours: dict, markers: dict) -> tuple[dict, dict]:
+    """The ``confidence`` object of a marks file, checked against its contours and markers."""
+    conf = d.get("confidence", {})
+    if not isinstance(conf, dict) or not set(conf) <= {"contours", "markers"}:
+        raise FileFormatError(path, "confidence must be {\"contours\": {name: [c, ...]}, \"markers\": {name: c}}")
+    cc, mc = conf.get("contours", {}), conf.get("markers", {})
+    if not isinstance(cc, dict) or not isinstance(mc, dict):
+        raise FileFormatError(path, "confidence: contours and markers must be JSON objects")
+    contour_conf = {}
+    for name, values in cc.items():
+        if name not in contours:
+            raise FileFormatError(path, f"confidence of contour {name!r}, which the marks do not have")
+        if not isinstance(values, list) or len(values) != len(contours[name]):
+            n = len(values) if isinstance(values, list) else "not a list of"
+            raise FileFormatError(path, f"confidence of contour {name!r}: {n} values for its "
+                                        f"{len(contours[name])} points")
+        checked = [_confidence_value(v) for v in values]
+        for k, (v, c) in enumerate(zip(values, checked)):
+            if c is None:
+                raise FileFormatError(path, f"confidence of contour {name!r} point {k}: {v!r} is not a number "
+                                            f"in [0, 1]")
+        contour_conf[name] = np.asarray(checked, dtype=np.float64)
+    marker_conf = {}
+    for name, v in mc.items():
+        if name not in markers:
+            raise FileFormatError(path, f"confidence of marker {name!r}, which the marks do not have")
+        c = _confidence_value(v)
+        if c is None:
+            raise FileFormatError(path, f"confidence of marker {name!r}: {v!r} is not a number in [0, 1]")
+        marker_conf[name] = c
+    return contour_conf, marker_conf
+
+
 def read_marks(path: str | os.PathLike) -> Marks:
     """Read a feature-marks JSON file.
 
     Raises
     ------
     FileFormatError
-        Not JSON, not the marks format, or points that are not finite (theta, height) pairs.
+        Not JSON, not the marks format, points that are not finite (theta,
+        height) pairs, or a ``confidence`` that does not fit the points (a
+        count that is not the contour's, a value not in [0, 1], a name the
+        marks do not have).
     """
     d = _load_json(path, "marks")
     if not isinstance(d, dict) or d.get("format") != MARKS_FORMAT:
         raise FileFormatError(path, f"not a feature-marks file (expected \"format\": \"{MARKS_FORMAT}\")")
-    _check_version(path, d)
+    version = _check_version(path, d, MARKS_VERSIONS)
+    if "confidence" in d and version < 2:
+        raise FileFormatError(path, "marks with a confidence must say \"version\": 2 (a version-1 reader would "
+                                    "take every point for a hand mark)")
     if d.get("coordinates", ["theta_rad", "height_mm"]) != ["theta_rad", "height_mm"]:
         raise FileFormatError(path, "coordinates must be [\"theta_rad\", \"height_mm\"]")
     if not isinstance(d.get("contours", {}), dict) or not isinstance(d.get("markers", {}), dict):
@@ -125,7 +309,12 @@ def read_marks(path: str | os.PathLike) -> Marks:
     for name, p in markers.items():
         if p.shape != (2,):
             raise FileFormatError(path, f"marker {name!r}: expected one [theta_rad, height_mm] pair")
-    return Marks(contours=contours, markers=markers, scan=str(d.get("scan", "")), source=str(path))
+    contour_conf, marker_conf = _read_confidence(path, d, contours, markers)
+    marked_by = d.get("marked_by", "")
+    if not isinstance(marked_by, str):
+        raise FileFormatError(path, f"marked_by must be a string, got {marked_by!r}")
+    return Marks(contours=contours, markers=markers, scan=str(d.get("scan", "")), source=str(path),
+                 contour_confidence=contour_conf, marker_confidence=marker_conf, marked_by=marked_by)
 
 
 def write_marks(marks: Marks, path: str | os.PathLike) -> Path:

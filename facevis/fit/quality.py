@@ -626,7 +626,8 @@ def _marker_errors(fitted, true_markers: dict) -> dict:
     }
 
 
-def fit_report(scan: CylindricalScan, fitted, *, true_markers: dict | None = None, crosscheck: bool = True) -> dict:
+def fit_report(scan: CylindricalScan, fitted, *, true_markers: dict | None = None, crosscheck: bool = True,
+               marks=None) -> dict:
     """The fit quality of one fitted mesh against its scan, as a JSON-ready dict.
 
     Parameters
@@ -642,6 +643,9 @@ def fit_report(scan: CylindricalScan, fitted, *, true_markers: dict | None = Non
         measured against them.
     crosscheck : bool
         Also measure the distances with pymeshlab (:func:`hausdorff_pymeshlab`).
+    marks : facevis.fit.marks.Marks, optional
+        The marks the mesh was fitted to; their low-confidence points are
+        listed (``low_confidence``), for a person to check.
 
     Returns
     -------
@@ -663,7 +667,12 @@ def fit_report(scan: CylindricalScan, fitted, *, true_markers: dict | None = Non
         distances above (``libigl``) beside them, their differences
         ``rms_diff``, ``mean_diff``, ``max_diff`` (libigl minus pymeshlab)
         and ``max_abs_point_diff`` (None when pymeshlab gave no per-point
-        values); None without ``crosscheck``.
+        values); None without ``crosscheck``;
+        ``low_confidence``: ``threshold`` (:data:`facevis.fit.marks.LOW_CONFIDENCE`),
+        ``n_points`` and ``points`` (:meth:`Marks.low_confidence
+        <facevis.fit.marks.Marks.low_confidence>`: contour and index or
+        marker, confidence, ``at`` [theta, height]) of the marks' points below
+        it; None without ``marks``.  The fit itself does not use confidences.
 
     Raises
     ------
@@ -707,6 +716,7 @@ def fit_report(scan: CylindricalScan, fitted, *, true_markers: dict | None = Non
         "void": void,
         "markers": _marker_errors(fitted, true_markers) if true_markers is not None else None,
         "crosscheck": None,
+        "low_confidence": _low_confidence(marks),
     }
     if crosscheck:
         pml = hausdorff_pymeshlab(points, fitted)
@@ -722,6 +732,16 @@ def fit_report(scan: CylindricalScan, fitted, *, true_markers: dict | None = Non
     log.debug("fit report %r: %d samples, rms %.3f mm, %d flipped", scan.name, n, report["distance"]["rms"],
               quality["n_flipped"])
     return report
+
+
+def _low_confidence(marks) -> dict | None:
+    """The fit report's list of the marks' low-confidence points (None without marks)."""
+    if marks is None:
+        return None
+    from facevis.fit.marks import LOW_CONFIDENCE
+
+    points = marks.low_confidence(LOW_CONFIDENCE)
+    return {"threshold": LOW_CONFIDENCE, "n_points": len(points), "points": points}
 
 
 def _fmt(value, spec: str) -> str:

@@ -46,6 +46,75 @@ def test_marks_survive_the_round_trip_through_the_editor_points(speaker_dir):
     assert all(0 <= p["x"] <= mapping["width"] and 0 <= p["y"] <= mapping["height"] for p in pts)
 
 
+def test_the_editor_draws_low_confidence_points_and_a_dragged_point_gets_confidence_one(speaker_dir, tmp_path):
+    from facevis.fit.marks import LOW_CONFIDENCE, Marks, read_marks, write_marks
+    from facevis.io.session import load_session
+    from facevis_apps.viewer import dropped_point, editor_image, low_confidence_count, marks_to_points, points_to_marks
+
+    session = load_session(speaker_dir)
+    hand = read_marks(session.scans["a"].marks)
+    conf = {k: np.full(len(v), 0.8) for k, v in hand.contours.items()}
+    conf["jaw"][[2, 5]] = 0.3
+    auto = read_marks(write_marks(Marks(hand.contours, hand.markers, scan=hand.scan, contour_confidence=conf,
+                                        marker_confidence={"CHN": 0.1}, marked_by="model"), tmp_path / "a.json"))
+    _, mapping = editor_image(session.read_scan("a"), auto)
+    pts = marks_to_points(auto, mapping)
+    low = [(p["name"], p["index"]) for p in pts if p["low"]]
+    assert low == [("jaw", 2), ("jaw", 5), ("CHN", 0)] and low_confidence_count(pts) == 3
+    assert all(p["low"] == (p["confidence"] < LOW_CONFIDENCE) for p in pts)
+    assert {p["confidence"] for p in pts if p["kind"] == "contour" and not p["low"]} == {0.8}
+    assert marks_to_points(hand, mapping)[0]["confidence"] == 1.0 and low_confidence_count(
+        marks_to_points(hand, mapping)) == 0
+    # the editor's round trip keeps every confidence
+    same = points_to_marks(pts, mapping, auto)
+    assert same.to_json()["confidence"] == auto.to_json()["confidence"] and same.marked_by == "model"
+    # drag the jaw's point 2 by (4, 3) mm in the image: it is a person's mark now
+    i = next(k for k, p in enumerate(pts) if (p["name"], p["index"]) == ("jaw", 2))
+    pts[i] = dropped_point(pts[i], pts[i]["x"] + 4, pts[i]["y"] + 3, mapping)
+    assert pts[i]["confidence"] == 1.0 and not pts[i]["low"] and low_confidence_count(pts) == 2
+    edited = points_to_marks(pts, mapping, auto)
+    np.testing.assert_allclose(edited.contours["jaw"][2], auto.contours["jaw"][2] + [-4 / mapping["sx"], -3],
+                               atol=1e-9)
+    assert edited.confidence(contour="jaw", index=2) == 1.0 and edited.confidence(contour="jaw", index=5) == 0.3
+    saved = read_marks(write_marks(edited, tmp_path / "saved.json"))        # what "Save marks" writes
+    d = json.loads((tmp_path / "saved.json").read_text())
+    assert d["marked_by"] == "model" and d["confidence"]["markers"] == {"CHN": 0.1}
+    assert d["confidence"]["contours"]["jaw"][2] == 1.0 and d["confidence"]["contours"]["jaw"][5] == 0.3
+    assert [(p.get("contour") or p["marker"], p.get("index")) for p in saved.low_confidence()] == [
+        ("jaw", 5), ("CHN", None)]
+    # a point moved on the page without a confidence of its own (an older page) also becomes 1
+    j = next(k for k, p in enumerate(pts) if p["name"] == "CHN")
+    pts[j] = {k: v for k, v in pts[j].items() if k not in ("confidence", "low")}
+    pts[j]["y"] -= 2
+    assert points_to_marks(pts, mapping, auto).confidence(marker="CHN") == 1.0
+
+
+def test_a_dragged_mouth_corner_moves_in_all_three_contours_and_still_fits(speaker_dir):
+    from facevis.fit.marks import match_marks, read_generic_contours, read_marks
+    from facevis.io.session import load_session
+    from facevis_apps.viewer import drop_point, editor_image, marks_to_points, points_to_marks
+
+    session = load_session(speaker_dir)
+    marks = read_marks(session.scans["a"].marks)
+    _, mapping = editor_image(session.read_scan("a"), marks)
+    pts = marks_to_points(marks, mapping)
+    i = next(k for k, p in enumerate(pts) if (p["name"], p["index"]) == ("lips_outer", 0))
+    moved = drop_point(pts, i, pts[i]["x"] + 1.5, pts[i]["y"] - 1.0, mapping)
+    copies = [(p["name"], p["index"]) for p, q in zip(moved, pts) if (p["x"], p["y"]) != (q["x"], q["y"])]
+    assert copies == [("lips_outer", 0), ("lips_inner_upper", 0), ("lips_inner_lower", 0)]
+    edited = points_to_marks(moved, mapping, marks)
+    want = marks.contours["lips_outer"][0] + [-1.5 / mapping["sx"], 1.0]
+    for name in ("lips_outer", "lips_inner_upper", "lips_inner_lower"):
+        np.testing.assert_allclose(edited.contours[name][0], want, atol=1e-9)
+    match_marks(read_generic_contours(session.generic_contours), edited)     # consistent: the refit can run
+    # only one copy moved (a page that moved one circle): the others follow in the marks
+    one = list(pts)
+    one[i] = {**pts[i], "x": pts[i]["x"] + 1.5, "y": pts[i]["y"] - 1.0}
+    edited = points_to_marks(one, mapping, marks)
+    np.testing.assert_allclose(edited.contours["lips_inner_lower"][0], want, atol=1e-9)
+    assert edited.confidence(contour="lips_inner_lower", index=0) == 1.0
+
+
 def test_images_reach_the_page_as_data_urls_and_a_damaged_image_is_named(tmp_path):
     import base64
     import io
@@ -258,6 +327,7 @@ def viewer(speaker_dir, tmp_path_factory):
     yield {"url": url, "run": run, "proc": proc, "port": port, "log": run.parent / "server.log"}
     if proc.poll() is None:
         proc.kill()
+        proc.wait(timeout=10)
     log.close()
 
 
@@ -354,6 +424,37 @@ def test_a_mark_edit_saves_a_valid_marks_file(page, viewer, speaker_dir):
     page.click("#refit")
     assert _wait(lambda: "refitted neutral" in page.inner_text("#edit-note"), timeout=60)
     assert page.locator("#edit-heatmap").count() == 1
+
+
+def test_low_confidence_points_are_hollow_and_a_dragged_one_is_saved_with_confidence_one(page, viewer):
+    from facevis.fit.marks import read_marks
+
+    page.click("#tab-marks")
+    page.wait_for_selector("circle.contour", timeout=20000)
+    assert "low confidence" in page.inner_text("#edit-legend")
+    assert page.locator("circle.low").count() == 0                          # hand marks: none
+    # two jaw points as a model would give them (the page's state, as the server loaded it for auto marks)
+    page.evaluate("""() => { const s = window.trame.state; const pts = s.get('edit_points').map((p) =>
+        (p.name === 'jaw' && (p.index === 1 || p.index === 6)) ? {...p, confidence: 0.2, low: true} : p);
+        s.set('edit_points', pts); }""")
+    assert _wait(lambda: page.locator("circle.low").count() == 2)
+    assert _wait(lambda: page.inner_text("#edit-legend").rstrip().endswith(": 2"))
+    ring = page.locator("circle.low").first
+    assert ring.get_attribute("fill") == "rgba(0,0,0,0)" and ring.get_attribute("stroke") != "black"
+    box = ring.bounding_box()
+    x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    page.mouse.move(x, y)
+    page.mouse.down()
+    page.mouse.move(x - 3, y + 4, steps=4)
+    page.mouse.up()
+    assert _wait(lambda: page.locator("circle.low").count() == 1)            # the server set it to 1
+    assert _wait(lambda: page.inner_text("#edit-legend").rstrip().endswith(": 1"))
+    page.click("#save-marks")
+    path = viewer["run"] / "view" / "marks" / "neutral.json"
+    assert _wait(lambda: "points of low confidence left" in page.inner_text("#edit-note"))
+    saved = read_marks(path)
+    assert [(p["contour"], p["index"], p["confidence"]) for p in saved.low_confidence()] == [("jaw", 6, 0.2)]
+    assert saved.confidence(contour="jaw", index=1) == 1.0
 
 
 def test_the_scan_browser_shows_the_fit_heatmap_and_the_fitted_mesh(page):
