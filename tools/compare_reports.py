@@ -10,6 +10,7 @@ were compared, the largest difference, and every path that is missing, new or di
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import json
 import math
 import sys
@@ -46,11 +47,15 @@ def compare(reference: dict[str, float], numbers: dict[str, float], tol: float =
             allow_new: tuple[str, ...] = (), renamed: tuple[tuple[str, str], ...] = RENAMED) -> dict:
     """The comparison of two path -> number maps: counts, the largest difference and what fails.
 
-    Paths that start with one of ``allow_new`` may be new (numbers that later work added to the report).
+    Paths that start with one of ``allow_new`` may be new (numbers that later work added to the report);
+    a prefix may hold ``*`` wildcards (``/fit/scans/*/low_confidence/``).
     ``renamed``: ``(now, then)`` parts of paths, so a renamed key compares with its old name.
     """
     for now, then in renamed:
         numbers = {p.replace(now, then): v for p, v in numbers.items()}
+    def allowed(p):
+        return any(fnmatch.fnmatchcase(p, prefix + "*") for prefix in allow_new)
+
     common = sorted(set(reference) & set(numbers))
     worst, worst_path, bad = 0.0, None, []
     for p in common:
@@ -68,8 +73,8 @@ def compare(reference: dict[str, float], numbers: dict[str, float], tol: float =
             bad.append((p, a, b))
     return {"compared": len(common), "max_abs_difference": worst, "max_at": worst_path,
             "missing": sorted(set(reference) - set(numbers)),
-            "new": sorted(p for p in set(numbers) - set(reference) if not p.startswith(tuple(allow_new))),
-            "allowed_new": sorted(p for p in set(numbers) - set(reference) if p.startswith(tuple(allow_new))),
+            "new": sorted(p for p in set(numbers) - set(reference) if not allowed(p)),
+            "allowed_new": sorted(p for p in set(numbers) - set(reference) if allowed(p)),
             "differ": bad, "tolerance": tol}
 
 

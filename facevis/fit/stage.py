@@ -164,7 +164,7 @@ def fit_session(session, out: str | os.PathLike, *, method: str = "beier-neely",
             fitted[name].save(tmp)
         true_markers = None if truth is None else truth.get(name)
         reports[name] = fit_report(session.read_scan(name), fitted[name], true_markers=true_markers,
-                                   crosscheck=crosscheck)
+                                   crosscheck=crosscheck, marks=read_marks(session.scans[name].marks))
     marker_errors = [m["error_mm"] for r in reports.values() if r["markers"]
                      for m in r["markers"]["per_marker"].values()]
     report = {

@@ -184,6 +184,7 @@ def _summary_rows(report: Mapping) -> list[list]:
         ["fit: largest scan RMS distance (mm)", _get(fit, "summary", "rms_mm_max")],
         ["fit: flipped triangles (all scans)", _get(fit, "summary", "n_flipped_total")],
         ["fit: marker RMS on the scans (mm)", _get(fit, "summary", "marker_rms_mm")],
+        ["fit: generic mesh adapted to the session's markers", _adapted(fit)],
         ["solve: method", _get(solve, "method")],
         ["solve: frames solved", None if solve is None else
          f"{_get(solve, 'frames_solved')} of {_get(solve, 'n_frames')}"],
@@ -194,6 +195,15 @@ def _summary_rows(report: Mapping) -> list[list]:
         ["truth: surface RMS, corrected (mm)", _get(solve, "truth", "surface_corrected", "rms_mm")],
     ]
     return [r for r in rows if r[1] is not None]
+
+
+def _adapted(fit: Mapping | None) -> str | None:
+    """One phrase on the adaptation of the generic mesh (``fit.generic.adapted``), or None when there was none."""
+    a = _get(fit, "generic", "adapted")
+    if not a:
+        return None
+    return (f"{len(a.get('added', []))} marker nodes placed from scan {a.get('reference_scan')}, "
+            f"{len(a.get('kept', []))} kept, {len(a.get('dropped', []))} dropped: {a.get('why')}")
 
 
 def _fit_rows(fit: Mapping | None) -> list[list]:

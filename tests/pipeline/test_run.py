@@ -141,8 +141,10 @@ def test_the_demo_gives_the_numbers_it_gave_before_the_redesign(run):
     spec.loader.exec_module(tool)
     reference = json.loads(tool.REFERENCE.read_text())["numbers"]
     numbers = tool.report_numbers(json.loads((run / "report.json").read_text()))
-    # later work adds numbers (the view the animation used, issue 13); none may change or go missing
-    result = tool.compare(reference, numbers, tol=1e-6, allow_new=("/outputs/animation/view/",))
+    # later work adds numbers (the view the animation used, the marks to check first, issue 13); none may change
+    # or go missing
+    result = tool.compare(reference, numbers, tol=1e-6,
+                          allow_new=("/outputs/animation/view/", "/fit/scans/*/low_confidence/"))
     assert result["compared"] == len(reference) > 2000
     assert not result["missing"] and not result["new"], (result["missing"][:5], result["new"][:5])
     assert not result["differ"], result["differ"][:5]

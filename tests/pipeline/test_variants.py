@@ -93,3 +93,7 @@ def test_a_session_of_24_markers_with_other_names_solves_without_a_hand_made_gen
     assert len(session.face_markers) == 24 and (out / "fit" / adapted["mesh"]).is_file()
     solve = json.loads((out / "report.json").read_text())["solve"]
     assert set(solve["marker_rms_per_marker_mm"]) == set(session.face_markers)
+    html = (out / "report.html").read_text()
+    assert "generic mesh adapted to the session&#x27;s markers" in html or "generic mesh adapted to the session's" \
+        in html
+    assert "24 marker nodes placed from scan neutral" in html
