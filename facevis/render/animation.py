@@ -131,8 +131,11 @@ def _audio_on_marker_clock(session, t0: float, duration: float):
     return out, rate
 
 
-def front_view(p, data: AnimationData, size, *, margin: float = 1.5) -> None:
+def front_view(p, data: AnimationData, size, *, margin: float = 1.25) -> None:
     """Look at the face of the first frame (head frame) from its front, ``data.front`` and ``data.up``.
+
+    The face fills the view (times ``margin``), measured along the view's own
+    axes, so the framing does not depend on how the lab's axes lie.
 
     Parameters
     ----------
@@ -148,7 +151,7 @@ def front_view(p, data: AnimationData, size, *, margin: float = 1.5) -> None:
     pts = pts[np.isfinite(pts).all(axis=1)]
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     front_camera(p, (lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]), size, front=data.front, up=data.up, margin=margin,
-                 view_angle=22.0)
+                 view_angle=22.0, points=pts)
 
 
 def _camera_or_front(p, data: AnimationData, camera, size):

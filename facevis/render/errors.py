@@ -225,7 +225,8 @@ def render_error_heatmap(mesh, field, *, markers_measured=None, markers_synth=No
         if camera is not None:
             camera.apply_to_plotter(p)
         else:
-            front_camera(p, mesh.bounds, size, front=front, up=up, margin=1.06, room_below=0.16)
+            front_camera(p, mesh.bounds, size, front=front, up=up, margin=1.06, room_below=0.16,
+                         points=mesh.points)
         _add_bar(p, actor.mapper, signed=signed, vmax=vmax, width_px=size[0], title=bar_title or "error (mm)",
                  text_scale=scale, position_x=0.1, position_y=0.06, width=0.8)
         # corner texts: vtkCornerAnnotation already scales them with the window
@@ -305,7 +306,7 @@ def render_error_comparison(mesh, estimate, held_out, truth, *, markers_measured
             if camera is not None:
                 camera.apply_to_plotter(p)
             else:
-                front_camera(p, mesh.bounds, (tw, th), front=front, up=up, margin=1.06)
+                front_camera(p, mesh.bounds, (tw, th), front=front, up=up, margin=1.06, points=mesh.points)
             mean = np.nanmean(f) if np.isfinite(f).any() else float("nan")
             p.add_text(f"{caption}\nmean {mean:.2f} mm", position="upper_left", font_size=10, color="black")
         p.subplot(1, 0)

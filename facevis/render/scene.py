@@ -86,7 +86,7 @@ def _unit(v, name: str) -> np.ndarray:
 
 
 def front_camera(plotter, bounds, window_size, *, front=SCAN_FRONT, up=SCAN_UP, zoom: float = 1.0,
-                 margin: float = 1.05, view_angle: float = 20.0, room_below: float = 0.0) -> None:
+                 margin: float = 1.05, view_angle: float = 20.0, room_below: float = 0.0, points=None) -> None:
     """Look at the centre of ``bounds`` from in front of the face, so that the box fills the window.
 
     The camera stands on the line through the centre of the box along
@@ -117,6 +117,10 @@ def front_camera(plotter, bounds, window_size, *, front=SCAN_FRONT, up=SCAN_UP, 
         Vertical view angle in degrees.
     room_below : float
         Extra room under the box, as a fraction of its height (for a colour bar).
+    points : array_like (n, 3), optional
+        Frame these points instead of the box: their extents along the view's
+        own axes, so that a face turned in the box's axes (a lab off the
+        face's axes) fills the window as much as a face along them.
 
     Raises
     ------
@@ -129,9 +133,16 @@ def front_camera(plotter, bounds, window_size, *, front=SCAN_FRONT, up=SCAN_UP, 
         raise InputError(f"front_camera: up {tuple(up)} lies along front {tuple(front)}")
     u = u / np.linalg.norm(u)
     right = np.cross(-f, u)
-    b = np.asarray(bounds, dtype=np.float64).reshape(3, 2)
-    corners = np.array([[x, y, z] for x in b[0] for y in b[1] for z in b[2]])
-    centre = b.mean(axis=1)
+    if points is not None:
+        corners = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        corners = corners[np.isfinite(corners).all(axis=1)]
+        basis = np.stack([right, u, f])
+        s = corners @ basis.T
+        centre = basis.T @ ((s.min(axis=0) + s.max(axis=0)) / 2)
+    else:
+        b = np.asarray(bounds, dtype=np.float64).reshape(3, 2)
+        corners = np.array([[x, y, z] for x in b[0] for y in b[1] for z in b[2]])
+        centre = b.mean(axis=1)
 
     def half(axis):
         s = corners @ axis

@@ -80,6 +80,13 @@ def test_the_views_show_the_face_frontal_and_upright_whatever_the_lab(runs, name
         view = json.loads((out / "report.json").read_text())["outputs"]["animation"]["view"]
         looking = np.subtract(view["focal_point_mm"], view["position_mm"])
         assert _angle_deg(looking, -true_front) < 10.0 and _angle_deg(view["view_up"], true_up) < 10.0, name
+        # and the face fills the frame, however the lab's axes lie: skin from the hair to the chin
+        from facevis.io.video import read_video_frames
+
+        _, frame = next(read_video_frames(out / "animation.mp4", [10]))
+        skin = frame[..., 0].astype(int) > frame[..., 2].astype(int) + 30
+        rows = np.nonzero(skin.mean(axis=1) > 0.02)[0]
+        assert (rows.max() - rows.min()) / frame.shape[0] > 0.65, name
 
 
 def test_a_session_of_24_markers_with_other_names_solves_without_a_hand_made_generic_mesh(runs):
