@@ -299,16 +299,15 @@ class FaceViewer:
         """Fit the edited scan again with the edited marks; show its fit heatmap and numbers."""
         import tempfile
 
-        from facevis.fit.adapt import session_generic
         from facevis.fit.quality import fit_report
-        from facevis.fit.stage import fit_generic_mesh
+        from facevis.fit.stage import fit_generic_mesh, fitted_generic
         from facevis.render.fit import render_fit_heatmaps
 
         s = self.state
         name = self._shape(s.edit_scan)
         marks = self._edited_marks()
         scan = self.session.read_scan(name)
-        generic, _ = session_generic(self.session)     # adapted to the session's markers, as the fit was
+        generic = fitted_generic(self.session, self.run / "fit")     # the very mesh the run's fit used
         fitted = fit_generic_mesh(scan, marks, generic=generic)
         rep = fit_report(scan, fitted, crosscheck=False, marks=marks)
         with tempfile.TemporaryDirectory() as tmp:

@@ -158,6 +158,7 @@ def plot_fold_conflict(conflict, path: str | os.PathLike, *, texture=None, theta
     -------
     pathlib.Path
     """
+    import matplotlib
     from matplotlib.collections import LineCollection, PolyCollection
 
     who = "plot_fold_conflict"
@@ -177,9 +178,10 @@ def plot_fold_conflict(conflict, path: str | os.PathLike, *, texture=None, theta
     def draw_marks(ax, *, names: bool):
         if marks is None:
             return
+        colours = matplotlib.colormaps["tab20"]
         for k, (cname, pts) in enumerate(marks.contours.items()):
             p = np.asarray(pts, dtype=np.float64)
-            ax.plot(np.degrees(p[:, 0]), p[:, 1], "-", color=f"C{k % 10}", lw=1.0, label=cname)
+            ax.plot(np.degrees(p[:, 0]), p[:, 1], "-", color=colours(k % 20), lw=1.0, label=cname)
         for mname, p in marks.markers.items():
             x, y = np.degrees(p[0]), p[1]
             ax.plot(x, y, "o", ms=3.5, mfc="#1f5fbf", mec="white", mew=0.5)
@@ -235,7 +237,9 @@ def plot_fold_conflict(conflict, path: str | os.PathLike, *, texture=None, theta
         arc = (th_h - th_h[np.unique(tri[flipped])].mean(axis=0)) * [ARC_RADIUS, 1.0]
         nearest = sorted(conflict.labels, key=lambda k: float(np.hypot(*arc[k])))
         names = list(dict.fromkeys(conflict.labels[k] for k in nearest))
-        ax1.set_title(f"{len(flipped)} flipped triangles (red) at theta {centre[0]:.1f} deg, height {centre[1]:.1f} mm",
+        plural = "s" if len(flipped) != 1 else ""
+        ax1.set_title(f"{len(flipped)} flipped triangle{plural} (red) at theta {centre[0]:.1f} deg, "
+                      f"height {centre[1]:.1f} mm",
                       fontsize=9)
         shown = [", ".join(names[i:i + 2]) for i in range(0, min(len(names), 6), 2)]
         more = f" and {len(names) - 6} more" if len(names) > 6 else ""

@@ -162,6 +162,44 @@ def _split_fixed_edges(points, reference, tri, fixed, feature, contour_edges):
         t = np.vstack([np.delete(t, [k for k, _ in rows], axis=0), np.array([r for _, pair in rows for r in pair])])
 
 
+#: A marker marked closer than this (mm of arc) to a contour, or to another marker, cannot get a node of its own.
+MIN_MARK_SPACING_MM = 0.3
+
+
+def _check_marker_spots(marks: Marks, names, src) -> None:
+    """Refuse markers marked on a contour or on another marker: their nodes would make degenerate triangles."""
+    if not names:
+        return
+    pts = {m: np.asarray(v, dtype=np.float64) * _SCALE for m, v in marks.markers.items()}
+    for m in names:
+        p = pts[m]
+        for c, line in marks.contours.items():
+            P = np.asarray(line, dtype=np.float64) * _SCALE
+            if len(P) < 2:
+                continue
+            _, _, _, dist = _nearest_segment(p, P[:-1], P[1:])
+            if dist < MIN_MARK_SPACING_MM:
+                raise InputError(f"{src}: marker {m} is marked on contour {c} ({dist:.2f} mm from it): a marker node "
+                                 f"needs a place of its own, off the contours")
+        for other, q in pts.items():
+            if other != m and np.linalg.norm(p - q) < MIN_MARK_SPACING_MM:
+                raise InputError(f"{src}: markers {m} and {other} are marked at one place "
+                                 f"({np.linalg.norm(p - q):.2f} mm apart): each needs a node of its own")
+
+
+def _check_degenerate(points, tri, src) -> None:
+    """Refuse an adapted mesh with a triangle of (nearly) no area."""
+    P = points[tri]
+    area = 0.5 * ((P[:, 1, 0] - P[:, 0, 0]) * (P[:, 2, 1] - P[:, 0, 1])
+                  - (P[:, 1, 1] - P[:, 0, 1]) * (P[:, 2, 0] - P[:, 0, 0]))
+    small = area <= 1e-6 * float(np.median(np.abs(area)))
+    if small.any():
+        at = P[small].reshape(-1, 2).mean(axis=0)
+        raise InputError(f"{src}: placing the marker nodes leaves {int(small.sum())} triangles without area at theta "
+                         f"{at[0] / ARC_RADIUS:.3f} rad, height {at[1]:.1f} mm of the generic plane: a marker is "
+                         f"marked too close to a contour or to another marker")
+
+
 def _outline_edges(tri) -> np.ndarray:
     """The edges of the mesh's outline (and of its holes): those of one triangle only."""
     e = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
@@ -297,8 +335,13 @@ def adapt_generic(generic: GenericMesh, marks: Marks, markers: Sequence[str], *,
     place = [m for m in markers if m not in keep]
     unmarked = [m for m in place if m not in marks.markers]
     if unmarked:
-        raise InputError(f"{src}: marks no position for markers {unmarked}: the generic mesh has no node for them, "
-                         f"and their nodes are placed from these marks")
+        why = "their nodes are placed again from these marks" if replace else \
+            "the generic mesh has no node for them, and their nodes are placed from these marks"
+        raise InputError(f"{src}: marks no position for markers {unmarked}: {why}")
+    if "coarse_points" in generic.mesh.field_data:
+        raise InputError("adapt_generic: the generic mesh is a refinement (refine_generic); adapt the coarse generic "
+                         "mesh, then refine the adapted one")
+    _check_marker_spots(marks, place, src)
     mesh = generic.mesh
     pts = np.asarray(mesh.points, dtype=np.float64)[:, :2] * _SCALE
     tri = np.asarray(mesh.regular_faces, dtype=np.int64)
@@ -362,8 +405,10 @@ def adapt_generic(generic: GenericMesh, marks: Marks, markers: Sequence[str], *,
         except FoldError as exc:
             near = [m for m in place if m not in split and node_of[m] in set(np.unique(t[exc.triangles]).tolist())]
             if attempt or not near:
+                at = new_pts[np.unique(t[exc.triangles])].mean(axis=0)
                 raise InputError(f"{src}: the nodes of markers {near or place} cannot be placed without folding the "
-                                 f"generic mesh ({exc})") from None
+                                 f"generic mesh: {exc.triangles.size} triangles stay flipped at theta "
+                                 f"{at[0] / ARC_RADIUS:.3f} rad, height {at[1]:.1f} mm of its plane") from None
             for m in near:              # their snapped nodes fold the mesh: insert new nodes instead
                 candidate[node_of[m]] = True
                 split.append(m)
@@ -394,6 +439,10 @@ def adapt_generic(generic: GenericMesh, marks: Marks, markers: Sequence[str], *,
     if "contour" in mesh.point_data:
         contour[:n] = np.asarray(mesh.point_data["contour"])
     th_h = new_pts / _SCALE
+    original = np.asarray(mesh.points, dtype=np.float64)[:, :2]
+    same = np.all(new_pts[:n] == pts[:n], axis=1)
+    th_h[:n][same] = original[same]                   # not through the arc-length round trip: bit for bit
+    _check_degenerate(th_h * _SCALE, tri, src)
     out = pv.PolyData.from_regular_faces(np.column_stack([th_h, np.zeros(n_new)]), tri)
     out.point_data["feature_id"] = feature_id
     out.point_data["marker"] = marker
@@ -402,7 +451,9 @@ def adapt_generic(generic: GenericMesh, marks: Marks, markers: Sequence[str], *,
     if "contour_names" in mesh.field_data:
         out.field_data["contour_names"] = np.asarray(mesh.field_data["contour_names"])
     contours = GenericContours(contours=dict(gc.contours), markers={m: int(node_of[m]) for m in markers},
-                               source=f"{gc.source} (adapted to the session's markers)" if gc.source else "")
+                               source=f"{gc.source} (adapted to the session's markers)" if gc.source else "",
+                               dropped=tuple(dict.fromkeys([*gc.dropped, *(m for m in gc.markers
+                                                                          if m not in markers)])))
     report = Adaptation(reference_scan=reference_scan or marks.scan, kept=tuple(keep), added=tuple(place),
                         dropped=tuple(m for m in gc.markers if m not in markers), inserted=tuple(inserted),
                         node_shift_mm=shift, max_neighbour_shift_mm=neighbour_shift, replaced=bool(replace),
@@ -461,20 +512,53 @@ def write_generic(generic: GenericMesh, mesh_path: str | os.PathLike, contours_p
         "contours": {k: {"nodes": [int(i) for i in nodes], "closed": bool(closed)}
                      for k, (nodes, closed) in gc.contours.items()},
         "markers": {k: int(v) for k, v in gc.markers.items()},
+        "dropped_markers": list(gc.dropped),
+        **_carried_keys(gc.source),
     })
 
 
-def crossings(marks: Marks, reference: Marks, *, markers: Sequence[str] = (), reach_mm: float = 6.0) -> list[str]:
+def _carried_keys(source: str) -> dict:
+    """Keys of the original contours file that the adaptation keeps as they are (``mouth_slit``)."""
+    import json
+
+    path = Path(source.split(" (adapted")[0]) if source else None
+    try:
+        d = json.loads(path.read_text()) if path is not None and path.is_file() else {}
+    except (OSError, ValueError):
+        return {}
+    return {k: d[k] for k in ("mouth_slit",) if isinstance(d, dict) and k in d}
+
+
+def _inside(p, poly) -> bool:
+    """Whether ``p`` lies inside the closed polygon ``poly`` (even-odd rule)."""
+    x, y = p
+    a, b = poly, np.roll(poly, -1, axis=0)
+    cross = (a[:, 1] > y) != (b[:, 1] > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xs = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
+    return bool(np.count_nonzero(cross & (xs > x)) % 2)
+
+
+def crossings(marks: Marks, reference: Marks, *, markers: Sequence[str] = (), closed=(),
+              reach_mm: float = 6.0) -> list[str]:
     """What in ``marks`` is out of the order ``reference`` (another scan's marks of the same face) has.
 
     Two kinds: two contours whose polylines cross here (not at a shared
-    point), and a marker on the other side of a nearby contour than on the
-    reference (the nearest segment within ``reach_mm``, in both scans away
-    from the contour's ends).  Returns one phrase per finding, e.g.
+    point), and a marker on the other side of a contour than on the
+    reference: inside rather than outside a ``closed`` contour (the lips'
+    outline, an eye), or, for an open one, on the other side of its nearest
+    segment within ``reach_mm`` (in both scans away from the contour's ends).
+    Returns one phrase per finding, e.g.
     ``"marker ULC lies below contour lips_inner_upper here, above it on scan neutral"``.
     """
+    closed = set(closed)
     found = []
-    polys = {k: np.asarray(v, dtype=np.float64) * _SCALE for k, v in marks.contours.items()}
+
+    def polyline(c, pts):
+        P = np.asarray(pts, dtype=np.float64) * _SCALE
+        return np.vstack([P, P[:1]]) if c in closed and len(P) > 2 else P
+
+    polys = {k: polyline(k, v) for k, v in marks.contours.items()}
     names = list(polys)
     for i, a in enumerate(names):
         for b in names[i + 1:]:
@@ -484,7 +568,8 @@ def crossings(marks: Marks, reference: Marks, *, markers: Sequence[str] = (), re
             shared = (np.linalg.norm(pa[:, None, :, None] - pb[None, :, None, :], axis=-1) < 1e-9).any(axis=(2, 3))
             if (hit & ~shared).any():
                 found.append(f"contours {a} and {b} cross here")
-    ref_polys = {k: np.asarray(v, dtype=np.float64) * _SCALE for k, v in reference.contours.items()}
+    ref_polys = {k: polyline(k, v) for k, v in reference.contours.items()}
+    where = reference.scan or "the reference"
     for m in markers:
         if m not in marks.markers or m not in reference.markers:
             continue
@@ -494,6 +579,12 @@ def crossings(marks: Marks, reference: Marks, *, markers: Sequence[str] = (), re
             R = ref_polys.get(c)
             if R is None or len(P) < 2 or len(R) != len(P):
                 continue
+            if c in closed and len(P) > 3:
+                here, there = _inside(p, P[:-1]), _inside(q, R[:-1])
+                if here != there:
+                    found.append(f"marker {m} lies {'inside' if here else 'outside'} contour {c} here, "
+                                 f"{'inside' if there else 'outside'} it on scan {where}")
+                continue
             k, u, side, dist = _nearest_segment(p, P[:-1], P[1:])
             kr, ur, side_r, dist_r = _nearest_segment(q, R[:-1], R[1:])
             ends = (k == 0 and u == 0.0) or (k == len(P) - 2 and u == 1.0) or \
@@ -502,6 +593,5 @@ def crossings(marks: Marks, reference: Marks, *, markers: Sequence[str] = (), re
                 d = P[k + 1] - P[k]
                 here = "below" if (side > 0) == (d[0] < 0) else "above"
                 there = "above" if here == "below" else "below"
-                found.append(f"marker {m} lies {here} contour {c} here, {there} it on scan "
-                             f"{reference.scan or 'the reference'}")
+                found.append(f"marker {m} lies {here} contour {c} here, {there} it on scan {where}")
     return found

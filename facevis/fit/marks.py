@@ -201,6 +201,9 @@ class GenericContours:
     contours: dict[str, tuple[tuple[int, ...], bool]]
     markers: dict[str, int]
     source: str = ""
+    #: Markers of the generic layout that an adaptation to a session's markers made ordinary nodes
+    #: (:mod:`facevis.fit.adapt`): marks that still place them are left out, not refused.
+    dropped: tuple[str, ...] = ()
 
 
 #: The largest marks or contours file read, in bytes (a real one is tens of kilobytes).
@@ -345,6 +348,9 @@ def read_generic_contours(path: str | os.PathLike, *, n_nodes: int | None = None
                 raise TypeError(f"contour {name!r}: closed must be true or false, got {closed!r}")
             contours[name] = (nodes, closed)
         markers = {name: node_id(i) for name, i in d.get("markers", {}).items()}
+        dropped = d.get("dropped_markers", [])
+        if not isinstance(dropped, list) or not all(isinstance(m, str) for m in dropped):
+            raise TypeError(f"dropped_markers must be a list of names, got {dropped!r}")
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise FileFormatError(path, f"contours need {{name: {{nodes: [...], closed: bool}}}} ({exc})") from None
     for name, (nodes, _) in contours.items():
@@ -363,7 +369,8 @@ def read_generic_contours(path: str | os.PathLike, *, n_nodes: int | None = None
         bad = [i for i in ids if not 0 <= i < n_nodes]
         if bad:
             raise FileFormatError(path, f"node ids {bad[:5]} outside the generic mesh's {n_nodes} nodes")
-    return GenericContours(contours=contours, markers=markers, source=str(path))
+    return GenericContours(contours=contours, markers=markers, source=str(path),
+                           dropped=tuple(m for m in dropped if m not in markers))
 
 
 @dataclass(frozen=True)
@@ -411,7 +418,7 @@ def match_marks(generic: GenericContours, marks: Marks, *, tolerance: float = 1e
         raise InputError(f"{src}: contours do not match {gen}: "
                          + (f"missing {missing}" if missing else "") + (" " if missing and extra else "")
                          + (f"unknown {extra}" if extra else ""))
-    unknown_markers = sorted(set(marks.markers) - set(generic.markers))
+    unknown_markers = sorted(set(marks.markers) - set(generic.markers) - set(generic.dropped))
     if unknown_markers:
         raise InputError(f"{src}: markers {unknown_markers} are not markers of {gen[4:]}")
     pos: dict[int, np.ndarray] = {}

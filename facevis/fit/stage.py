@@ -18,15 +18,15 @@ import numpy as np
 
 from facevis.errors import InputError
 from facevis.fit.filters import FeatureMorphFilter, ScanSampler
-from facevis.fit.generic import GenericMesh
+from facevis.fit.generic import GenericMesh, read_generic
 from facevis.fit.marks import Marks, read_marks
 from facevis.fit.morph import BN_A, BN_B, BN_P, FoldError
 
 #: The adapted generic mesh and its contours in the fit folder, when the fit adapted it (:mod:`facevis.fit.adapt`).
 ADAPTED_MESH, ADAPTED_CONTOURS = "generic_mesh.vtp", "generic_contours.json"
 
-__all__ = ["ADAPTED_CONTOURS", "ADAPTED_MESH", "fit_generic_mesh", "fit_session", "read_fitted_mesh",
-           "read_fitted_meshes"]
+__all__ = ["ADAPTED_CONTOURS", "ADAPTED_MESH", "fit_generic_mesh", "fit_session", "fitted_generic",
+           "read_fitted_mesh", "read_fitted_meshes"]
 
 
 def fit_generic_mesh(scan, marks, *, generic: GenericMesh, method: str = "beier-neely", a: float = BN_A,
@@ -63,7 +63,6 @@ def fit_generic_mesh(scan, marks, *, generic: GenericMesh, method: str = "beier-
     >>> import facevis
     >>> from facevis.io.session import load_session
     >>> s = load_session(Path(facevis.__file__).parents[1] / "sample_data" / "digital_speaker")
-    >>> from facevis.fit.generic import read_generic
     >>> generic = read_generic(s.generic_mesh, s.generic_contours)
     >>> fitted = fit_generic_mesh(s.read_scan("a"), s.scans["a"].marks, generic=generic)
     >>> fitted.n_points == generic.mesh.n_points
@@ -104,8 +103,10 @@ def _check_marks_on_scan(scan, marks: Marks) -> None:
         dh = max(h0 - h, h - h1, 0.0)
         dt = max(t0 - t, t - t1, 0.0) * ARC_RADIUS
         if not (np.isfinite(t) and np.isfinite(h)) or max(dh, dt) > MAX_MARK_VOID_MM:
+            where = (f"the scan's longitudes (theta {t0:.3f}..{t1:.3f} rad)" if not np.isfinite(t) or dt >= dh
+                     else f"the scan's heights ({h0:.1f}..{h1:.1f} mm)")
             raise InputError(f"scan {scan.name!r}: the mark of {what} at (theta {t:.4f} rad, height {h:.1f} mm) lies "
-                             f"outside the scan (theta {t0:.3f}..{t1:.3f} rad, height {h0:.1f}..{h1:.1f} mm)")
+                             f"outside {where}")
 
 
 def fit_session(session, out: str | os.PathLike, *, method: str = "beier-neely", crosscheck: bool = True,
@@ -230,36 +231,57 @@ def _fit_all(session, generic, adaptation, method, show_progress):
             if not markers or not session.face_markers or (adaptation is not None and adaptation.replaced):
                 raise _with_crossings(session, exc, markers) from None
             # the generic mesh's own marker nodes sit elsewhere, relative to the contours, than this face's
-            generic, adaptation = session_generic(session, replace=True)
+            try:
+                generic, adaptation = session_generic(session, replace=True)
+            except InputError as why:
+                raise _with_crossings(session, exc, markers,
+                                      note=f"placing the marker nodes again was not possible: {why}") from None
             reason = (f"the generic mesh's nodes of markers {', '.join(markers)} fold scan "
                       f"{exc.conflict.scan}: every marker node placed again from the marks of scan "
                       f"{adaptation.reference_scan}")
 
 
-def _with_crossings(session, exc, markers):
-    """The fold error, told what crosses (:func:`facevis.fit.adapt.crossings`).
+def _with_crossings(session, exc, markers, *, note: str | None = None):
+    """The fold error, told what crosses (:func:`facevis.fit.adapt.crossings`) and, with ``note``, more.
 
     Contours that cross, markers on the other side of a contour than on the first scan.
     """
     from facevis.fit.adapt import crossings
-    from facevis.fit.marks import read_marks
+    from facevis.fit.marks import read_generic_contours, read_marks
 
     conflict = exc.conflict
     if conflict is None or not conflict.scan:
         return exc
     first = session.shapes[0]
     try:
+        closed = {k for k, (_, c) in read_generic_contours(session.generic_contours).contours.items() if c}
         here = read_marks(session.scans[conflict.scan].marks)
-        found = crossings(here, read_marks(session.scans[first].marks), markers=markers) \
-            if conflict.scan != first else crossings(here, here)
+        found = crossings(here, read_marks(session.scans[first].marks), markers=markers, closed=closed) \
+            if conflict.scan != first else crossings(here, here, closed=closed)
     except InputError:
-        return exc
+        found = []
+    if note:
+        found.append(note)
     if not found:
         return exc
     msg = str(exc)
     cut = msg.rfind(" (scan ")
     text = f"{msg[:cut]}: {'; '.join(found)}{msg[cut:]}" if cut > 0 else f"{msg}: {'; '.join(found)}"
     return FoldError(text, exc.triangles, conflict=conflict, proven=exc.proven)
+
+
+def fitted_generic(session, fit_dir: str | os.PathLike) -> GenericMesh:
+    """The generic mesh a fit folder's meshes come from.
+
+    Its adapted mesh when the fit adapted one, else the session's (adapted as
+    the fit would, :func:`facevis.fit.adapt.session_generic`).
+    """
+    from facevis.fit.adapt import session_generic
+
+    fit_dir = Path(fit_dir)
+    if (fit_dir / ADAPTED_MESH).is_file() and (fit_dir / ADAPTED_CONTOURS).is_file():
+        return read_generic(fit_dir / ADAPTED_MESH, fit_dir / ADAPTED_CONTOURS)
+    return session_generic(session)[0]
 
 
 def read_fitted_mesh(path: str | os.PathLike):

@@ -156,3 +156,88 @@ def test_crossings_name_what_is_out_of_order(speaker):
     brow["brow_right"][2] = [eye[:, 0].mean(), eye[:, 1].min() - 2.0]
     crossed = Marks(contours=brow, markers=o.markers, scan="o")
     assert "contours eye_right and brow_right cross here" in crossings(crossed, neutral)
+
+
+def test_markers_marked_on_a_contour_or_on_each_other_are_refused_by_name(speaker):
+    session, generic, _ = speaker
+    neutral = read_marks(session.scans["neutral"].marks)
+    on = _renamed(neutral, {}, {"X1": np.asarray(neutral.contours["lips_outer"][3], dtype=float)})
+    with pytest.raises(InputError, match="marker X1 is marked on contour lips_outer"):
+        adapt_generic(generic, on, [*session.face_markers, "X1"])
+    twin = _renamed(neutral, {}, {"X1": neutral.markers["CMR"] + [0.0005, 0.0]})
+    with pytest.raises(InputError, match="markers X1 and CMR are marked at one place"):
+        adapt_generic(generic, twin, [*session.face_markers, "X1"])
+
+
+def test_a_refined_generic_mesh_is_adapted_before_refining_not_after(speaker):
+    from facevis.fit.generic import refine_generic
+
+    session, generic, _ = speaker
+    neutral = read_marks(session.scans["neutral"].marks)
+    with pytest.raises(InputError, match="adapt the coarse generic mesh, then refine"):
+        adapt_generic(refine_generic(generic, max_edge_mm=4.0), neutral, list(session.face_markers), replace=True)
+
+
+def test_marks_of_markers_the_adaptation_dropped_are_left_out_not_refused(speaker, session_copy, tmp_path):
+    """The session lists the generic layout minus CHN plus a new marker: the marks still place CHN (they were
+    made for the generic layout); the fit leaves CHN out instead of refusing every scan."""
+    import tomllib
+
+    from facevis.fit.stage import ADAPTED_CONTOURS, ADAPTED_MESH, fit_session, fitted_generic
+
+    session, _, truth = speaker
+    face = [m for m in session.face_markers if m != "CHN"] + ["HFC"]
+    text = session_copy.manifest.read_text()
+    raw = tomllib.loads(text)
+    old = "face = [" + ", ".join(f'"{m}"' for m in raw["markers"]["face"]) + "]"
+    session_copy.edit(old, "face = [" + ", ".join(f'"{m}"' for m in face) + "]")
+    session_copy.edit('head = ["HFC", ', "head = [")
+    session_copy.edit(', "CHN"]\nlips', "]\nlips")                        # out of registration_exclude too
+    for shape in session.shapes:
+        p = session_copy.own(f"marks/{shape}.json")
+        d = json.loads(p.read_text())
+        d["markers"]["HFC"] = [truth[shape]["markers"]["HFC"]["theta"], truth[shape]["markers"]["HFC"]["height"]]
+        p.write_text(json.dumps(d))
+    s = load_session(session_copy.path)
+    report = fit_session(s, tmp_path, crosscheck=False)
+    adapted = report["generic"]["adapted"]
+    assert adapted["dropped"] == ["CHN"] and "HFC" in adapted["added"] and report["summary"]["n_flipped_total"] == 0
+    back = fitted_generic(s, tmp_path / "fit")                # what the viewer's refit uses: the fit's own mesh
+    assert (tmp_path / "fit" / ADAPTED_MESH).is_file() and (tmp_path / "fit" / ADAPTED_CONTOURS).is_file()
+    assert back.contours.dropped == ("CHN",) and "HFC" in back.contours.markers
+
+
+def test_crossings_see_a_marker_inside_a_closed_contour(speaker):
+    from facevis.fit.adapt import crossings
+
+    session, _, _ = speaker
+    neutral = read_marks(session.scans["neutral"].marks)
+    o = read_marks(session.scans["o"].marks)
+    closed = {k for k, (_, c) in read_generic(session.generic_mesh, session.generic_contours).contours.contours.items()
+              if c}
+    assert "lips_outer" in closed
+    inside = _renamed(o, {}, {"LCR": np.asarray(o.markers["ULC"]) + [0.0, -1.0]})
+    found = crossings(inside, neutral, markers=["LCR"], closed=closed)
+    assert "marker LCR lies inside contour lips_outer here, outside it on scan neutral" in found
+
+
+def test_a_fold_the_re_placement_cannot_help_is_still_told_as_the_fold(speaker, session_copy, tmp_path):
+    """LCR marked inside the lips on scan o (outside on the others), and ULC left out of the first scan's marks,
+    so the marker nodes cannot be placed again: the error is the fold on o, what crosses, and why no re-placement."""
+    from facevis.fit.morph import FoldError
+    from facevis.fit.stage import fit_session
+
+    p = session_copy.own("marks/o.json")
+    d = json.loads(p.read_text())
+    d["markers"]["LCR"] = [d["markers"]["ULC"][0], d["markers"]["ULC"][1] - 1.0]
+    p.write_text(json.dumps(d))
+    p = session_copy.own("marks/neutral.json")
+    d = json.loads(p.read_text())
+    del d["markers"]["ULC"]
+    p.write_text(json.dumps(d))
+    with pytest.raises(FoldError) as err:
+        fit_session(load_session(session_copy.path), tmp_path, crosscheck=False)
+    msg = str(err.value)
+    assert "marks/o.json: the marks fold the mesh" in msg and "(scan o, o.echo)" in msg
+    assert "marker LCR lies inside contour lips_outer here, outside it on scan neutral" in msg
+    assert "placing the marker nodes again was not possible" in msg and err.value.conflict.scan == "o"
