@@ -178,10 +178,11 @@ def plot_fold_conflict(conflict, path: str | os.PathLike, *, texture=None, theta
     def draw_marks(ax, *, names: bool):
         if marks is None:
             return
-        colours = matplotlib.colormaps["tab20"]
+        tab = matplotlib.colormaps["tab20"]
+        colours = [tab(i) for i in range(20) if i not in (6, 7)]      # no reds: red is the fold's
         for k, (cname, pts) in enumerate(marks.contours.items()):
             p = np.asarray(pts, dtype=np.float64)
-            ax.plot(np.degrees(p[:, 0]), p[:, 1], "-", color=colours(k % 20), lw=1.0, label=cname)
+            ax.plot(np.degrees(p[:, 0]), p[:, 1], "-", color=colours[k % len(colours)], lw=1.0, label=cname)
         for mname, p in marks.markers.items():
             x, y = np.degrees(p[0]), p[1]
             ax.plot(x, y, "o", ms=3.5, mfc="#1f5fbf", mec="white", mew=0.5)
