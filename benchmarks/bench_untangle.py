@@ -179,18 +179,8 @@ def _median_s(f, repeats):
 
 def bench_warps(n_warps: int, seed: int = SEED) -> dict:
     """Part (b): the untangler and the old relaxation on the same folded warps (see the module docstring)."""
-    from facevis.fit.generic import read_generic
-
     fff = _tool()
-    session = load_session(SESSION)
-    generic = read_generic(session.generic_mesh, session.generic_contours)
-    marks = {name: read_marks(session.scans[name].marks) for name in session.shapes}
-    # the warps exactly as fold_free_fraction.measure draws them
-    neutral = marks[session.shapes[0]]
-    centre = float(np.median(np.concatenate([v[:, 0] for v in neutral.contours.values()])))
-    eye_h = float(np.mean([v[:, 1].mean() for k, v in neutral.contours.items() if k.startswith("eye")]))
-    rng = np.random.default_rng(seed)
-    warps = [fff.RealProportionsWarp(rng, centre_theta=centre, eye_h=eye_h) for _ in range(n_warps)]
+    generic, marks, warps = fff.draw_warps(SESSION, n_warps=n_warps, seed=seed)   # as fold_free_fraction.measure
     log: list = []
     refused = 0
     t0 = time.perf_counter()

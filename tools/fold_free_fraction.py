@@ -151,8 +151,12 @@ def _fits(generic, marks) -> bool:
     return not flipped_triangles(np.asarray(m.points)[:, :2] * [ARC_RADIUS, 1.0], m.regular_faces).any()
 
 
-def measure(session_dir, *, n_warps: int = 40, seed: int = 13) -> dict:
-    """Fractions of fits without a flipped triangle, before and after, over ``n_warps`` random warps."""
+def draw_warps(session_dir, *, n_warps: int, seed: int):
+    """``(generic, marks by scan, warps)``: a session's generic mesh and marks, and random warps.
+
+    ``n_warps`` warps toward real proportions centred on the session's first
+    scan's face; the same for the same ``seed``.
+    """
     from facevis.fit.marks import read_marks
 
     session = load_session(session_dir)
@@ -162,7 +166,12 @@ def measure(session_dir, *, n_warps: int = 40, seed: int = 13) -> dict:
     centre = float(np.median(np.concatenate([v[:, 0] for v in neutral.contours.values()])))
     eye_h = float(np.mean([v[:, 1].mean() for k, v in neutral.contours.items() if k.startswith("eye")]))
     rng = np.random.default_rng(seed)
-    warps = [RealProportionsWarp(rng, centre_theta=centre, eye_h=eye_h) for _ in range(n_warps)]
+    return generic, marks, [RealProportionsWarp(rng, centre_theta=centre, eye_h=eye_h) for _ in range(n_warps)]
+
+
+def measure(session_dir, *, n_warps: int = 40, seed: int = 13) -> dict:
+    """Fractions of fits without a flipped triangle, before and after, over ``n_warps`` random warps."""
+    generic, marks, warps = draw_warps(session_dir, n_warps=n_warps, seed=seed)
     result = {}
     for label, func in (("before", relax_before), ("after", filters.untangle)):
         saved = filters.untangle
