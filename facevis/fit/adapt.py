@@ -163,7 +163,7 @@ def _split_fixed_edges(points, reference, tri, fixed, feature, contour_edges):
 
 
 #: A marker marked closer than this (mm of arc) to a contour, or to another marker, cannot get a node of its own.
-MIN_MARK_SPACING_MM = 0.3
+MIN_MARK_SPACING_MM = 0.05
 
 
 def _check_marker_spots(marks: Marks, names, src) -> None:
