@@ -112,15 +112,48 @@ def _in_generic_plane(generic: GenericMesh, marks: Marks, names: Sequence[str]) 
     out = morph_points(pts, src, dst, corr.segments, [])
     sa, sb = src[corr.segments[:, 0]], src[corr.segments[:, 1]]
     ga, gb = dst[corr.segments[:, 0]], dst[corr.segments[:, 1]]
+    contour_of = _segment_contours(generic.contours, corr)
     for i, p in enumerate(pts):
         k, u, side, dist = _nearest_segment(p, sa, sb)
-        kg, _, side_g, _ = _nearest_segment(out[i], ga, gb)
-        inside = _containing_triangle(gen_mm, tri, out[i])[0] >= 0
-        if inside and (kg != k or side_g == side):
+        sides = _sides(p, sa, sb, contour_of)          # the side of each nearby contour the mark lies on
+
+        def consistent(q, sides=sides):
+            return _containing_triangle(gen_mm, tri, q)[0] >= 0 and all(
+                _side_of(q, ga[j], gb[j]) == sg for j, sg in sides.items())
+
+        if consistent(out[i]):
             continue
-        out[i] = _between_contours(p, k, u, side, dist, sa, sb, ga, gb)
-        if _containing_triangle(gen_mm, tri, out[i])[0] < 0:
-            out[i] = _into_mesh(gen_mm, tri, out[i])
+        q = _between_contours(p, k, u, side, dist, sa, sb, ga, gb)
+        if not consistent(q):
+            q = _into_mesh(gen_mm, tri, q, accept=consistent)
+        out[i] = q
+    return out
+
+
+def _segment_contours(gc: GenericContours, corr) -> np.ndarray:
+    """The contour (index in ``gc.contours``) of each segment of ``corr.segments``."""
+    node_contour = {}
+    for c, (nodes, _) in enumerate(gc.contours.values()):
+        for node in nodes:
+            node_contour.setdefault(node, set()).add(c)
+    seg_nodes = corr.nodes[corr.segments]
+    return np.array([min(node_contour[a] & node_contour[b]) if node_contour[a] & node_contour[b] else -1
+                     for a, b in seg_nodes.tolist()], dtype=np.int64)
+
+
+def _side_of(p, a, b) -> float:
+    d = b - a
+    return float(np.sign(d[0] * (p[1] - a[1]) - d[1] * (p[0] - a[0])))
+
+
+def _sides(p, sa, sb, contour_of, *, reach_mm: float = 4.0) -> dict:
+    """Segment -> side of ``p``, for the nearest segment of each contour within ``reach_mm`` (not at its ends)."""
+    out = {}
+    for c in np.unique(contour_of):
+        idx = np.nonzero(contour_of == c)[0]
+        k, u, side, dist = _nearest_segment(p, sa[idx], sb[idx])
+        if dist < reach_mm and side and 0.0 < u < 1.0:
+            out[int(idx[k])] = side
     return out
 
 
@@ -229,11 +262,12 @@ def _snap_candidate(points, candidate, p, A, B, *, n_try: int = 12) -> int:
     return -1
 
 
-def _into_mesh(points, tri, p, *, max_mm: float = 3.0):
+def _into_mesh(points, tri, p, *, max_mm: float = 3.0, accept=None):
     """A point of a hole (the mouth slit) moved just inside the mesh, by its nearest outline edge.
 
-    Points farther than ``max_mm`` from the mesh are left where they are (the
-    caller refuses them).
+    With ``accept``, by the nearest outline edge whose point ``accept`` takes
+    (the side of the slit the marks put it on).  Points farther than
+    ``max_mm`` from the mesh are left where they are (the caller refuses them).
     """
     e = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
     owner = np.tile(np.arange(len(tri)), 3)
@@ -241,12 +275,22 @@ def _into_mesh(points, tri, p, *, max_mm: float = 3.0):
     _, inv, count = np.unique(key, axis=0, return_inverse=True, return_counts=True)
     outline = count[inv.ravel()] == 1
     A, B = points[e[outline, 0]], points[e[outline, 1]]
-    k, u, _, dist = _nearest_segment(p, A, B)
-    if dist > max_mm:
+    d = B - A
+    u = np.clip(np.einsum("ij,ij->i", p - A, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-300), 0.0, 1.0)
+    foot = A + u[:, None] * d
+    dist = np.linalg.norm(p - foot, axis=1)
+    owners = owner[outline]
+    for k in np.argsort(dist)[:12]:
+        if dist[k] > max_mm:
+            break
+        centre = points[tri[owners[k]]].mean(axis=0)
+        q = foot[k] + 0.3 * (centre - foot[k])
+        if accept is None or accept(q):
+            return q
+    k = int(np.argmin(dist))
+    if dist[k] > max_mm:
         return p
-    foot = A[k] + u * (B[k] - A[k])
-    centre = points[tri[owner[outline][k]]].mean(axis=0)
-    return foot + 0.3 * (centre - foot)
+    return foot[k] + 0.3 * (points[tri[owners[k]]].mean(axis=0) - foot[k])
 
 
 def _between_contours(p, k, u, side, dist, sa, sb, ga, gb):
