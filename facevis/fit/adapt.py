@@ -74,10 +74,9 @@ def missing_markers(generic: GenericMesh, markers: Sequence[str]) -> list[str]:
 
 
 def _boundary_nodes(tri: np.ndarray, n: int) -> np.ndarray:
-    e = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
-    uniq, count = np.unique(e, axis=0, return_counts=True)
+    """Nodes on the mesh's outline (and its holes' outlines)."""
     out = np.zeros(n, bool)
-    out[uniq[count == 1].ravel()] = True
+    out[_outline_edges(tri).ravel()] = True
     return out
 
 

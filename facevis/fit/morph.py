@@ -224,6 +224,16 @@ def _reference_inverses(reference, tri):
     return inv, 0.5 * det
 
 
+def _energy_terms(X, tri, reference):
+    """Per triangle the Jacobian factor ``M`` (reference shape scaled to the area of ``X``) and weight ``w``."""
+    inv, ref_area = _reference_inverses(reference, tri)
+    cur = X[tri]
+    cur_area = 0.5 * ((cur[:, 1, 0] - cur[:, 0, 0]) * (cur[:, 2, 1] - cur[:, 0, 1])
+                      - (cur[:, 1, 1] - cur[:, 0, 1]) * (cur[:, 2, 0] - cur[:, 0, 0]))
+    scale = np.sqrt(max(cur_area.sum(), 1e-12 * ref_area.sum()) / ref_area.sum())
+    return inv / scale, ref_area / ref_area.mean()
+
+
 def _jacobians(X, tri, M):
     E = np.stack([X[tri[:, 1]] - X[tri[:, 0]], X[tri[:, 2]] - X[tri[:, 0]]], axis=2)
     return E @ M
@@ -293,12 +303,7 @@ def smooth_shapes(points, triangles, fixed, *, reference, max_iterations: int = 
     idx = np.nonzero(free)[0]
     if idx.size == 0 or not act.any():
         return X
-    inv, ref_area = _reference_inverses(reference, tri)
-    cur = X[tri]
-    cur_area = 0.5 * ((cur[:, 1, 0] - cur[:, 0, 0]) * (cur[:, 2, 1] - cur[:, 0, 1])
-                      - (cur[:, 1, 1] - cur[:, 0, 1]) * (cur[:, 2, 0] - cur[:, 0, 0]))
-    M = inv / np.sqrt(cur_area.sum() / ref_area.sum())
-    w = ref_area / ref_area.mean()
+    M, w = _energy_terms(X, tri, reference)
     with _one_blas_thread():
         res = minimize(_objective, X[idx].ravel(), args=(X, idx, tri[act], M[act], w[act], 1e-6), jac=True,
                        method="L-BFGS-B", options={"maxiter": int(max_iterations), "gtol": 1e-9})
@@ -395,13 +400,7 @@ def untangle(points, triangles, fixed, *, reference=None,
         raise FoldError(f"{int(stuck.sum())} flipped triangles have only fixed nodes around "
                         f"({at[0]:.1f}, {at[1]:.1f}) in the plane: no placement of the other nodes can unfold "
                         "them", np.nonzero(stuck)[0], proven=True)
-    inv, ref_area = _reference_inverses(X if reference is None else reference, tri)
-    cur = X[tri]
-    cur_area = 0.5 * ((cur[:, 1, 0] - cur[:, 0, 0]) * (cur[:, 2, 1] - cur[:, 0, 1])
-                      - (cur[:, 1, 1] - cur[:, 0, 1]) * (cur[:, 2, 0] - cur[:, 0, 0]))
-    scale = np.sqrt(max(cur_area.sum(), 1e-12 * ref_area.sum()) / ref_area.sum())
-    M = inv / scale
-    w_all = ref_area / ref_area.mean()
+    M, w_all = _energy_terms(X, tri, X if reference is None else reference)
     start = X.copy()
     total = 0
     seeds = np.zeros(n, bool)
