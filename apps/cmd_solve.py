@@ -6,6 +6,9 @@ import logging
 import time
 from pathlib import Path
 
+from facevis.errors import InputError
+from facevis.kinematics.solve import PRIOR_SD
+
 from ._common import add_verb, default_out, fold_pictures, number, run_inputs
 
 log = logging.getLogger("facevis")
@@ -13,22 +16,52 @@ log = logging.getLogger("facevis")
 
 def solve_options(args) -> dict:
     """The solve options of parsed arguments, checked together (``--bounds`` needs ``--method bounded``...)."""
+    from facevis.kinematics.solve import check_solve_model
     from facevis.pipeline.validate import check_solve_options
 
-    options = {"markers": args.markers, "method": args.method, "bounds": args.bounds, "ridge": args.ridge,
-               "smooth": args.smooth, "registration": args.registration, "fill_gaps": args.fill_gaps,
-               "correction": args.correct}
+    if args.paper:
+        given = [o for o, v in (("--method", args.method), ("--registration", args.registration),
+                                ("--prior", args.prior)) if v is not None]
+        if given:
+            raise InputError(f"--paper sets the paper's procedure; it cannot go with {', '.join(given)}")
+    method = args.method or ("lstsq" if args.paper else "affine")
+    registration = args.registration or ("lstsq" if args.paper else "joint")
+    prior = args.prior if args.prior is not None else ("none" if args.paper else PRIOR_SD)
+    options = {"markers": args.markers, "method": method, "bounds": args.bounds, "ridge": args.ridge,
+               "smooth": args.smooth, "registration": registration, "fill_gaps": args.fill_gaps,
+               "correction": args.correct, "prior_sd": None if prior == "none" else prior,
+               "offsets": not args.no_offsets and not args.paper, "robust": not args.no_robust and not args.paper,
+               "scan_frames": args.scan_frames, "use_exclusions": args.use_exclusions,
+               "smooth_pose": args.smooth_pose}
+    if args.smooth_pose not in (0,) and (args.smooth_pose < 5 or args.smooth_pose % 2 == 0):
+        raise InputError(f"--smooth-pose {args.smooth_pose}: expected 0 (none) or an odd number of frames >= 5")
     check_solve_options(**options)
+    check_solve_model(**options)
     return options
+
+
+def _prior(text: str):
+    """``--prior``: a standard deviation > 0, or ``none``."""
+    import argparse
+
+    if text.strip().lower() == "none":
+        return "none"
+    value = number("standard deviation", minimum=0.0)(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a standard deviation > 0 or 'none', got {text!r}")
+    return value
 
 
 def register(subparsers) -> None:
     parser = add_verb(
         subparsers, "solve", help="head-motion removal, registration, per-frame blend weights and the animation",
-        description="The paper's section 5: remove head motion from the markers, register every fitted basis mesh "
-                    "to the mean markers (6-DOF, the session's registration exclusions left out), solve the blend "
-                    "weights of every frame, and blend the moving face. Writes DIR/solve/weights.csv, "
-                    "DIR/solve/report.json, DIR/solve/basis/<shape>.vtp, DIR/solve/markers_head.trc and the "
+        description="Remove head motion from the markers, then estimate the registration of the fitted basis "
+                    "meshes, the blend weights of every frame and each marker's offset from its node together (the "
+                    "scans first aligned to each other on their rigid anatomy; affine weights with a prior toward "
+                    "the neutral shape; every marker used, with robust weights), and blend the moving face. "
+                    "--paper runs the paper's section 5 instead: each mesh registered on its own to the mean "
+                    "markers without the session's excluded markers, then least-squares weights. Writes "
+                    "DIR/solve/weights.csv, DIR/solve/report.json, DIR/solve/basis/<shape>.vtp, DIR/solve/markers_head.trc and the "
                     "animation as a ParaView time series (DIR/solve/face.pvd). Runs the fit stage first when DIR "
                     "holds no fit.",
         session=True, out="output folder (default: out/<session name>)", progress="show progress bars")
@@ -40,16 +73,39 @@ def add_solve_options(parser) -> None:
     """The options of the solve stage (shared with ``facevis run``)."""
     parser.add_argument("--markers", type=Path, default=None, metavar="FILE",
                         help="use this marker file (C3D, TRC or CSV, the session's marker names) instead")
-    parser.add_argument("--method", choices=("lstsq", "affine", "bounded", "nnls"), default="lstsq",
-                        help="weight solver (default: lstsq, the paper's; negative weights allowed)")
+    parser.add_argument("--paper", action="store_true",
+                        help="the paper's procedure: per-scan registration on the non-excluded markers, then "
+                             "unconstrained least-squares weights (--registration lstsq --method lstsq --prior none, "
+                             "no offsets, no robust weights)")
+    parser.add_argument("--method", choices=("affine", "lstsq", "bounded", "nnls"), default=None,
+                        help="weight solver (default: affine, weights that sum to one; lstsq is the paper's, any "
+                             "sum; bounded and nnls need --registration lstsq)")
+    parser.add_argument("--prior", type=_prior, default=None, metavar="SD",
+                        help=f"prior toward the neutral shape: standard deviation of each weight around it "
+                             f"(default {PRIOR_SD}; 'none' for no prior); it decides only what the markers do not")
+    parser.add_argument("--no-offsets", action="store_true",
+                        help="do not calibrate a constant offset per marker (where the marker sits from its node)")
+    parser.add_argument("--no-robust", action="store_true",
+                        help="weight every marker fully, even one that no basis shape fits")
+    parser.add_argument("--scan-frames", choices=("auto", "shared", "separate"), default="auto",
+                        help="the scans share one scanner frame (shared), or are aligned to each other on their "
+                             "rigid anatomy first (separate); auto decides from the scans (default)")
+    parser.add_argument("--use-exclusions", action="store_true",
+                        help="leave the session's registration_exclude markers out of the joint solve (by default "
+                             "every marker counts with its robust weight)")
+    parser.add_argument("--smooth-pose", type=number("number of frames", integer=True, minimum=0), default=0,
+                        metavar="N", help="smooth the head poses over N frames (odd, >= 5; 0: per-frame poses, the "
+                                          "default) where the head markers are noisy")
     parser.add_argument("--bounds", type=number("bound", allow_inf=True), nargs=2, default=None, metavar=("LO", "HI"),
                         help="weight bounds for --method bounded (LO < HI; -inf and inf allowed)")
     parser.add_argument("--ridge", type=number("penalty", minimum=0.0), default=0.0, metavar="L",
                         help="Tikhonov penalty on the weights (>= 0)")
     parser.add_argument("--smooth", type=number("penalty", minimum=0.0), default=0.0, metavar="S",
                         help="temporal smoothing penalty (second differences, >= 0), solved over the whole sequence")
-    parser.add_argument("--registration", choices=("lstsq", "irls", "trimmed"), default="lstsq",
-                        help="rigid registration of the basis meshes (default: closed-form least squares)")
+    parser.add_argument("--registration", choices=("joint", "lstsq", "irls", "trimmed"), default=None,
+                        help="registration of the basis meshes: joint (default) with the weights, or the paper's "
+                             "per-scan fit to the mean markers by least squares (lstsq), sum of distances (irls) or "
+                             "trimmed least squares")
     parser.add_argument("--fill-gaps", type=number("number of frames", integer=True, minimum=0), default=5, metavar="N",
                         help="fill marker gaps of at most N frames (default 5; 0: none)")
     parser.add_argument("--correct", action="store_true",

@@ -58,7 +58,7 @@ from facevis.errors import FileFormatError, InputError
 from facevis.fit.generic import marker_nodes
 
 __all__ = ["REFERENCE_PROTOCOL", "SURFACE_FRAME_STEP", "SURFACE_RESOLUTION", "evaluate_solution", "lip_gaps",
-           "load_reference", "reference_error_frames", "reference_vertex_error"]
+           "load_reference", "reference_error_frames", "reference_vertex_error", "registration_truth"]
 
 #: The functions a ``[truth] surface`` module must provide (see the module docstring).
 REFERENCE_PROTOCOL = ("reference_surface", "lab_from_head")
@@ -209,8 +209,88 @@ def _closure_segments(session) -> list[tuple[str, float, float]]:
     return [(ph, a, b) for ph, a, b in read_phonemes(session.phonemes) if ph in BILABIALS]
 
 
+def _mean_rigid(R, t) -> tuple[np.ndarray, np.ndarray]:
+    """The mean of rigid transforms ``(n, 3, 3), (n, 3)``: the chordal mean rotation and the mean translation."""
+    u, _, vt = np.linalg.svd(R.mean(axis=0))
+    return u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt, t.mean(axis=0)
+
+
+def registration_truth(session, reference, registered: dict, head_motion, face_names, fits=None) -> dict | None:
+    """The solve's registration of each scan against the true one, and the floor of the data.
+
+    Needs the true pose of the head in each scan (``pose`` in ``[truth] scan_markers``,
+    :func:`facevis.io.reference.read_scan_poses`) and the reference's ``lab_from_head``.
+    The head frame of the solve is the recording's mean head pose; it is tied
+    to the reference's head frame through the estimated and the true head poses
+    of every frame (their mean transform).
+
+    Returns
+    -------
+    dict or None
+        None without poses.  ``shapes``: per scan ``rotation_error_deg`` and
+        ``node_error_mm`` (RMS over the marker nodes of the registered mesh
+        against the truly registered one); ``floor``: marker RMS and held-out
+        RMS of affine weights (no prior) with the true marker positions of each
+        posture truly registered (``true_basis``, when the file lists every face
+        marker of every shape) and with the fitted marker nodes truly
+        registered (``fitted_nodes``): what the data allow, before the solve's
+        registration.
+    """
+    from facevis.io.reference import read_scan_markers, read_scan_poses
+    from facevis.kinematics.rigid import apply_rigid, invert_rigid, rotation_angle
+    from facevis.kinematics.weights import held_out_errors, solve_weights
+
+    if session.truth_scan_markers is None:
+        return None
+    shapes = list(registered)
+    poses = read_scan_poses(session.truth_scan_markers, shapes)
+    if set(poses) != set(shapes):
+        return None
+    ok = np.asarray(head_motion.valid)
+    times = np.asarray(head_motion.markers.times)
+    if not ok.any():
+        return None
+    Rt, tt = reference.lab_from_head(times[ok])
+    Rt, tt = np.asarray(Rt, dtype=np.float64).reshape(-1, 3, 3), np.asarray(tt, dtype=np.float64).reshape(-1, 3)
+    Re, te = np.asarray(head_motion.R)[ok], np.asarray(head_motion.t)[ok]
+    # p_solve = Re^T (Rt p_true + tt - te), per frame; their mean ties the two head frames
+    X_R, X_t = _mean_rigid(np.einsum("nji,njk->nik", Re, Rt), np.einsum("nji,nj->ni", Re, tt - te))
+    nodes = marker_nodes(registered[shapes[0]], face_names, who="the registered basis")
+    true_reg, out_shapes = {}, {}
+    for s in shapes:
+        Ri, ti = invert_rigid(*poses[s])                           # p_true_head = Ri p_scan + ti
+        R_true, t_true = X_R @ Ri, X_R @ ti + X_t
+        true_reg[s] = (R_true, t_true)
+        R_s = np.asarray(registered[s].field_data["registration_R"], dtype=np.float64).reshape(3, 3)
+        t_s = np.asarray(registered[s].field_data["registration_t"], dtype=np.float64).reshape(3)
+        scan_pts = apply_rigid(*invert_rigid(R_s, t_s), np.asarray(registered[s].points, dtype=np.float64)[nodes])
+        d = apply_rigid(R_s, t_s, scan_pts) - apply_rigid(R_true, t_true, scan_pts)
+        out_shapes[s] = {"rotation_error_deg": float(np.degrees(rotation_angle(R_s @ R_true.T))),
+                         "node_error_mm": float(np.sqrt(np.mean(np.sum(d * d, axis=1))))}
+    measured = np.asarray(head_motion.markers.positions)
+
+    def floor(basis):
+        sol = solve_weights(basis, measured, method="affine")
+        held = held_out_errors(basis, measured, method="affine")
+        return {"marker_rms_mm": float(sol.rms), "held_out_rms_mm": float(np.sqrt(np.nanmean(held ** 2)))}
+
+    result = {"shapes": out_shapes,
+              "rotation_error_deg_max": max(v["rotation_error_deg"] for v in out_shapes.values()),
+              "node_error_mm_max": max(v["node_error_mm"] for v in out_shapes.values()), "floor": {}}
+    truth = read_scan_markers(session.truth_scan_markers, shapes)
+    if all(all(n in truth.get(s, {}) for n in face_names) for s in shapes):
+        true_basis = np.stack([apply_rigid(*true_reg[s], np.stack([truth[s][n] for n in face_names]))
+                               for s in shapes])
+        result["floor"]["true_basis"] = floor(true_basis)
+    if fits is not None:
+        fitted = np.stack([apply_rigid(*true_reg[s], np.asarray(fits[s].points, dtype=np.float64)[nodes])
+                           for s in shapes])
+        result["floor"]["fitted_nodes"] = floor(fitted)
+    return result
+
+
 def evaluate_solution(session, registered: dict, weights, head_motion, face_names, *,
-                      correction_radius: float | None = None, show_progress=None) -> dict:
+                      correction_radius: float | None = None, show_progress=None, offsets=None, fits=None) -> dict:
     """Hold a solved face against the session's reference: surface distance and lip closures.
 
     The synthesized mesh of a frame is carried into the lab frame by the
@@ -243,6 +323,12 @@ def evaluate_solution(session, registered: dict, weights, head_motion, face_name
     correction_radius : float, optional
         Of the local correction; default
         :data:`facevis.kinematics.synthesis.CORRECTION_RADIUS_MM`.
+    offsets : array_like (n_markers, 3), optional
+        The markers' calibrated offsets from their nodes (head frame): the
+        synthesized markers are the blended nodes plus these.
+    fits : dict of str to pyvista.PolyData, optional
+        The fitted basis meshes (scan frames), for the floor of
+        :func:`registration_truth`.
 
     Returns
     -------
@@ -255,7 +341,8 @@ def evaluate_solution(session, registered: dict, weights, head_motion, face_name
         ``blend``, ``corrected`` and ``corrected_held_out``, with their
         differences (empty without lip markers or phonemes);
         ``closure_max_abs_difference_mm`` per version (None without
-        closures).
+        closures); ``registration``: :func:`registration_truth` (None
+        without the true scan poses).
 
     Raises
     ------
@@ -278,6 +365,7 @@ def evaluate_solution(session, registered: dict, weights, head_motion, face_name
     weights = np.asarray(weights, dtype=np.float64)
     times = np.asarray(head_motion.markers.times)
     measured = np.asarray(head_motion.markers.positions)
+    offsets = np.zeros((len(face_names), 3)) if offsets is None else np.asarray(offsets, dtype=np.float64)
     ok = np.isfinite(weights).all(axis=1) & np.asarray(head_motion.valid)
     mesh0 = registered[shapes[0]]
     nodes = marker_nodes(mesh0, face_names, who="the registered basis")
@@ -287,7 +375,7 @@ def evaluate_solution(session, registered: dict, weights, head_motion, face_name
         for f in progress(np.nonzero(ok)[0][::SURFACE_FRAME_STEP], desc="truth", enable=show_progress):
             pts = blend(basis, weights[f])
             if corrected:
-                pts = local_correction(pts, nodes, measured[f], radius=radius)
+                pts = local_correction(pts, nodes, measured[f] - offsets, radius=radius)
             pts = apply_rigid(head_motion.R[f], head_motion.t[f], pts)
             surface = reference.reference_surface(float(times[f]), frame="lab", resolution=SURFACE_RESOLUTION)
             d = np.abs(scan_to_mesh_distance(pts, surface, signed=False))
@@ -311,14 +399,15 @@ def evaluate_solution(session, registered: dict, weights, head_motion, face_name
                 continue
             f = int(inside[np.argmin(mgap[inside])])
             pts = blend(basis, weights[f])
+            target = measured[f] - offsets              # where the nodes should be, for the measured markers
             versions = {
                 "blend": pts,
-                "corrected": local_correction(pts, nodes, measured[f], radius=radius),
-                "corrected_held_out": local_correction(pts, nodes[others], measured[f][others], radius=radius),
+                "corrected": local_correction(pts, nodes, target, radius=radius),
+                "corrected_held_out": local_correction(pts, nodes[others], target[others], radius=radius),
             }
             entry = {"phoneme": ph, "time_s": float(times[f]), "measured_gap_mm": float(mgap[f])}
             for k, p in versions.items():
-                gap = float(np.linalg.norm(p[nodes[u]] - p[nodes[lo]]))
+                gap = float(np.linalg.norm(p[nodes[u]] + offsets[u] - p[nodes[lo]] - offsets[lo]))
                 entry[f"{k}_gap_mm"] = gap
                 entry[f"{k}_difference_mm"] = gap - float(mgap[f])
             closures.append(entry)
@@ -330,6 +419,7 @@ def evaluate_solution(session, registered: dict, weights, head_motion, face_name
         "correction_radius_mm": radius,
         "closures": closures,
         "closure_max_abs_difference_mm": worst,
+        "registration": registration_truth(session, reference, registered, head_motion, face_names, fits=fits),
     }
 
 
@@ -398,7 +488,7 @@ def reference_error_frames(session, solve_dir: str | os.PathLike, *, frames=None
     measured = np.asarray(result.markers.positions)
     basis = result.basis
     held = result.held_out
-    synth = blend(result.basis_markers, np.nan_to_num(weights))
+    synth = result.synthesized_markers()
     residuals = frame_marker_residuals(synth, measured)
     ok = result.solved & np.isfinite(result.R).all(axis=(1, 2))
     nodes = result.marker_nodes

@@ -5,6 +5,13 @@ really were on each basis scan, in the scan's own Cartesian frame (mm)::
 
     {"<shape>": {"markers": {"<marker>": {"xyz": [x, y, z], ...}, ...}, ...}, ...}
 
+A shape may also say where the scanned head really was, ``"pose": {"R":
+[[...], [...], [...]], "t": [x, y, z]}`` with ``p_scan = R p_head + t``, the
+head frame being the one of the reference surface's ``lab_from_head``
+(:func:`read_scan_poses`); the solve then measures its registration of each
+scan against the true one and reports the floor of the data (the true
+marker positions of each posture, truly registered).
+
 Other keys (per shape or per marker) are allowed and ignored.  The fit stage
 measures the marker nodes of each fitted mesh against them
 (``true_markers`` of :func:`facevis.fit.quality.fit_report`).  The reference surface and
@@ -22,7 +29,7 @@ import numpy as np
 from facevis.errors import FileFormatError
 from facevis.files import open_regular_file
 
-__all__ = ["read_scan_markers"]
+__all__ = ["read_scan_markers", "read_scan_poses"]
 
 
 def read_scan_markers(path: str | os.PathLike, shapes) -> dict[str, dict[str, np.ndarray]]:
@@ -67,3 +74,48 @@ def read_scan_markers(path: str | os.PathLike, shapes) -> dict[str, dict[str, np
                 AttributeError) as exc:
             raise FileFormatError(path, f"not the reference markers of the scans: expected per shape its markers' "
                                         f"xyz ({type(exc).__name__}: {exc})") from None
+
+
+def read_scan_poses(path: str | os.PathLike, shapes) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The true pose of the head in each scan, where the file gives it: shape -> ``(R, t)``, ``p_scan = R p_head + t``.
+
+    Shapes without a ``pose`` are left out (an empty dict when none has one).
+
+    Raises
+    ------
+    FileFormatError
+        When the file is unreadable, or a ``pose`` is not a rotation ``R`` (3 x 3) and ``t`` (3).
+
+    Examples
+    --------
+    >>> from pathlib import Path
+    >>> import facevis
+    >>> from facevis.io.session import load_session
+    >>> s = load_session(Path(facevis.__file__).resolve().parents[1] / "sample_data" / "digital_speaker")
+    >>> R, t = read_scan_poses(s.truth_scan_markers, ["a"])["a"]
+    >>> R.shape, t.shape
+    ((3, 3), (3,))
+    """
+    path = Path(path)
+    with open_regular_file(path, "the reference markers of the scans (JSON)") as fh:
+        try:
+            d = json.loads(fh.read().decode("utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+            raise FileFormatError(path, f"not valid JSON ({type(exc).__name__}: {exc})") from None
+    if not isinstance(d, dict):
+        raise FileFormatError(path, "not the reference markers of the scans: a JSON object of shapes expected")
+    out = {}
+    for name in shapes:
+        pose = d.get(name, {}).get("pose") if isinstance(d.get(name), dict) else None
+        if pose is None:
+            continue
+        try:
+            R = np.asarray(pose["R"], dtype=np.float64).reshape(3, 3)
+            t = np.asarray(pose["t"], dtype=np.float64).reshape(3)
+        except (KeyError, TypeError, ValueError):
+            raise FileFormatError(path, f"{name}: pose must hold R (3 x 3) and t (3)") from None
+        if not (np.isfinite(R).all() and np.isfinite(t).all() and np.allclose(R @ R.T, np.eye(3), atol=1e-6)
+                and np.linalg.det(R) > 0):
+            raise FileFormatError(path, f"{name}: pose R is not a rotation")
+        out[name] = (R, t)
+    return out

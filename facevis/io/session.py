@@ -89,7 +89,14 @@ class Session:
     truth_scan_markers: Path | None = None
     #: The Python module that gives the reference surface at any time (``[truth] surface``), or None.
     truth_surface: str | None = None
+    #: The basis shape of the rest posture (``[session] neutral``; by default the first shape).
+    neutral_shape: str | None = None
     raw: dict = field(repr=False, default_factory=dict)
+
+    @property
+    def neutral(self) -> str:
+        """The rest posture's shape: the one the weight prior pulls toward (``[session] neutral``, else the first)."""
+        return self.neutral_shape if self.neutral_shape is not None else self.shapes[0]
 
     @property
     def shapes(self) -> tuple[str, ...]:
@@ -284,6 +291,9 @@ def load_session(path: str | os.PathLike) -> Session:
             raise FileFormatError(manifest, f"[session] shapes {list(order)} do not match the [scans] tables "
                                             f"{list(scans)}")
         scans = {k: scans[k] for k in order}
+    neutral = sess.get("neutral")
+    if neutral is not None and (not isinstance(neutral, str) or neutral not in scans):
+        raise FileFormatError(manifest, f"[session] neutral must name one of the shapes {list(scans)}, got {neutral!r}")
     gen = _table(raw, "generic", manifest)
     mk = _table(raw, "markers", manifest)
     face = _names(manifest, "markers", mk, "face")
@@ -345,7 +355,7 @@ def load_session(path: str | os.PathLike) -> Session:
         lab_front=None if front is None else tuple(float(x) for x in front), lip_markers=lips,
         phonemes=_path(root, manifest, "annotations", an, "phonemes"),
         truth_scan_markers=_path(root, manifest, "truth", tr, "scan_markers"), truth_surface=surface,
-        raw=raw,
+        neutral_shape=neutral, raw=raw,
     )
 
 

@@ -22,10 +22,17 @@ import numpy as np
 from facevis.errors import FileFormatError, InputError
 from facevis.fit.generic import marker_nodes
 
-__all__ = ["SOLVE_FILES", "SolveResult", "read_solve", "solve_session"]
+__all__ = ["PRIOR_SD", "REGISTRATIONS", "SOLVE_FILES", "SolveResult", "check_solve_model", "read_solve",
+           "solve_session"]
 
 #: The files of a solve folder that :func:`read_solve` needs (besides ``basis/<shape>.vtp``).
 SOLVE_FILES = ("report.json", "weights.csv", "head_pose.csv", "markers_head.trc", "held_out.csv")
+
+#: The default prior toward neutral: standard deviation of each blend weight around the neutral shape.
+PRIOR_SD = 0.5
+
+#: The registrations of :func:`solve_session`: the joint solve, or the paper's per-scan criteria.
+REGISTRATIONS = ("joint", "lstsq", "irls", "trimmed")
 
 log = logging.getLogger(__name__)
 
@@ -117,15 +124,28 @@ class SolveResult:
         return self.basis[:, self.marker_nodes]
 
     @property
+    def offsets(self) -> np.ndarray:
+        """Each face marker's calibrated offset from its node ``(n_markers, 3)``, head frame, mm (zeros if none)."""
+        stored = (self.report.get("calibration") or {}).get("offsets_mm") or {}
+        out = np.zeros((len(self.names), 3))
+        for i, n in enumerate(self.names):
+            if n in stored:
+                out[i] = np.asarray(stored[n], dtype=np.float64)
+        return out
+
+    @property
     def solved(self) -> np.ndarray:
         """Frames whose weights were solved ``(n_frames,)`` bool."""
         return np.isfinite(self.weights).all(axis=1)
 
     def synthesized_markers(self) -> np.ndarray:
-        """The blended marker nodes of every frame ``(n_frames, n_markers, 3)``, head frame (NaN if unsolved)."""
+        """The model's markers of every frame ``(n_frames, n_markers, 3)``, head frame (NaN if unsolved).
+
+        The blended marker nodes plus each marker's calibrated offset (:attr:`offsets`).
+        """
         from facevis.kinematics.weights import blend
 
-        synth = blend(self.basis_markers, np.nan_to_num(self.weights))
+        synth = blend(self.basis_markers, np.nan_to_num(self.weights)) + self.offsets
         synth[~self.solved] = np.nan
         return synth
 
@@ -217,6 +237,148 @@ def read_solve(folder: str | os.PathLike, *, session=None) -> SolveResult:
                        markers=markers, held_out=held, basis_meshes=meshes)
 
 
+def check_solve_model(*, method: str = "affine", bounds=None, ridge: float = 0.0, registration: str = "joint",
+                      prior_sd: float | None = PRIOR_SD, scan_frames: str = "auto", **_ignored) -> None:
+    """The choices of the solve's model checked together, before any work (raises InputError naming the options)."""
+    from facevis.kinematics.joint import SCAN_FRAMES
+
+    if registration not in REGISTRATIONS:
+        raise InputError(f"--registration {registration!r}: expected one of {', '.join(REGISTRATIONS)}")
+    if registration == "joint":
+        if method != "affine":
+            raise InputError(f"--method {method}: the joint registration solves affine weights (they sum to one, "
+                             f"so the lab frame cannot change them); use --method affine, or --registration lstsq "
+                             f"for the paper's procedure with another solver")
+        if bounds is not None or (ridge or 0) > 0:
+            raise InputError("--bounds and --ridge go with the paper's registration (--registration lstsq); the "
+                             "joint solve's prior toward neutral is --prior")
+    if prior_sd is not None and (isinstance(prior_sd, bool) or not isinstance(prior_sd, int | float)
+                                 or not np.isfinite(prior_sd) or prior_sd <= 0):
+        raise InputError(f"--prior {prior_sd!r}: expected a standard deviation > 0, or none")
+    if scan_frames not in SCAN_FRAMES:
+        raise InputError(f"--scan-frames {scan_frames!r}: expected one of {', '.join(SCAN_FRAMES)}")
+
+
+def _per_frame_rms(residual: np.ndarray) -> np.ndarray:
+    valid = np.isfinite(residual)
+    n = valid.sum(axis=1)
+    out = np.full(residual.shape[0], np.nan)
+    out[n > 0] = np.sqrt(np.nansum(residual ** 2, axis=1)[n > 0] / n[n > 0])
+    return out
+
+
+def _registered_mesh(mesh, R, t):
+    """A basis mesh moved into the head frame, ``p_head = R p_scan + t``, with the transform in its field data."""
+    from facevis.kinematics.rigid import apply_rigid
+
+    m = mesh.copy(deep=True)
+    m.points = apply_rigid(R, t, np.asarray(mesh.points, dtype=np.float64))
+    if "Normals" in m.point_data:
+        m.point_data["Normals"] = np.asarray(mesh.point_data["Normals"]) @ np.asarray(R).T
+    m.field_data["registration_R"] = np.asarray(R)
+    m.field_data["registration_t"] = np.asarray(t)
+    return m
+
+
+def _rest_weights(weights: np.ndarray, shapes, neutral: int) -> dict:
+    """The weights of the stillest second of the recording: the rest pose, which should read neutral."""
+    solved = np.isfinite(weights).all(axis=1)
+    frames = np.flatnonzero(solved)
+    if frames.size == 0:
+        return {"neutral": shapes[neutral], "frames": [], "weights": None}
+    k = weights[frames]
+    d = np.linalg.norm(k - np.eye(len(shapes))[neutral], axis=1)
+    # the frames closest to neutral in the solve's own answer say nothing; take the stillest run instead
+    speed = np.r_[0.0, np.linalg.norm(np.diff(k, axis=0), axis=1)]
+    n = max(1, min(frames.size, 30))
+    window = np.convolve(speed, np.ones(n) / n, mode="valid")
+    start = int(np.argmin(window))
+    mean = k[start:start + n].mean(axis=0)
+    return {"neutral": shapes[neutral], "frames": [int(frames[start]), int(frames[start + n - 1])],
+            "weights": {s: float(v) for s, v in zip(shapes, mean)}, "neutral_weight": float(mean[neutral]),
+            "distance_from_neutral": float(np.linalg.norm(mean - np.eye(len(shapes))[neutral])),
+            "closest_frame_distance": float(d.min())}
+
+
+def _solve_joint(session, fits, fit_dir, measured, face_names, options, *, neutral, prior_sd, offsets, robust,
+                 scan_frames, use_exclusions) -> dict:
+    """The joint solve (:mod:`facevis.kinematics.joint`) and what the solve stage writes of it."""
+    from facevis.kinematics.joint import align_scans, basis_conditioning, joint_held_out, marker_flags, solve_joint
+    from facevis.kinematics.rigid import rotation_angle
+
+    shapes = list(session.shapes)
+    P = np.stack([np.asarray(fits[s].points, dtype=np.float64) for s in shapes])
+    nodes = marker_nodes(fits[shapes[0]], face_names, who=str(fit_dir / f"{shapes[0]}.vtp"))
+    for s in shapes[1:]:
+        _basis_markers(fits[s], face_names, fit_dir / f"{s}.vtp")       # every mesh has every marker node
+    alignment = align_scans(P, shapes, reference=neutral, frames=scan_frames)
+    B = np.stack([alignment.apply(j, P[j][nodes]) for j in range(len(shapes))])
+    exclude = np.array([n in session.registration_exclude for n in face_names]) if use_exclusions else None
+    sol = solve_joint(B, measured, neutral=neutral, prior_sd=prior_sd, offsets=offsets, robust=robust,
+                      exclude=exclude, smooth=options["smooth"], smooth_order=options["smooth_order"],
+                      rate_hz=options["rate_hz"])
+    held = joint_held_out(sol, B, measured)
+    registered, per_shape = {}, {}
+    for j, s in enumerate(shapes):
+        R = sol.R @ alignment.R[j]
+        t = sol.R @ alignment.t[j] + sol.t
+        registered[s] = _registered_mesh(fits[s], R, t)
+        per_shape[s] = {"method": "joint", "R": [[float(v) for v in row] for row in R], "t_mm": [float(v) for v in t],
+                        "rotation_deg": float(np.degrees(rotation_angle(R)))}
+    flags = marker_flags(sol, face_names, postures=shapes)
+    settings = dict(sol.settings)
+    settings.update({"ridge_mm2": float(sol.ridge), "sigma_mm": float(sol.sigma_mm), "iterations": sol.iterations,
+                     "converged": sol.converged, "scan_frames": scan_frames,
+                     "excluded": [face_names[i] for i in settings.get("excluded", [])]})
+    weights = np.asarray(sol.weights)
+    return {
+        "registered": registered, "weights": weights, "held": held, "offsets": np.asarray(sol.offsets),
+        "rms": sol.rms, "rms_per_marker": np.asarray(sol.rms_per_marker),
+        "rms_per_frame": _per_frame_rms(np.asarray(sol.residual)), "settings": settings,
+        "conditioning": basis_conditioning(sol.registered(B), shapes, neutral=neutral),
+        "scan_alignment": alignment.report(),
+        "registration": {"method": "joint", "markers": list(face_names), "excluded": settings["excluded"],
+                         "marker_weights": {n: float(w) for n, w in zip(face_names, sol.marker_weights)},
+                         "shapes": per_shape},
+        "excluded": settings["excluded"], "markers": flags, "rest_weights": _rest_weights(weights, shapes, neutral),
+    }
+
+
+def _solve_paper(session, fits, fit_dir, measured, face, face_names, options, *, registration, neutral,
+                 prior_sd) -> dict:
+    """The paper's procedure: each basis mesh registered on its own to the mean markers, then the weights."""
+    from facevis.kinematics.joint import basis_conditioning
+    from facevis.kinematics.registration import mean_marker_positions, register_basis, registration_report
+    from facevis.kinematics.weights import condition_number, held_out_errors, solve_weights
+
+    shapes = list(session.shapes)
+    mean = mean_marker_positions(face)
+    basis_markers = {name: _basis_markers(m, face_names, fit_dir / f"{name}.vtp") for name, m in fits.items()}
+    regs = register_basis(basis_markers, mean, names=face_names, exclude=list(session.registration_exclude),
+                          method=registration)
+    registered = {name: _registered_mesh(mesh, regs[name].R, regs[name].t) for name, mesh in fits.items()}
+    basis = np.stack([_basis_markers(registered[n], face_names, fit_dir / f"{n}.vtp") for n in shapes])
+    options = dict(options)
+    if prior_sd is not None:
+        # the same prior as the joint solve's: a ridge toward neutral, sigma^2 / prior_sd^2, sigma from a plain solve
+        plain = solve_weights(basis, measured, **options)
+        sigma2 = float(np.nanmean(np.asarray(plain.residual) ** 2)) / 3.0
+        options.update(ridge=options["ridge"] + sigma2 / prior_sd ** 2, reference=np.eye(len(shapes))[neutral])
+    sol = solve_weights(basis, measured, **options)
+    held = held_out_errors(basis, measured, **options)
+    conditioning = basis_conditioning(basis, shapes, neutral=neutral)
+    conditioning["condition_number_design"] = float(condition_number(basis))
+    if options["method"] != "affine":
+        conditioning["condition_number"] = conditioning["condition_number_design"]
+    weights = np.asarray(sol.weights)
+    return {"registered": registered, "weights": weights, "held": held, "offsets": np.zeros((len(face_names), 3)),
+            "rms": sol.rms, "rms_per_marker": np.asarray(sol.rms_per_marker),
+            "rms_per_frame": np.asarray(sol.rms_per_frame), "settings": dict(sol.settings, registration=registration,
+                                                                             prior_sd=prior_sd),
+            "conditioning": conditioning, "registration": registration_report(regs),
+            "excluded": list(session.registration_exclude), "rest_weights": _rest_weights(weights, shapes, neutral)}
+
+
 def _stored_path(path, solve_dir: Path) -> str:
     """How report.json names a file: relative to the solve folder when it lies in the same run, else absolute."""
     path = Path(path).absolute()
@@ -227,8 +389,10 @@ def _stored_path(path, solve_dir: Path) -> str:
 
 
 def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike | None = None,
-                  method: str = "lstsq", bounds=None, ridge: float = 0.0, smooth: float = 0.0,
-                  smooth_order: int = 2, registration: str = "lstsq", fill_gaps: int = 5, smooth_pose: int = 0,
+                  method: str = "affine", bounds=None, ridge: float = 0.0, smooth: float = 0.0,
+                  smooth_order: int = 2, registration: str = "joint", prior_sd: float | None = PRIOR_SD,
+                  offsets: bool = True, robust: bool = True, scan_frames: str = "auto", use_exclusions: bool = False,
+                  fill_gaps: int = 5, smooth_pose: int = 0,
                   correction: bool = False, correction_radius: float | None = None,
                   time_series: bool = True, fit_dir: str | os.PathLike | None = None,
                   truth_of: str | os.PathLike | None = None, evaluate=None, show_progress=None) -> dict:
@@ -243,11 +407,30 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
         Output folder; results go to ``out/solve/``.
     markers : path-like, optional
         A marker file to use instead of the session's (same marker names).
-    method : {"lstsq", "affine", "bounded", "nnls"}
+    method : {"affine", "lstsq", "bounded", "nnls"}
         Weight solver (:func:`facevis.kinematics.weights.solve_weights`); ``bounds``,
-        ``ridge``, ``smooth`` and ``smooth_order`` are passed on.
-    registration : {"lstsq", "irls", "trimmed"}
-        Rigid registration of the basis meshes (:mod:`facevis.kinematics.registration`).
+        ``ridge``, ``smooth`` and ``smooth_order`` are passed on.  The joint
+        registration solves affine weights only.
+    registration : {"joint", "lstsq", "irls", "trimmed"}
+        ``"joint"`` (default): the scans aligned to each other on their rigid
+        anatomy, then one registration estimated together with the weights and
+        the markers' offsets (:mod:`facevis.kinematics.joint`).  The others: the
+        paper's procedure, each basis mesh registered on its own to the mean
+        markers (:mod:`facevis.kinematics.registration`, with the session's
+        exclusion list), then the weights.
+    prior_sd : float or None
+        The prior toward the neutral shape (:func:`facevis.kinematics.joint.solve_joint`):
+        standard deviation of each weight around neutral; None for none.  With
+        the paper's registration it is a ridge of the same strength.
+    offsets : bool
+        Calibrate a constant offset per marker (joint only).
+    robust : bool
+        Weight down markers that no shape fits (joint only).
+    scan_frames : {"auto", "shared", "separate"}
+        How the scans' frames are treated (:func:`facevis.kinematics.joint.align_scans`; joint only).
+    use_exclusions : bool
+        Joint: leave the session's ``registration_exclude`` markers out of the
+        solve (by default every marker counts, with its robust weight).
     fill_gaps : int
         Fill marker gaps up to this many frames (:mod:`facevis.kinematics.headmotion`).
     smooth_pose : int
@@ -286,11 +469,11 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
     from facevis.io.markers import read_markers, write_markers
     from facevis.io.tables import weights_to_csv, write_head_poses
     from facevis.kinematics.headmotion import remove_head_motion
-    from facevis.kinematics.registration import mean_marker_positions, register_basis, registration_report
-    from facevis.kinematics.rigid import apply_rigid
     from facevis.kinematics.synthesis import CORRECTION_RADIUS_MM, BlendShapes, write_time_series
-    from facevis.kinematics.weights import condition_number, held_out_errors, held_out_summary, solve_weights
+    from facevis.kinematics.weights import held_out_summary
 
+    check_solve_model(method=method, bounds=bounds, ridge=ridge, registration=registration, prior_sd=prior_sd,
+                      scan_frames=scan_frames)
     out = Path(out)
     if fit_dir is not None:
         fit_dir = Path(fit_dir)
@@ -327,34 +510,27 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
     if empty.all():
         raise InputError(f"{marker_path}: no frame has a face marker (and a head pose)")
 
-    # registration of every basis mesh onto the mean markers of the recording (head frame)
-    mean = mean_marker_positions(face)
-    basis_markers = {name: _basis_markers(m, face_names, fit_dir / f"{name}.vtp") for name, m in fits.items()}
-    regs = register_basis(basis_markers, mean, names=face_names, exclude=list(session.registration_exclude),
-                          method=registration)
     solve_dir = out / "solve"
     (solve_dir / "basis").mkdir(parents=True, exist_ok=True)
-    registered = {}
-    for name, mesh in fits.items():
-        r = regs[name]
-        m = mesh.copy(deep=True)
-        m.points = apply_rigid(r.R, r.t, np.asarray(mesh.points, dtype=np.float64))
-        if "Normals" in m.point_data:
-            m.point_data["Normals"] = np.asarray(mesh.point_data["Normals"]) @ np.asarray(r.R).T
-        m.field_data["registration_R"] = np.asarray(r.R)
-        m.field_data["registration_t"] = np.asarray(r.t)
-        registered[name] = m
-        with atomic_path(solve_dir / "basis" / f"{name}.vtp") as tmp:
-            m.save(tmp)
-    basis = np.stack([_basis_markers(registered[n], face_names, solve_dir / "basis" / f"{n}.vtp")
-                      for n in session.shapes])
-
     options = {"method": method, "bounds": bounds, "ridge": ridge, "smooth": smooth, "smooth_order": smooth_order,
                "rate_hz": face.rate_hz}
-    sol = solve_weights(basis, measured, **options)
-    held = held_out_errors(basis, measured, **options)
+    neutral = session.shapes.index(session.neutral)
+    if registration == "joint":
+        fit = _solve_joint(session, fits, fit_dir, measured, face_names, options, neutral=neutral,
+                           prior_sd=prior_sd, offsets=offsets, robust=robust, scan_frames=scan_frames,
+                           use_exclusions=use_exclusions)
+    else:
+        fit = _solve_paper(session, fits, fit_dir, measured, face, face_names, options, registration=registration,
+                           neutral=neutral, prior_sd=prior_sd)
+    registered = fit["registered"]
+    for name, m in registered.items():
+        with atomic_path(solve_dir / "basis" / f"{name}.vtp") as tmp:
+            m.save(tmp)
+    held = fit["held"]
+    weights = fit["weights"]
+    offsets_mm = fit["offsets"]
     times = np.asarray(face.times)
-    weights_to_csv(solve_dir / "weights.csv", times, sol.weights, list(session.shapes))
+    weights_to_csv(solve_dir / "weights.csv", times, weights, list(session.shapes))
     weights_to_csv(solve_dir / "held_out.csv", times, held, face_names)
     write_markers(face, solve_dir / "markers_head.trc")
     write_head_poses(solve_dir / "head_pose.csv", times, hm.R, hm.t)
@@ -362,11 +538,11 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
     blend = BlendShapes()
     for name in session.shapes:
         blend.AddInputDataObject(0, registered[name])
-    solved = np.asarray(sol.solved)
-    blend.SetWeights(times, np.where(solved[:, None], sol.weights, np.nan_to_num(sol.weights)))
+    solved = np.isfinite(weights).all(axis=1)
+    blend.SetWeights(times, np.where(solved[:, None], weights, np.nan_to_num(weights)))
     if correction:
         nodes = marker_nodes(registered[session.shapes[0]], face_names, who="the registered basis")
-        blend.SetCorrection(nodes, measured, radius=correction_radius or CORRECTION_RADIUS_MM)
+        blend.SetCorrection(nodes, measured - offsets_mm, radius=correction_radius or CORRECTION_RADIUS_MM)
     if time_series:
         write_time_series(blend, solve_dir, name="face", show_progress=show_progress)
 
@@ -377,16 +553,24 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
         "session": session.name,
         "markers_file": _stored_path(marker_path, solve_dir),
         "method": method,
-        "settings": sol.settings,
+        "registration_method": registration,
+        "settings": fit["settings"],
         "n_frames": int(times.size),
         "frames_solved": int(solved.sum()),
-        "condition_number": float(condition_number(basis)),
+        "condition_number": float(fit["conditioning"]["condition_number"]),
+        "conditioning": fit["conditioning"],
         "head_motion": hm.report(),
-        "registration": registration_report(regs),
-        "excluded_markers": list(session.registration_exclude),
-        "marker_rms_mm": float(sol.rms),
-        "marker_rms_per_marker_mm": per_marker(sol.rms_per_marker),
-        "marker_rms_per_frame_mm": [None if not np.isfinite(v) else float(v) for v in sol.rms_per_frame],
+        "scan_alignment": fit.get("scan_alignment"),
+        "registration": fit["registration"],
+        "excluded_markers": fit["excluded"],
+        "calibration": {"offsets": bool(np.any(offsets_mm != 0)),
+                        "offsets_mm": {n: [float(v) for v in o] for n, o in zip(face_names, offsets_mm)}},
+        "markers": fit.get("markers"),
+        "flagged_markers": (fit.get("markers") or {}).get("flagged", {}),
+        "rest_weights": fit["rest_weights"],
+        "marker_rms_mm": float(fit["rms"]),
+        "marker_rms_per_marker_mm": per_marker(fit["rms_per_marker"]),
+        "marker_rms_per_frame_mm": [None if not np.isfinite(v) else float(v) for v in fit["rms_per_frame"]],
         "held_out": held_out_summary(held),
         "correction": {"on": bool(correction), "radius_mm": correction_radius or CORRECTION_RADIUS_MM},
         "truth": None,
@@ -401,7 +585,8 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
                                     f"this solve used {Path(recording).name}")
             log.info("%s", report["truth_note"])
         else:
-            report["truth"] = evaluate(session, registered, sol.weights, hm, face_names,
-                                       correction_radius=correction_radius, show_progress=show_progress)
+            report["truth"] = evaluate(session, registered, weights, hm, face_names,
+                                       correction_radius=correction_radius, show_progress=show_progress,
+                                       offsets=offsets_mm, fits=fits)
     write_json(solve_dir / "report.json", report)
     return report

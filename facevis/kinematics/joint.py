@@ -1,0 +1,758 @@
+"""The joint solve: the scans' registration, the blend weights and the markers' calibration estimated together.
+
+The paper registers each basis scan to the recording on its own, on a
+hand-picked set of markers, then solves least-squares weights
+(:mod:`facevis.kinematics.registration`, :mod:`facevis.kinematics.weights`).  On
+a face whose "rigid" markers move with the jaw that design, not the data, sets
+the error: a few degrees of registration error per scan move the marker nodes
+by millimetres.  This module estimates everything the recording can tell
+together (docs: solve).
+
+The model
+    The fitted basis meshes are first brought into one scan frame
+    (:func:`align_scans`): the scans are registered to each other on their
+    rigid anatomy (the nodes that move least between the scans: forehead, nose,
+    temples), or are found to share one scanner frame already.  In that common
+    frame the marker nodes of shape ``s`` are ``b_s,i``.  Then, for every frame
+    ``f`` and face marker ``i``, the measured marker in the head frame is
+
+        ``m_f,i = G(sum_s k_f,s b_s,i) + o_i + noise``,  with ``sum_s k_f,s = 1``,
+
+    where ``G`` is one rigid transform (common scan frame to head frame), ``k_f``
+    the affine blend weights of the frame and ``o_i`` a constant offset of the
+    marker from its node (where the marker really sits; with no net rigid
+    motion, so that ``G`` and the offsets do not trade).  The unknowns are
+    found by minimizing
+
+        ``sum_f,i w_i |G(sum_s k_f,s b_s,i) + o_i - m_f,i|^2 + lambda sum_f |k_f - e_neutral|^2``
+
+    by alternation: the weights of every frame (one batched linear solve,
+    :mod:`facevis.kinematics.weights`), then ``G`` (one weighted Procrustes over
+    every frame and marker), then the marker weights ``w_i``.  ``G`` is found
+    first with ``o = 0``; the offsets are then calibrated with ``G`` held, so a
+    marker's offset never tilts the registration of all the others.
+
+    * **Affine weights** (sum one) make the answer independent of the lab frame:
+      a rotation or translation of the lab moves ``G`` and leaves every weight
+      unchanged (to rounding); the solve also works about the centroid of the
+      markers, so coordinates 1 m from the lab origin cost no precision.
+    * **The prior toward neutral** (``lambda = sigma^2 / prior_sd^2``) is a
+      Gaussian prior of standard deviation ``prior_sd`` on each weight around the
+      neutral shape, with ``sigma^2`` the per-coordinate residual variance
+      estimated from the fit itself.  It decides only the directions the markers
+      do not (near-collinear shapes); with exact data ``sigma`` and ``lambda``
+      go to 0 and known weights come back exactly.
+    * **Robust marker weights**: a marker whose RMS residual exceeds
+      :data:`ROBUST_K` times the median of the markers' is weighted down by the
+      square of the ratio (it still counts, as one marker ``ROBUST_K`` medians
+      off would), so one marker no basis can fit does not spread its error
+      over the others and no hand-made exclusion list is needed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from facevis.errors import InputError
+from facevis.kinematics.rigid import apply_rigid, kabsch, rotation_angle
+
+__all__ = [
+    "OFFSET_FLAG_MM",
+    "ROBUST_K",
+    "SCAN_FRAMES",
+    "JointSolution",
+    "ScanAlignment",
+    "align_scans",
+    "basis_conditioning",
+    "joint_held_out",
+    "marker_flags",
+    "solve_joint",
+]
+
+#: How :func:`align_scans` may treat the scans' frames.
+SCAN_FRAMES = ("auto", "shared", "separate")
+
+#: A marker whose RMS residual exceeds this many times the median marker's is weighted down.
+ROBUST_K = 3.0
+
+#: A calibrated offset (marker from its node) beyond this many mm is flagged in the report.
+OFFSET_FLAG_MM = 2.0
+
+#: The fraction of the mesh nodes that :func:`align_scans` takes as rigid anatomy.
+RIGID_FRACTION = 0.4
+
+#: ``"auto"`` takes the scans to share one frame when aligning them moves no node by more than this (mm RMS).
+SHARED_FRAME_MM = 0.1
+
+
+# ---------------------------------------------------------------------------------------------
+# The scans among themselves
+
+
+@dataclass(frozen=True, eq=False)
+class ScanAlignment:
+    """The scans brought into one frame (:func:`align_scans`); arrays are read-only.
+
+    Attributes
+    ----------
+    shapes : tuple of str
+    reference : str
+        The shape whose scan frame is the common frame.
+    R, t : ndarray (n_shapes, 3, 3), (n_shapes, 3)
+        ``p_common = R[s] p_scan_s + t[s]`` (identity where the frames are shared).
+    rigid : ndarray (n_nodes,) of bool
+        The nodes taken as rigid anatomy (those that move least between the scans).
+    spread_mm : ndarray (n_nodes,)
+        RMS distance of each node from its mean over the aligned scans.
+    rms_mm : ndarray (n_shapes,)
+        RMS distance of each aligned scan's rigid nodes from the reference scan's.
+    moved_mm : ndarray (n_shapes,)
+        RMS displacement of the rigid nodes by each scan's alignment (0 for a shared frame).
+    shared : bool
+        True when the scans are used as sharing one frame (no alignment applied).
+    mode : str
+        The ``frames`` asked for (:data:`SCAN_FRAMES`).
+    """
+
+    shapes: tuple
+    reference: str
+    R: np.ndarray
+    t: np.ndarray
+    rigid: np.ndarray
+    spread_mm: np.ndarray
+    rms_mm: np.ndarray
+    moved_mm: np.ndarray
+    shared: bool
+    mode: str
+
+    def __post_init__(self):
+        for name in ("R", "t", "rigid", "spread_mm", "rms_mm", "moved_mm"):
+            arr = np.array(getattr(self, name), copy=True)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    def apply(self, s: int, points) -> np.ndarray:
+        """Scan ``s``'s points in the common frame."""
+        return apply_rigid(self.R[s], self.t[s], points)
+
+    def report(self) -> dict:
+        """JSON-ready: the scan-to-scan transforms and how the frames were treated."""
+        return {
+            "mode": self.mode,
+            "shared_frame": bool(self.shared),
+            "reference": self.reference,
+            "rigid_nodes": int(self.rigid.sum()),
+            "n_nodes": int(self.rigid.size),
+            "shapes": {s: {"R": [[float(v) for v in row] for row in self.R[j]],
+                           "t_mm": [float(v) for v in self.t[j]],
+                           "rotation_deg": math.degrees(float(rotation_angle(self.R[j]))),
+                           "translation_mm": float(np.linalg.norm(self.t[j])),
+                           "moved_mm": float(self.moved_mm[j]),
+                           "rigid_rms_mm": float(self.rms_mm[j])}
+                       for j, s in enumerate(self.shapes)},
+        }
+
+
+def align_scans(points, shapes, *, reference: int = 0, frames: str = "auto", rigid_fraction: float = RIGID_FRACTION,
+                max_iter: int = 20) -> ScanAlignment:
+    """Register the fitted scans to each other on their rigid anatomy, or find that they share one frame.
+
+    The fitted meshes share one topology, so node ``n`` of every scan is the same
+    point of the face: the rigid anatomy is found from the data, as the
+    ``rigid_fraction`` of the nodes that move least between the scans once they
+    are aligned (forehead, nose, temples on a face; the jaw, lips and cheeks
+    move).  Alternately: align every scan to the reference on the current rigid
+    nodes (least squares over corresponding nodes), then take the nodes of the
+    smallest spread as the new rigid set, until the set is stable.
+
+    Parameters
+    ----------
+    points : array_like (n_shapes, n_nodes, 3)
+        The fitted meshes' nodes, each in its own scan frame, mm.
+    shapes : sequence of str
+    reference : int
+        The shape whose frame is the common one.
+    frames : {"auto", "shared", "separate"}
+        ``"separate"``: apply the alignment.  ``"shared"``: the scans share one
+        scanner frame (the alignment is measured and reported, not applied).
+        ``"auto"``: shared when the alignment moves no scan's rigid nodes by more
+        than :data:`SHARED_FRAME_MM` RMS, else separate.
+    rigid_fraction : float
+        In (0, 1]: the share of the nodes taken as rigid.
+
+    Returns
+    -------
+    ScanAlignment
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> a = rng.normal(size=(200, 3)) * 40
+    >>> c, s = np.cos(0.1), np.sin(0.1)
+    >>> b = a @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]).T + [1.0, 2.0, 3.0]
+    >>> al = align_scans([a, b], ["neutral", "a"])
+    >>> bool(np.allclose(al.apply(1, b), a)), al.shared
+    (True, False)
+    """
+    P = np.asarray(points, dtype=np.float64)
+    shapes = tuple(shapes)
+    if P.ndim != 3 or P.shape[2] != 3 or P.shape[0] != len(shapes) or P.shape[0] < 1:
+        raise InputError(f"align_scans: expected points (n_shapes, n_nodes, 3) for {len(shapes)} shapes, "
+                         f"got {P.shape}")
+    if frames not in SCAN_FRAMES:
+        raise InputError(f"align_scans: frames {frames!r} is not one of {', '.join(SCAN_FRAMES)}")
+    if not 0.0 < rigid_fraction <= 1.0:
+        raise InputError(f"align_scans: rigid_fraction must be in (0, 1], got {rigid_fraction!r}")
+    if not np.isfinite(P).all():
+        raise InputError("align_scans: the fitted meshes hold NaN or infinite coordinates")
+    S, n = P.shape[:2]
+    if n < 3:
+        raise InputError(f"align_scans: {n} nodes; at least 3 are needed")
+    keep = max(3, int(math.ceil(rigid_fraction * n)))
+    rigid = np.ones(n, dtype=bool)
+    Rs, ts = np.tile(np.eye(3), (S, 1, 1)), np.zeros((S, 3))
+    for _ in range(max_iter):
+        for s in range(S):
+            Rs[s], ts[s] = kabsch(P[s][rigid], P[reference][rigid])
+        Q = np.einsum("sij,snj->sni", Rs, P) + ts[:, None, :]
+        spread = np.sqrt(((Q - Q.mean(axis=0)) ** 2).sum(axis=2).mean(axis=0))
+        order = np.argsort(spread, kind="stable")
+        new = np.zeros(n, dtype=bool)
+        new[order[:keep]] = True
+        if (new == rigid).all():
+            break
+        rigid = new
+    Q = np.einsum("sij,snj->sni", Rs, P) + ts[:, None, :]
+    rms = np.sqrt(((Q[:, rigid] - Q[reference, rigid]) ** 2).sum(axis=2).mean(axis=1))
+    moved = np.sqrt(((Q[:, rigid] - P[:, rigid]) ** 2).sum(axis=2).mean(axis=1))
+    shared = frames == "shared" or (frames == "auto" and float(moved.max()) <= SHARED_FRAME_MM)
+    if shared:
+        spread = np.sqrt(((P - P.mean(axis=0)) ** 2).sum(axis=2).mean(axis=0))
+        rms = np.sqrt(((P[:, rigid] - P[reference, rigid]) ** 2).sum(axis=2).mean(axis=1))
+        Rs, ts = np.tile(np.eye(3), (S, 1, 1)), np.zeros((S, 3))
+    return ScanAlignment(shapes=shapes, reference=shapes[reference], R=Rs, t=ts, rigid=rigid, spread_mm=spread,
+                         rms_mm=rms, moved_mm=moved, shared=bool(shared), mode=frames)
+
+
+# ---------------------------------------------------------------------------------------------
+# The joint solve
+
+
+@dataclass(frozen=True, eq=False)
+class JointSolution:
+    """The result of :func:`solve_joint` (arrays read-only).
+
+    Attributes
+    ----------
+    weights : ndarray (n_frames, n_shapes)
+        Affine blend weights (sum one); NaN in unsolved frames.
+    solved : ndarray (n_frames,) of bool
+    R, t : ndarray (3, 3), (3,)
+        ``G``: head frame from the common scan frame, ``p_head = R p_common + t``.
+    offsets : ndarray (n_markers, 3)
+        Each marker's calibrated offset from its node (head frame, mm); zeros without calibration.
+    marker_weights : ndarray (n_markers,)
+        The robust weights ``w_i`` in (0, 1] (0 for a marker excluded by the caller).
+    residual : ndarray (n_frames, n_markers)
+        ``|G(blend) + o_i - m_f,i|`` (mm), NaN where missing or unsolved.
+    rms_per_marker : ndarray (n_markers,)
+    rms : float
+        Over every finite residual, mm.
+    sigma_mm : float
+        The estimated residual standard deviation per coordinate (weighted), mm.
+    ridge : float
+        ``lambda`` of the prior (mm^2), ``sigma^2 / prior_sd^2``; 0 without a prior.
+    prior_sd : float or None
+    neutral : int
+    iterations : int
+    converged : bool
+    settings : dict
+    """
+
+    weights: np.ndarray
+    solved: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    offsets: np.ndarray
+    marker_weights: np.ndarray
+    residual: np.ndarray
+    rms_per_marker: np.ndarray
+    rms: float
+    sigma_mm: float
+    ridge: float
+    prior_sd: float | None
+    neutral: int
+    iterations: int
+    converged: bool
+    settings: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        for name in ("weights", "solved", "R", "t", "offsets", "marker_weights", "residual", "rms_per_marker"):
+            arr = np.array(getattr(self, name), copy=True)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    def registered(self, basis) -> np.ndarray:
+        """Common-frame points ``(..., 3)`` carried into the head frame by ``G``."""
+        return apply_rigid(self.R, self.t, basis)
+
+    def synthesized(self, basis) -> np.ndarray:
+        """The model's markers ``(n_frames, n_markers, 3)``: ``G(blend) + offsets`` (NaN where unsolved)."""
+        from facevis.kinematics.weights import blend
+
+        out = blend(self.registered(np.asarray(basis, dtype=np.float64)), np.nan_to_num(self.weights)) + self.offsets
+        out[~self.solved] = np.nan
+        return out
+
+
+def _check_inputs(basis, measured, who):
+    B = np.asarray(basis, dtype=np.float64)
+    M = np.asarray(measured, dtype=np.float64)
+    if B.ndim != 3 or B.shape[2] != 3 or B.shape[0] < 1 or B.shape[1] < 1:
+        raise InputError(f"{who}: basis has shape {B.shape}, expected (n_shapes, n_markers, 3)")
+    if not np.isfinite(B).all():
+        raise InputError(f"{who}: basis holds NaN or infinite coordinates")
+    if M.ndim != 3 or M.shape[2] != 3 or M.shape[1] != B.shape[1] or M.shape[0] < 1:
+        raise InputError(f"{who}: measured has shape {M.shape}, expected (n_frames, {B.shape[1]}, 3)")
+    present = np.isfinite(M).all(axis=2)
+    if np.isinf(M).any():
+        raise InputError(f"{who}: measured holds infinite coordinates; mark missing markers with NaN")
+    if present.sum(axis=0).max(initial=0) == 0:
+        raise InputError(f"{who}: no marker is measured in any frame")
+    return B, M, present
+
+
+class _Weights:
+    """The batched affine weight solve with per-marker weights, the prior and the smoothing fixed per call."""
+
+    def __init__(self, n_shapes, neutral, smooth, smooth_order, rate_hz, who):
+        self.S, self.neutral, self.who = n_shapes, neutral, who
+        self.smooth, self.smooth_order, self.rate_hz = smooth, smooth_order, rate_hz
+
+    def __call__(self, Bh, target, present, w, ridge):
+        from facevis.kinematics.weights import _options, _solve_core, design_matrix
+
+        sq = np.sqrt(w)
+        A = design_matrix(Bh * sq[None, :, None])
+        b = (np.where(present[..., None], target, 0.0) * sq[None, :, None]).reshape(target.shape[0], -1)
+        use = present & (w > 0)[None, :]
+        opts = _options(self.S, "affine", None, ridge, self.smooth, self.smooth_order, self.rate_hz,
+                        np.eye(self.S)[self.neutral], "nan", self.who)
+        return _solve_core(A, b, use, opts)
+
+
+def _residuals(G, B, K, target, present):
+    """Per frame and marker the residual vectors ``target - G(blend)`` (NaN where missing or unsolved)."""
+    q = np.einsum("fs,smc->fmc", np.nan_to_num(K), B)
+    r = target - apply_rigid(G[0], G[1], q)
+    r[~present] = np.nan
+    r[~np.isfinite(K).all(axis=1)] = np.nan
+    return q, r
+
+
+def _marker_rms(r):
+    d2 = np.einsum("fmc,fmc->fm", np.nan_to_num(r), np.nan_to_num(r))
+    n = np.isfinite(r).all(axis=2).sum(axis=0)
+    out = np.full(r.shape[1], np.nan)
+    out[n > 0] = np.sqrt(d2.sum(axis=0)[n > 0] / n[n > 0])
+    return out
+
+
+def _robust(rms_i, allowed, k=ROBUST_K):
+    w = np.where(allowed, 1.0, 0.0)
+    ok = allowed & np.isfinite(rms_i)
+    if ok.sum() < 2:
+        return w
+    med = float(np.median(rms_i[ok]))
+    if med <= 0:
+        return w
+    limit = k * med
+    big = ok & (rms_i > limit)
+    w[big] = (limit / rms_i[big]) ** 2
+    return w
+
+
+def _offsets(r, base, w):
+    """Each marker's mean residual with the rigid part of the field (about ``base``) taken out."""
+    n = np.isfinite(r).all(axis=2).sum(axis=0)
+    o = np.zeros((r.shape[1], 3))
+    have = n > 0
+    o[have] = np.nansum(r, axis=0)[have] / n[have, None]
+    use = have & (w > 0)
+    if use.sum() >= 3:
+        dR, dt = kabsch(base[use], base[use] + o[use], weights=w[use])
+        o = o - (apply_rigid(dR, dt, base) - base)
+    o[~have] = 0.0
+    return o
+
+
+def _rigid_free(base, w):
+    """An orthonormal basis ``(3 m, 3 m - 6)`` of the offset fields with no net rigid motion about ``base`` (w-weighted)."""
+    m = base.shape[0]
+    C = np.zeros((6, 3 * m))
+    for i in range(m):
+        C[0:3, 3 * i:3 * i + 3] = w[i] * np.eye(3)
+        x, y, z = base[i]
+        C[3:6, 3 * i:3 * i + 3] = w[i] * np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])   # base_i x o_i
+    _, s, Vt = np.linalg.svd(C)
+    rank = int((s > s[0] * 1e-12).sum()) if s.size and s[0] > 0 else 0
+    return Vt[rank:].T
+
+
+def _offsets_exact(Bh, Mc, present, w, ridge, neutral, base):
+    """The offsets that, with each frame's weights eliminated, minimize the joint objective exactly (``G`` held).
+
+    Per pattern of present markers ``p``, minimizing over a frame's weights leaves
+    ``(y - M rho)^T H (y - M rho)`` with ``H = I - M (M^T M + ridge I)^-1 M^T`` (``M`` the
+    affine design of the pattern, ``y`` the frame's scaled markers minus offsets):
+    a quadratic in the offsets, summed over the frames and solved in the space of
+    offset fields without net rigid motion.
+    """
+    from facevis.kinematics.weights import _options, _pattern_groups, _problem, _rows, design_matrix
+
+    S, m = Bh.shape[:2]
+    sq = np.sqrt(w)
+    A = design_matrix(Bh * sq[None, :, None])
+    opts = _options(S, "affine", None, ridge, 0.0, 2, None, np.eye(S)[neutral], "nan", "solve_joint")
+    prob = _problem(A, opts)
+    b = (np.where(present[..., None], Mc, 0.0) * sq[None, :, None]).reshape(Mc.shape[0], -1)
+    use = present & (w > 0)[None, :]
+    Hs = np.zeros((3 * m, 3 * m))
+    h = np.zeros(3 * m)
+    for pattern, frames in _pattern_groups(use):
+        if not pattern.any():
+            continue
+        rows = _rows(pattern)
+        Mp = prob.M[rows]
+        n = Mp.shape[1]
+        H = np.eye(rows.size) - Mp @ np.linalg.solve(Mp.T @ Mp + ridge * np.eye(n), Mp.T) if n else np.eye(rows.size)
+        y = b[frames][:, rows] - prob.o[rows] - Mp @ prob.rho        # (n_g, r)
+        Hs[np.ix_(rows, rows)] += frames.size * H
+        h[rows] += H @ y.sum(axis=0)
+    D = np.repeat(sq, 3)
+    keep = np.repeat(w > 0, 3)
+    Q = _rigid_free(base, w)
+    Q = Q[:, np.abs(Q[keep]).sum(axis=0) > 1e-12] if keep.any() else Q[:, :0]
+    Q[~keep] = 0.0
+    L = Q.T @ (D[:, None] * Hs * D[None, :]) @ Q
+    y_opt = np.linalg.lstsq(L, Q.T @ (D * h), rcond=None)[0]
+    return (Q @ y_opt).reshape(m, 3)
+
+
+def _sigma2(r, w):
+    d2 = np.einsum("fmc,fmc->fm", np.nan_to_num(r), np.nan_to_num(r))
+    valid = np.isfinite(r).all(axis=2)
+    den = 3.0 * float((valid * w[None, :]).sum())
+    return float((d2 * w[None, :]).sum()) / den if den > 0 else 0.0
+
+
+def solve_joint(basis, measured, *, neutral: int = 0, prior_sd: float | None = 0.5, offsets: bool = True,
+                robust: bool = True, exclude=None, smooth: float = 0.0, smooth_order: int = 2,
+                rate_hz: float | None = None, max_iter: int = 200, tol: float = 1e-13) -> JointSolution:
+    """The rigid registration ``G``, the affine weights of every frame and the markers' offsets, together.
+
+    See the module docstring for the model and its objective.
+
+    Parameters
+    ----------
+    basis : array_like (n_shapes, n_markers, 3)
+        The basis shapes' marker nodes in one common scan frame (:func:`align_scans`), mm.
+    measured : array_like (n_frames, n_markers, 3)
+        The face markers in the head frame, NaN where missing.
+    neutral : int
+        The shape the prior pulls toward (the rest posture).
+    prior_sd : float or None
+        Standard deviation of the prior on each weight around neutral; None for no prior.
+    offsets : bool
+        Calibrate a constant offset per marker.
+    robust : bool
+        Weight down markers whose residual stays far above the others'.
+    exclude : array_like (n_markers,) of bool, optional
+        Markers given no weight at all (a hand-made exclusion list; their residuals are still computed).
+    smooth, smooth_order, rate_hz
+        Temporal smoothing of the weights (:func:`facevis.kinematics.weights.solve_weights`).
+    max_iter, tol
+        Alternation rounds per phase, and the relative change of the objective that stops them.
+
+    Returns
+    -------
+    JointSolution
+
+    Raises
+    ------
+    InputError
+        On mismatched or non-finite inputs, an unknown neutral shape, a prior
+        that is not a positive number, or fewer than 3 usable markers.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(2)
+    >>> basis = rng.normal(size=(3, 8, 3)) * 20
+    >>> k = np.c_[np.ones(5), rng.normal(size=(5, 2)) * 0.3]
+    >>> k[:, 0] -= k[:, 1:].sum(axis=1)
+    >>> c, s = np.cos(0.3), np.sin(0.3)
+    >>> R = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    >>> measured = np.einsum("fs,smc->fmc", k, basis) @ R.T + [10.0, 0, 500.0]
+    >>> sol = solve_joint(basis, measured, offsets=False)
+    >>> bool(np.abs(sol.weights - k).max() < 1e-6), bool(np.allclose(sol.R, R))
+    (True, True)
+    """
+    who = "solve_joint"
+    B, M, present = _check_inputs(basis, measured, who)
+    S, m = B.shape[:2]
+    if isinstance(neutral, bool) or not isinstance(neutral, int | np.integer) or not 0 <= neutral < S:
+        raise InputError(f"{who}: neutral must be a shape index 0..{S - 1}, got {neutral!r}")
+    if prior_sd is not None and (isinstance(prior_sd, bool) or not isinstance(prior_sd, int | float)
+                                 or not math.isfinite(prior_sd) or prior_sd <= 0):
+        raise InputError(f"{who}: prior_sd must be a positive number or None, got {prior_sd!r}")
+    allowed = np.ones(m, dtype=bool)
+    if exclude is not None:
+        ex = np.asarray(exclude)
+        if ex.shape != (m,) or ex.dtype != np.bool_:
+            raise InputError(f"{who}: exclude must be {m} booleans (one per marker)")
+        allowed &= ~ex
+    if (allowed & present.any(axis=0)).sum() < 3:
+        raise InputError(f"{who}: fewer than 3 markers are measured and not excluded; the registration needs 3")
+
+    # about the centroid of the measured markers (no precision lost to a far lab origin)
+    centre = np.nanmean(np.where(present[..., None], M, np.nan).reshape(-1, 3), axis=0)
+    Mc = M - centre
+    count = present.sum(axis=0)
+    base = np.zeros((m, 3))
+    base[count > 0] = np.nansum(np.where(present[..., None], Mc, 0.0), axis=0)[count > 0] / count[count > 0, None]
+    solve_k = _Weights(S, int(neutral), float(smooth), smooth_order, rate_hz, who)
+    w = allowed.astype(np.float64)
+    use0 = allowed & (count > 0)
+    G = kabsch(B.mean(axis=0)[use0], base[use0])
+    o = np.zeros((m, 3))
+    ridge = 0.0
+    iterations, converged = 0, False
+
+    def objective(r, K, ridge):
+        d2 = np.einsum("fmc,fmc->fm", np.nan_to_num(r), np.nan_to_num(r))
+        dk = np.nan_to_num(K) - np.eye(S)[neutral]
+        return float((d2 * w[None, :]).sum()) + ridge * float(np.einsum("fs,fs->", dk, dk))
+
+    for phase in ("registration", "offsets") if offsets else ("registration",):
+        previous = math.inf
+        for _ in range(max_iter):
+            iterations += 1
+            Bh = apply_rigid(G[0], G[1], B)
+            K, solved = solve_k(Bh, Mc - o, present, w, ridge)
+            q, r = _residuals(G, B, K, Mc - o, present)
+            if phase == "registration":
+                valid = np.isfinite(r).all(axis=2) & (w > 0)[None, :]
+                ww = np.broadcast_to(w[None, :], valid.shape)[valid]
+                G = kabsch(q[valid], (Mc - o)[valid], weights=ww)
+                q, r = _residuals(G, B, K, Mc - o, present)
+            else:
+                if smooth > 0:                        # frames coupled in time: one alternation step
+                    o = _offsets(r + o, base, w)      # r + o: the residual of the raw markers
+                else:                                 # the exact offsets for these marker weights and prior
+                    o = _offsets_exact(Bh, Mc, present, w, ridge, int(neutral), base)
+                    K, solved = solve_k(Bh, Mc - o, present, w, ridge)
+                q, r = _residuals(G, B, K, Mc - o, present)
+                excluded = w <= 0                     # not in the solve: their offset is their mean residual
+                if excluded.any():
+                    o[excluded] = _offsets(r + o, base, np.ones(m))[excluded]
+                    q, r = _residuals(G, B, K, Mc - o, present)
+            if robust:
+                w = _robust(_marker_rms(r), allowed)
+            sigma2 = _sigma2(r, w)
+            ridge = 0.0 if prior_sd is None else sigma2 / prior_sd ** 2
+            value = objective(r, K, ridge)
+            if abs(previous - value) <= tol * max(value, 1e-300) or value <= 1e-24:
+                converged = True
+                break
+            previous = value
+        else:
+            converged = False
+    Bh = apply_rigid(G[0], G[1], B)
+    K, solved = solve_k(Bh, Mc - o, present, w, ridge)
+    _, r = _residuals(G, B, K, Mc - o, present)
+    dist = np.sqrt(np.einsum("fmc,fmc->fm", r, r))
+    rms_i = _marker_rms(r)
+    fin = np.isfinite(dist)
+    rms = float(np.sqrt(np.mean(dist[fin] ** 2))) if fin.any() else math.nan
+    R, t = G[0], G[1] + centre
+    settings = {"registration": "joint", "method": "affine", "neutral": int(neutral),
+                "prior_sd": None if prior_sd is None else float(prior_sd), "offsets": bool(offsets),
+                "robust": bool(robust), "robust_k": ROBUST_K, "smooth": float(smooth),
+                "smooth_order": int(smooth_order),
+                "rate_hz": None if rate_hz is None else float(rate_hz),
+                "excluded": [int(i) for i in np.flatnonzero(~allowed)]}
+    return JointSolution(weights=K, solved=solved, R=R, t=t, offsets=o, marker_weights=w, residual=dist,
+                         rms_per_marker=rms_i, rms=rms, sigma_mm=math.sqrt(max(_sigma2(r, w), 0.0)), ridge=ridge,
+                         prior_sd=prior_sd, neutral=int(neutral), iterations=iterations, converged=converged,
+                         settings=settings)
+
+
+def joint_held_out(solution: JointSolution, basis, measured, *, blocks: int = 2) -> np.ndarray:
+    """Leave-one-marker-out errors of a joint solve, with the offsets calibrated on other frames.
+
+    For each marker ``i`` the weights of every frame are solved again without
+    it (``G``, the other markers' weights and offsets, and the prior as
+    solved), and the blended node of marker ``i``, plus its offset, is held
+    against the measured marker.  The offset of marker ``i`` itself is
+    calibrated on the frames of the other time blocks only (the recording cut
+    in ``blocks`` equal parts), so that no marker is predicted with a
+    calibration made from the very frames it is tested on.
+
+    Returns
+    -------
+    ndarray (n_frames, n_markers)
+        mm; NaN where the marker is missing or the frame unsolved.
+    """
+    who = "joint_held_out"
+    B, M, present = _check_inputs(basis, measured, who)
+    S, m = B.shape[:2]
+    F = M.shape[0]
+    sol = solution
+    settings = sol.settings
+    solve_k = _Weights(S, sol.neutral, settings.get("smooth", 0.0), settings.get("smooth_order", 2),
+                       settings.get("rate_hz"), who)
+    Bh = apply_rigid(sol.R, sol.t, B)
+    o = np.asarray(sol.offsets)
+    cv_offsets = np.broadcast_to(o, (F, m, 3)).copy()
+    if settings.get("offsets") and blocks >= 2 and F >= blocks:
+        # the residuals of the solve against the raw markers: o + (what the offsets did not take)
+        synth = np.einsum("fs,smc->fmc", np.nan_to_num(sol.weights), Bh)
+        raw = M - synth
+        raw[~present] = np.nan
+        raw[~sol.solved] = np.nan
+        block = np.minimum((np.arange(F) * blocks) // F, blocks - 1)
+        count = present.sum(axis=0)
+        centre = np.nanmean(np.where(present[..., None], M, np.nan).reshape(-1, 3), axis=0)
+        base = np.zeros((m, 3))
+        base[count > 0] = (np.nansum(np.where(present[..., None], M - centre, 0.0), axis=0)[count > 0]
+                           / count[count > 0, None])
+        for b in range(blocks):
+            others = block != b
+            cv_offsets[block == b] = _offsets(raw[others], base, np.asarray(sol.marker_weights))
+    errors = np.full((F, m), np.nan)
+    w = np.asarray(sol.marker_weights)
+    for i in range(m):
+        pres = present.copy()
+        pres[:, i] = False
+        target = M - o
+        K, solved = solve_k(Bh, target, pres, w, sol.ridge)
+        pred = np.nan_to_num(K) @ Bh[:, i, :] + cv_offsets[:, i, :]
+        d = np.linalg.norm(pred - M[:, i, :], axis=1)
+        d[~solved | ~present[:, i]] = np.nan
+        errors[:, i] = d
+    return errors
+
+
+def marker_flags(solution: JointSolution, names, *, postures=None, k: float = ROBUST_K,
+                 offset_mm: float = OFFSET_FLAG_MM) -> dict:
+    """Per marker: its residual, weight and offset, and what to check.
+
+    ``"unfit"`` flags a marker whose RMS residual exceeds ``k`` times the median
+    marker's in every posture of the recording (the frames grouped by their
+    largest weight, ``postures`` naming the groups): no shape of the basis
+    fits it, so its node is not where the marker sits.  ``"offset"`` flags a
+    calibrated offset larger than ``offset_mm``: the marker sits that far from
+    its node on every scan (a mark placed on the wrong spot, or a marker
+    moved after the scans).
+
+    Returns
+    -------
+    dict
+        ``markers``: name to ``rms_mm``, ``weight``, ``offset_mm`` (vector),
+        ``offset_norm_mm``, ``rms_per_posture_mm`` and ``flags``; ``flagged``:
+        name to its list of flags (only the flagged ones).
+    """
+    names = list(names)
+    K = np.asarray(solution.weights)
+    res = np.asarray(solution.residual)
+    S = K.shape[1]
+    postures = list(postures) if postures is not None else [str(j) for j in range(S)]
+    solved = np.asarray(solution.solved)
+    dominant = np.where(solved, np.argmax(np.nan_to_num(K, nan=-np.inf), axis=1), -1)
+    per_posture = {}
+    large_everywhere = np.ones(len(names), dtype=bool)
+    groups = 0
+    for j in range(S):
+        frames = dominant == j
+        if frames.sum() < 3:
+            continue
+        r = res[frames]
+        n = np.isfinite(r).sum(axis=0)
+        rms = np.full(len(names), np.nan)
+        rms[n > 0] = np.sqrt(np.nansum(r ** 2, axis=0)[n > 0] / n[n > 0])
+        med = float(np.nanmedian(rms)) if np.isfinite(rms).any() else math.nan
+        per_posture[postures[j]] = rms
+        large_everywhere &= np.isfinite(rms) & (rms > k * med)
+        groups += 1
+    if groups == 0:
+        large_everywhere[:] = False
+    markers, flagged = {}, {}
+    for i, name in enumerate(names):
+        off = np.asarray(solution.offsets[i])
+        flags = []
+        if large_everywhere[i]:
+            flags.append("unfit")
+        if float(np.linalg.norm(off)) > offset_mm:
+            flags.append("offset")
+        rms_i = float(solution.rms_per_marker[i])
+        markers[name] = {"rms_mm": rms_i if math.isfinite(rms_i) else None,
+                         "weight": float(solution.marker_weights[i]),
+                         "offset_mm": [float(v) for v in off], "offset_norm_mm": float(np.linalg.norm(off)),
+                         "rms_per_posture_mm": {p: (float(v[i]) if math.isfinite(v[i]) else None)
+                                                for p, v in per_posture.items()},
+                         "flags": flags}
+        if flags:
+            flagged[name] = flags
+    return {"markers": markers, "flagged": flagged, "unfit_k": k, "offset_flag_mm": offset_mm}
+
+
+def basis_conditioning(basis, shapes, *, neutral: int = 0, collinear_cos: float = 0.95) -> dict:
+    """How well the markers tell the shapes apart: the affine design's conditioning and near-collinear pairs.
+
+    With affine weights what the markers see of shape ``s`` is its difference
+    from neutral, ``d_s = b_s - b_neutral`` (``3 m`` numbers).  Reported: the
+    singular values of the matrix of the ``d_s`` (mm) and its condition number,
+    and every pair of shapes whose differences are nearly parallel
+    (``|cos| >= collinear_cos``, one shape nearly a multiple of the other as
+    the markers see them) or of nearly equal ``d`` (their distance, mm).
+
+    Returns
+    -------
+    dict
+        ``singular_values_mm``, ``condition_number``, ``pairs``: a list of
+        ``{"shapes": [a, b], "cos": c, "distance_mm": d}`` sorted by ``|cos|``
+        (the near-collinear ones, ``near_collinear`` True) and
+        ``smallest_direction``: the weights' combination the markers see least.
+    """
+    B = np.asarray(basis, dtype=np.float64)
+    shapes = list(shapes)
+    S = B.shape[0]
+    others = [j for j in range(S) if j != neutral]
+    D = np.stack([(B[j] - B[neutral]).ravel() for j in others], axis=1) if others else np.zeros((3 * B.shape[1], 0))
+    if D.shape[1]:
+        U, s, Vt = np.linalg.svd(D, full_matrices=False)
+        cond = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
+        direction = {shapes[others[a]]: float(v) for a, v in enumerate(Vt[-1])}
+    else:
+        s, cond, direction = np.zeros(0), 1.0, {}
+    pairs = []
+    norms = np.linalg.norm(D, axis=0)
+    # pairs among all shapes: neutral's difference is 0, so pair it through distances only
+    for a in range(S):
+        for b in range(a + 1, S):
+            da, db = (B[a] - B[neutral]).ravel(), (B[b] - B[neutral]).ravel()
+            na, nb = np.linalg.norm(da), np.linalg.norm(db)
+            cos = float(da @ db / (na * nb)) if na > 0 and nb > 0 else None
+            dist = float(np.sqrt(np.mean(np.sum((B[a] - B[b]) ** 2, axis=1))))
+            pairs.append({"shapes": [shapes[a], shapes[b]], "cos": cos, "distance_mm": dist,
+                          "near_collinear": cos is not None and abs(cos) >= collinear_cos})
+    pairs.sort(key=lambda p: -(abs(p["cos"]) if p["cos"] is not None else 0.0))
+    return {"neutral": shapes[neutral], "singular_values_mm": [float(v) for v in s], "condition_number": cond,
+            "difference_norms_mm": {shapes[j]: float(n) for j, n in zip(others, norms)},
+            "smallest_direction": direction, "collinear_cos": collinear_cos, "pairs": pairs,
+            "near_collinear": [p["shapes"] for p in pairs if p["near_collinear"]]}
