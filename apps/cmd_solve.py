@@ -61,9 +61,9 @@ def register(subparsers) -> None:
                     "the neutral shape; every marker used, with robust weights), and blend the moving face. "
                     "--paper runs the paper's section 5 instead: each mesh registered on its own to the mean "
                     "markers without the session's excluded markers, then least-squares weights. Writes "
-                    "DIR/solve/weights.csv, DIR/solve/report.json, DIR/solve/basis/<shape>.vtp, DIR/solve/markers_head.trc and the "
-                    "animation as a ParaView time series (DIR/solve/face.pvd). Runs the fit stage first when DIR "
-                    "holds no fit.",
+                    "DIR/solve/weights.csv, DIR/solve/report.json, DIR/solve/basis/<shape>.vtp, "
+                    "DIR/solve/markers_head.trc and the animation as a ParaView time series (DIR/solve/face.pvd). "
+                    "Runs the fit stage first when DIR holds no fit.",
         session=True, out="output folder (default: out/<session name>)", progress="show progress bars")
     add_solve_options(parser)
     parser.set_defaults(func=run)

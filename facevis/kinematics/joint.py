@@ -391,7 +391,7 @@ def _offsets(r, base, w):
 
 
 def _rigid_free(base, w):
-    """An orthonormal basis ``(3 m, 3 m - 6)`` of the offset fields with no net rigid motion about ``base`` (w-weighted)."""
+    """An orthonormal basis ``(3 m, 3 m - 6)`` of the offset fields with no net rigid motion about ``base``."""
     m = base.shape[0]
     C = np.zeros((6, 3 * m))
     for i in range(m):
