@@ -403,43 +403,38 @@ def _rigid_free(base, w):
     return Vt[rank:].T
 
 
-def _offsets_exact(Bh, Mc, present, w, ridge, neutral, base):
+def _offsets_exact(Bh, groups, w, ridge, neutral, base):
     """The offsets that, with each frame's weights eliminated, minimize the joint objective exactly (``G`` held).
 
     Per pattern of present markers ``p``, minimizing over a frame's weights leaves
     ``(y - M rho)^T H (y - M rho)`` with ``H = I - M (M^T M + ridge I)^-1 M^T`` (``M`` the
-    affine design of the pattern, ``y`` the frame's scaled markers minus offsets):
-    a quadratic in the offsets, summed over the frames and solved in the space of
-    offset fields without net rigid motion.
+    affine design of the pattern, ``y`` the frame's scaled markers minus offsets and the
+    constant of the affine elimination): a quadratic in the offsets, summed over the
+    frames (only their sum enters) and solved in the space of offset fields without net
+    rigid motion.
     """
-    from facevis.kinematics.weights import _options, _pattern_groups, _problem, _rows, design_matrix
-
     S, m = Bh.shape[:2]
-    sq = np.sqrt(w)
-    A = design_matrix(Bh * sq[None, :, None])
-    opts = _options(S, "affine", None, ridge, 0.0, 2, None, np.eye(S)[neutral], "nan", "solve_joint")
-    prob = _problem(A, opts)
-    b = (np.where(present[..., None], Mc, 0.0) * sq[None, :, None]).reshape(Mc.shape[0], -1)
-    use = present & (w > 0)[None, :]
+    sq = np.repeat(np.sqrt(w), 3)
+    A = Bh.transpose(1, 2, 0).reshape(3 * m, S) * sq[:, None]
+    k0 = np.full(S, 1.0 / S)
+    N = _null_one(S)
+    rho = N.T @ (np.eye(S)[neutral] - k0)
     Hs = np.zeros((3 * m, 3 * m))
     h = np.zeros(3 * m)
-    for pattern, frames in _pattern_groups(use):
-        if not pattern.any():
-            continue
-        rows = _rows(pattern)
-        Mp = prob.M[rows]
+    for g in groups:
+        rows = g.rows
+        Mp = A[rows] @ N
         n = Mp.shape[1]
-        H = np.eye(rows.size) - Mp @ np.linalg.solve(Mp.T @ Mp + ridge * np.eye(n), Mp.T) if n else np.eye(rows.size)
-        y = b[frames][:, rows] - prob.o[rows] - Mp @ prob.rho        # (n_g, r)
-        Hs[np.ix_(rows, rows)] += frames.size * H
-        h[rows] += H @ y.sum(axis=0)
-    D = np.repeat(sq, 3)
-    keep = np.repeat(w > 0, 3)
+        H = np.eye(rows.size) - Mp @ np.linalg.pinv(Mp.T @ Mp + ridge * np.eye(n)) @ Mp.T if n else \
+            np.eye(rows.size)
+        ysum = sq[rows] * g.s1 - g.n * (A[rows] @ k0 + Mp @ rho)
+        Hs[np.ix_(rows, rows)] += g.n * H
+        h[rows] += H @ ysum
+    keep = sq > 0
     Q = _rigid_free(base, w)
-    Q = Q[:, np.abs(Q[keep]).sum(axis=0) > 1e-12] if keep.any() else Q[:, :0]
     Q[~keep] = 0.0
-    L = Q.T @ (D[:, None] * Hs * D[None, :]) @ Q
-    y_opt = np.linalg.lstsq(L, Q.T @ (D * h), rcond=None)[0]
+    L = Q.T @ (sq[:, None] * Hs * sq[None, :]) @ Q
+    y_opt = np.linalg.lstsq(L, Q.T @ (sq * h), rcond=None)[0]
     return (Q @ y_opt).reshape(m, 3)
 
 
@@ -448,6 +443,217 @@ def _sigma2(r, w):
     valid = np.isfinite(r).all(axis=2)
     den = 3.0 * float((valid * w[None, :]).sum())
     return float((d2 * w[None, :]).sum()) / den if den > 0 else 0.0
+
+
+def _alternate(state, solve_k, B, Mc, present, allowed, base, neutral, prior_sd, offsets, robust, max_iter, tol):
+    """The alternation over the frames: weights, then ``G`` (or the offsets), then the marker weights."""
+    S, m = B.shape[:2]
+    G, o, w, ridge = state["G"], state["o"], state["w"], state["ridge"]
+    iterations, converged = 0, False
+
+    def objective(r, K, ridge):
+        d2 = np.einsum("fmc,fmc->fm", np.nan_to_num(r), np.nan_to_num(r))
+        dk = np.nan_to_num(K) - np.eye(S)[neutral]
+        return float((d2 * w[None, :]).sum()) + ridge * float(np.einsum("fs,fs->", dk, dk))
+
+    for phase in ("registration", "offsets") if offsets else ("registration",):
+        previous = math.inf
+        for _ in range(max_iter):
+            iterations += 1
+            Bh = apply_rigid(G[0], G[1], B)
+            K, solved = solve_k(Bh, Mc - o, present, w, ridge)
+            q, r = _residuals(G, B, K, Mc - o, present)
+            if phase == "registration":
+                valid = np.isfinite(r).all(axis=2) & (w > 0)[None, :]
+                ww = np.broadcast_to(w[None, :], valid.shape)[valid]
+                G = kabsch(q[valid], (Mc - o)[valid], weights=ww)
+            else:
+                o = _offsets(r + o, base, w)          # r + o: the residual of the raw markers
+            q, r = _residuals(G, B, K, Mc - o, present)
+            if robust:
+                w = _robust(_marker_rms(r), allowed)
+            ridge = 0.0 if prior_sd is None else _sigma2(r, w) / prior_sd ** 2
+            value = objective(r, K, ridge)
+            converged = abs(previous - value) <= tol * max(value, 1e-300) or value <= 1e-24
+            if converged:
+                break
+            previous = value
+    state.update(G=G, o=o, w=w, ridge=ridge)
+    return iterations, converged
+
+
+class _Group:
+    """The frames of one pattern of present markers, by their moments: count, sum and sum of outer products."""
+
+    def __init__(self, pattern, frames, y):
+        from facevis.kinematics.weights import _rows
+
+        self.pattern = pattern
+        self.rows = _rows(pattern)
+        yy = y[frames][:, self.rows]
+        self.n = frames.size
+        self.s1 = yy.sum(axis=0)
+        self.S2 = yy.T @ yy
+
+
+def _groups(Mc, present):
+    from facevis.kinematics.weights import _pattern_groups
+
+    y = np.where(present[..., None], Mc, 0.0).reshape(Mc.shape[0], -1)
+    return [_Group(pattern, frames, y) for pattern, frames in _pattern_groups(present) if pattern.any()]
+
+
+def _group_stats(g, Bc, Bh_flat, o_flat, sq_flat, ridge, neutral, S):
+    """The linear map from a frame's markers to its weights (``k = L y + l0``) and the sums it gives.
+
+    ``Bc``: the design of the common-frame basis (3 m, S); ``Bh_flat`` that of the head-frame basis.
+    Returns None when the pattern does not determine the weights.
+    """
+    rows = g.rows
+    D = sq_flat[rows]
+    A = Bh_flat[rows]                                   # (r, S), head frame (centred)
+    At = D[:, None] * A
+    k0 = np.full(S, 1.0 / S)
+    N = _null_one(S)
+    M = At @ N
+    c0 = At @ k0
+    e0 = np.eye(S)[neutral]
+    rho = N.T @ (e0 - k0)
+    n_free = M.shape[1]
+    MtM = M.T @ M + ridge * np.eye(n_free)
+    if n_free:
+        s = np.linalg.svd(MtM, compute_uv=False)
+        if not s[-1] > s[0] * 1e-13 or D.sum() == 0:
+            return None
+        Wm = np.linalg.inv(MtM)
+    else:
+        Wm = np.zeros((0, 0))
+    P = N @ Wm @ M.T                                    # (S, r)
+    p0 = k0 + N @ Wm @ (ridge * rho - M.T @ c0)
+    L = P * D[None, :]
+    l0 = p0 - L @ o_flat[rows]
+    n, s1, S2 = g.n, g.s1, g.S2
+    k1 = L @ s1 + n * l0                                 # sum of k
+    Ls1 = L @ s1
+    k2 = L @ S2 @ L.T + np.outer(Ls1, l0) + np.outer(l0, Ls1) + n * np.outer(l0, l0)
+    ky = L @ S2 + np.outer(l0, s1)                       # sum of k y^T (S, r)
+    # residual e = y - o - A k = T y - tau
+    T = np.eye(rows.size) - A @ L
+    tau = o_flat[rows] + A @ l0
+    Ts1 = T @ s1
+    diag_E2 = np.einsum("ij,jk,ik->i", T, S2, T) - 2.0 * Ts1 * tau + n * tau * tau
+    return {"k1": k1, "k2": k2, "ky": ky, "diag_E2": diag_E2, "e1": Ts1 - n * tau, "L": L, "l0": l0}
+
+
+def _null_one(S):
+    """An orthonormal basis ``(S, S - 1)`` of the weight changes that keep the sum (as the affine solve's)."""
+    return np.linalg.svd(np.ones((1, S)))[2][1:].T
+
+
+def _by_moments(state, B, Mc, present, allowed, base, neutral, prior_sd, offsets, robust, max_iter, tol):
+    """The alternation on sufficient statistics: one pass over the frames, then work independent of their number.
+
+    Per pattern of present markers the weights of a frame are a linear function
+    of its markers (``k = L y + l0``), so every sum the alternation needs (the
+    cross-covariance of ``G``'s Procrustes, each marker's squared residual, the
+    prior's term) follows from the count, sum and sum of outer products of the
+    pattern's frames.
+    """
+    S, m = B.shape[:2]
+    G, o, w, ridge = state["G"], state["o"], state["w"], state["ridge"]
+    groups = _groups(Mc, present)
+    Bc = B.transpose(1, 2, 0).reshape(3 * m, S)          # design of the common-frame basis
+    e0 = np.eye(S)[neutral]
+    iterations, converged = 0, False
+    scale = max(float(np.sqrt((base ** 2).sum(axis=1).mean())), 1.0)     # mm: a rotation's reach over the face
+    step = math.inf
+
+    def stats(G, o, w, ridge):
+        Bh_flat = apply_rigid(G[0], G[1], B).transpose(1, 2, 0).reshape(3 * m, S)
+        sq = np.repeat(np.sqrt(w), 3)
+        return [(g, _group_stats(g, Bc, Bh_flat, o.reshape(-1), sq, ridge, neutral, S)) for g in groups]
+
+    def marker_sums(st):
+        sse, n = np.zeros(m), np.zeros(m)
+        prior = 0.0
+        for g, r in st:
+            if r is None:
+                continue
+            idx = np.flatnonzero(g.pattern)
+            sse[idx] += r["diag_E2"].reshape(-1, 3).sum(axis=1)
+            n[idx] += g.n
+            prior += float(np.trace(r["k2"]) - 2.0 * e0 @ r["k1"] + g.n)
+        return sse, n, prior
+
+    def procrustes(st, o, w):
+        wt, sq_, su, H = 0.0, np.zeros(3), np.zeros(3), np.zeros((3, 3))
+        for g, r in st:
+            if r is None:
+                continue
+            idx = np.flatnonzero(g.pattern)
+            wi = w[idx]
+            Bp = Bc.reshape(m, 3, S)[idx]                          # (p, 3, S)
+            ky = r["ky"].reshape(S, idx.size, 3)                    # (S, p, 3)
+            wt += float(wi.sum()) * g.n
+            sq_ += np.einsum("i,ics,s->c", wi, Bp, r["k1"])
+            su += np.einsum("i,ic->c", wi, g.s1.reshape(-1, 3) - g.n * o[idx])
+            H += np.einsum("i,ics,sid->cd", wi, Bp, ky) - np.einsum("i,ics,s,id->cd", wi, Bp, r["k1"], o[idx])
+        qbar, ubar = sq_ / wt, su / wt
+        Hc = H - wt * np.outer(qbar, ubar)
+        U, _, Vt = np.linalg.svd(Hc)
+        d = np.sign(np.linalg.det(U) * np.linalg.det(Vt)) or 1.0
+        R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+        return R, ubar - R @ qbar
+
+    def update(st):
+        nonlocal w, ridge
+        sse, n, prior = marker_sums(st)
+        rms_i = np.full(m, np.nan)
+        rms_i[n > 0] = np.sqrt(sse[n > 0] / n[n > 0])
+        value = float((w * sse).sum()) + ridge * prior
+        if robust:
+            w = _robust(rms_i, allowed)
+        den = 3.0 * float((w * n).sum())
+        sigma2 = float((w * sse).sum()) / den if den > 0 else 0.0
+        ridge = 0.0 if prior_sd is None else sigma2 / prior_sd ** 2
+        return value
+
+    for phase in ("registration", "offsets") if offsets else ("registration",):
+        previous = math.inf
+        for _ in range(max_iter):
+            iterations += 1
+            if phase == "registration":
+                G_new = procrustes(stats(G, o, w, ridge), o, w)
+                step = float(rotation_angle(G_new[0] @ G[0].T)) * scale + float(np.linalg.norm(G_new[1] - G[1]))
+                G = G_new
+            else:
+                Bh = apply_rigid(G[0], G[1], B)
+                o_previous = o
+                o = _offsets_exact(Bh, groups, w, ridge, neutral, base)
+                excluded = (w <= 0) & present.any(axis=0)
+                if excluded.any():                 # not in the solve: their offset is their mean residual
+                    st = stats(G, np.zeros_like(o), np.where(excluded, 1.0, w), ridge)
+                    o = o.copy()
+                    for i in np.flatnonzero(excluded):
+                        tot, cnt = np.zeros(3), 0
+                        for g, r in st:
+                            if r is not None and g.pattern[i]:
+                                a = int(np.flatnonzero(np.flatnonzero(g.pattern) == i)[0])
+                                tot += r["e1"][3 * a:3 * a + 3]
+                                cnt += g.n
+                        o[i] = tot / max(cnt, 1)
+            if phase == "offsets":
+                step = float(np.abs(o - o_previous).max())
+            w_previous = w
+            value = update(stats(G, o, w, ridge))
+            step = max(step, float(np.abs(w - w_previous).max()) * scale)
+            # the sums carry the rounding of the moments (about 1e-12 of them): stop on the steps too
+            converged = abs(previous - value) <= tol * max(value, 1e-300) or value <= 1e-24 or step <= 1e-10 * scale
+            if converged:
+                break
+            previous = value
+    state.update(G=G, o=o, w=w, ridge=ridge)
+    return iterations, converged
 
 
 def solve_joint(basis, measured, *, neutral: int = 0, prior_sd: float | None = 0.5, offsets: bool = True,
@@ -530,55 +736,27 @@ def solve_joint(basis, measured, *, neutral: int = 0, prior_sd: float | None = 0
     use0 = allowed & (count > 0)
     G = kabsch(B.mean(axis=0)[use0], base[use0])
     o = np.zeros((m, 3))
-    ridge = 0.0
-    iterations, converged = 0, False
 
-    def objective(r, K, ridge):
-        d2 = np.einsum("fmc,fmc->fm", np.nan_to_num(r), np.nan_to_num(r))
-        dk = np.nan_to_num(K) - np.eye(S)[neutral]
-        return float((d2 * w[None, :]).sum()) + ridge * float(np.einsum("fs,fs->", dk, dk))
-
-    for phase in ("registration", "offsets") if offsets else ("registration",):
-        previous = math.inf
-        for _ in range(max_iter):
-            iterations += 1
-            Bh = apply_rigid(G[0], G[1], B)
-            K, solved = solve_k(Bh, Mc - o, present, w, ridge)
-            q, r = _residuals(G, B, K, Mc - o, present)
-            if phase == "registration":
-                valid = np.isfinite(r).all(axis=2) & (w > 0)[None, :]
-                ww = np.broadcast_to(w[None, :], valid.shape)[valid]
-                G = kabsch(q[valid], (Mc - o)[valid], weights=ww)
-                q, r = _residuals(G, B, K, Mc - o, present)
-            else:
-                if smooth > 0:                        # frames coupled in time: one alternation step
-                    o = _offsets(r + o, base, w)      # r + o: the residual of the raw markers
-                else:                                 # the exact offsets for these marker weights and prior
-                    o = _offsets_exact(Bh, Mc, present, w, ridge, int(neutral), base)
-                    K, solved = solve_k(Bh, Mc - o, present, w, ridge)
-                q, r = _residuals(G, B, K, Mc - o, present)
-                excluded = w <= 0                     # not in the solve: their offset is their mean residual
-                if excluded.any():
-                    o[excluded] = _offsets(r + o, base, np.ones(m))[excluded]
-                    q, r = _residuals(G, B, K, Mc - o, present)
-            if robust:
-                w = _robust(_marker_rms(r), allowed)
-            sigma2 = _sigma2(r, w)
-            ridge = 0.0 if prior_sd is None else sigma2 / prior_sd ** 2
-            value = objective(r, K, ridge)
-            if abs(previous - value) <= tol * max(value, 1e-300) or value <= 1e-24:
-                converged = True
-                break
-            previous = value
-        else:
-            converged = False
+    state = {"G": G, "o": o, "w": w, "ridge": 0.0}
+    args = (B, Mc, present, allowed, base, int(neutral), prior_sd, offsets, robust, max_iter, tol)
+    if smooth > 0:      # frames coupled in time: alternate over the frames themselves
+        iterations, converged = _alternate(state, solve_k, *args)
+    else:               # frames independent: alternate on the moments of the markers, per missing-marker pattern
+        iterations, converged = _by_moments(state, *args)
+    G, o, w, ridge = state["G"], state["o"], state["w"], state["ridge"]
     Bh = apply_rigid(G[0], G[1], B)
     K, solved = solve_k(Bh, Mc - o, present, w, ridge)
     _, r = _residuals(G, B, K, Mc - o, present)
-    dist = np.sqrt(np.einsum("fmc,fmc->fm", r, r))
-    rms_i = _marker_rms(r)
-    fin = np.isfinite(dist)
-    rms = float(np.sqrt(np.mean(dist[fin] ** 2))) if fin.any() else math.nan
+    d2 = np.einsum("fmc,fmc->fm", r, r)                  # NaN where missing or unsolved
+    fin = np.isfinite(d2)
+    sse = np.where(fin, d2, 0.0).sum(axis=0)
+    n_i = fin.sum(axis=0)
+    rms_i = np.full(m, np.nan)
+    rms_i[n_i > 0] = np.sqrt(sse[n_i > 0] / n_i[n_i > 0])
+    rms = float(np.sqrt(sse.sum() / n_i.sum())) if n_i.sum() else math.nan
+    den = 3.0 * float((w * n_i).sum())
+    sigma = math.sqrt(float((w * sse).sum()) / den) if den > 0 else 0.0
+    dist = np.sqrt(d2)
     R, t = G[0], G[1] + centre
     settings = {"registration": "joint", "method": "affine", "neutral": int(neutral),
                 "prior_sd": None if prior_sd is None else float(prior_sd), "offsets": bool(offsets),
@@ -587,7 +765,7 @@ def solve_joint(basis, measured, *, neutral: int = 0, prior_sd: float | None = 0
                 "rate_hz": None if rate_hz is None else float(rate_hz),
                 "excluded": [int(i) for i in np.flatnonzero(~allowed)]}
     return JointSolution(weights=K, solved=solved, R=R, t=t, offsets=o, marker_weights=w, residual=dist,
-                         rms_per_marker=rms_i, rms=rms, sigma_mm=math.sqrt(max(_sigma2(r, w), 0.0)), ridge=ridge,
+                         rms_per_marker=rms_i, rms=rms, sigma_mm=sigma, ridge=ridge,
                          prior_sd=prior_sd, neutral=int(neutral), iterations=iterations, converged=converged,
                          settings=settings)
 
