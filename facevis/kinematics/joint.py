@@ -20,8 +20,7 @@ The model
 
     where ``G`` is one rigid transform (common scan frame to head frame), ``k_f``
     the affine blend weights of the frame and ``o_i`` a constant offset of the
-    marker from its node (where the marker really sits; with no net rigid
-    motion, so that ``G`` and the offsets do not trade).  The unknowns are
+    marker from its node (where the marker really sits).  The unknowns are
     found by minimizing
 
         ``sum_f,i w_i |G(sum_s k_f,s b_s,i) + o_i - m_f,i|^2 + lambda sum_f |k_f - e_neutral|^2``
@@ -29,8 +28,12 @@ The model
     by alternation: the weights of every frame (one batched linear solve,
     :mod:`facevis.kinematics.weights`), then ``G`` (one weighted Procrustes over
     every frame and marker), then the marker weights ``w_i``.  ``G`` is found
-    first with ``o = 0``; the offsets are then calibrated with ``G`` held, so a
-    marker's offset never tilts the registration of all the others.
+    first with ``o = 0`` (and the robust marker weights); the offsets are then
+    calibrated with ``G`` held, so that a marker's offset never tilts the
+    registration of the surface, and orthogonal to the fields that a change of
+    the weights makes (the differences of the shapes at the markers), which are
+    left to the weights.  Without offsets in the
+    data every unknown comes back exactly from exact markers.
 
     * **Affine weights** (sum one) make the answer independent of the lab frame:
       a rotation or translation of the lab moves ``G`` and leaves every weight
@@ -376,34 +379,47 @@ def _robust(rms_i, allowed, k=ROBUST_K):
     return w
 
 
-def _offsets(r, base, w):
-    """Each marker's mean residual with the rigid part of the field (about ``base``) taken out."""
+def _offsets(r):
+    """Each marker's mean residual over the frames that saw it (0 for a marker never seen)."""
     n = np.isfinite(r).all(axis=2).sum(axis=0)
     o = np.zeros((r.shape[1], 3))
     have = n > 0
     o[have] = np.nansum(r, axis=0)[have] / n[have, None]
-    use = have & (w > 0)
-    if use.sum() >= 3:
-        dR, dt = kabsch(base[use], base[use] + o[use], weights=w[use])
-        o = o - (apply_rigid(dR, dt, base) - base)
-    o[~have] = 0.0
     return o
 
 
-def _rigid_free(base, w):
-    """An orthonormal basis ``(3 m, 3 m - 6)`` of the offset fields with no net rigid motion about ``base``."""
-    m = base.shape[0]
-    C = np.zeros((6, 3 * m))
-    for i in range(m):
-        C[0:3, 3 * i:3 * i + 3] = w[i] * np.eye(3)
-        x, y, z = base[i]
-        C[3:6, 3 * i:3 * i + 3] = w[i] * np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])   # base_i x o_i
-    _, s, Vt = np.linalg.svd(C)
-    rank = int((s > s[0] * 1e-12).sum()) if s.size and s[0] > 0 else 0
-    return Vt[rank:].T
+def _shape_free(Bh, neutral, keep):
+    """An orthonormal basis ``(3 m, k)`` of the offset fields that no change of the weights can make.
+
+    A change ``dk`` of the weights (sum zero) moves the markers by the field
+    ``sum_s dk_s (b_s - b_neutral)``; an offset along such a field cannot be told
+    from a weight, so the offsets are kept orthogonal to them (on the markers
+    ``keep``; the others' offsets are zero here).
+    """
+    S, m = Bh.shape[:2]
+    D = np.stack([(Bh[s] - Bh[neutral]).reshape(-1) for s in range(S) if s != neutral], axis=1) if S > 1 else \
+        np.zeros((3 * m, 0))
+    rows = np.repeat(keep, 3)
+    D = D[rows]
+    Q = np.zeros((3 * m, 0))
+    if rows.any():
+        U, sv, _ = np.linalg.svd(D, full_matrices=True)
+        rank = int((sv > sv[0] * 1e-10).sum()) if sv.size and sv[0] > 0 else 0
+        Q = np.zeros((3 * m, U.shape[1] - rank))
+        Q[rows] = U[:, rank:]
+    return Q
 
 
-def _offsets_exact(Bh, groups, w, ridge, neutral, base):
+def _project_offsets(o, Bh, neutral, keep):
+    """``o`` with its part along the fields the weights can make taken out (markers ``keep``; the rest as given)."""
+    Q = _shape_free(Bh, neutral, keep)
+    flat = o.reshape(-1).copy()
+    rows = np.repeat(keep, 3)
+    flat[rows] = (Q @ (Q.T @ flat))[rows]
+    return flat.reshape(o.shape)
+
+
+def _offsets_exact(Bh, groups, w, ridge, neutral):
     """The offsets that, with each frame's weights eliminated, minimize the joint objective exactly (``G`` held).
 
     Per pattern of present markers ``p``, minimizing over a frame's weights leaves
@@ -430,12 +446,10 @@ def _offsets_exact(Bh, groups, w, ridge, neutral, base):
         ysum = sq[rows] * g.s1 - g.n * (A[rows] @ k0 + Mp @ rho)
         Hs[np.ix_(rows, rows)] += g.n * H
         h[rows] += H @ ysum
-    keep = sq > 0
-    Q = _rigid_free(base, w)
-    Q[~keep] = 0.0
+    # an offset field the blend itself can make (a difference of shapes) is left to the weights
+    Q = _shape_free(Bh, neutral, w > 0)
     L = Q.T @ (sq[:, None] * Hs * sq[None, :]) @ Q
-    y_opt = np.linalg.lstsq(L, Q.T @ (sq * h), rcond=None)[0]
-    return (Q @ y_opt).reshape(m, 3)
+    return (Q @ np.linalg.lstsq(L, Q.T @ (sq * h), rcond=None)[0]).reshape(m, 3)
 
 
 def _sigma2(r, w):
@@ -468,7 +482,7 @@ def _alternate(state, solve_k, B, Mc, present, allowed, base, neutral, prior_sd,
                 ww = np.broadcast_to(w[None, :], valid.shape)[valid]
                 G = kabsch(q[valid], (Mc - o)[valid], weights=ww)
             else:
-                o = _offsets(r + o, base, w)          # r + o: the residual of the raw markers
+                o = _project_offsets(_offsets(r + o), Bh, neutral, w > 0)   # r + o: the raw markers' residual
             q, r = _residuals(G, B, K, Mc - o, present)
             if robust:
                 w = _robust(_marker_rms(r), allowed)
@@ -608,6 +622,8 @@ def _by_moments(state, B, Mc, present, allowed, base, neutral, prior_sd, offsets
     def update(st):
         nonlocal w, ridge
         sse, n, prior = marker_sums(st)
+        sse = np.maximum(sse, 0.0)          # exact data: the sums' rounding may dip below zero
+        prior = max(prior, 0.0)
         rms_i = np.full(m, np.nan)
         rms_i[n > 0] = np.sqrt(sse[n > 0] / n[n > 0])
         value = float((w * sse).sum()) + ridge * prior
@@ -629,7 +645,7 @@ def _by_moments(state, B, Mc, present, allowed, base, neutral, prior_sd, offsets
             else:
                 Bh = apply_rigid(G[0], G[1], B)
                 o_previous = o
-                o = _offsets_exact(Bh, groups, w, ridge, neutral, base)
+                o = _offsets_exact(Bh, groups, w, ridge, neutral)
                 excluded = (w <= 0) & present.any(axis=0)
                 if excluded.any():                 # not in the solve: their offset is their mean residual
                     st = stats(G, np.zeros_like(o), np.where(excluded, 1.0, w), ridge)
@@ -804,14 +820,10 @@ def joint_held_out(solution: JointSolution, basis, measured, *, blocks: int = 2)
         raw[~present] = np.nan
         raw[~sol.solved] = np.nan
         block = np.minimum((np.arange(F) * blocks) // F, blocks - 1)
-        count = present.sum(axis=0)
-        centre = np.nanmean(np.where(present[..., None], M, np.nan).reshape(-1, 3), axis=0)
-        base = np.zeros((m, 3))
-        base[count > 0] = (np.nansum(np.where(present[..., None], M - centre, 0.0), axis=0)[count > 0]
-                           / count[count > 0, None])
         for b in range(blocks):
             others = block != b
-            cv_offsets[block == b] = _offsets(raw[others], base, np.asarray(sol.marker_weights))
+            cv_offsets[block == b] = _project_offsets(_offsets(raw[others]), Bh, sol.neutral,
+                                                      np.asarray(sol.marker_weights) > 0)
     errors = np.full((F, m), np.nan)
     w = np.asarray(sol.marker_weights)
     for i in range(m):
