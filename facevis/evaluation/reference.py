@@ -240,7 +240,7 @@ def registration_truth(session, reference, registered: dict, head_motion, face_n
     from facevis.kinematics.rigid import apply_rigid, invert_rigid, rotation_angle
     from facevis.kinematics.weights import held_out_errors, solve_weights
 
-    if session.truth_scan_markers is None:
+    if getattr(session, "truth_scan_markers", None) is None:
         return None
     shapes = list(registered)
     poses = read_scan_poses(session.truth_scan_markers, shapes)

@@ -337,15 +337,14 @@ class _Weights:
         self.smooth, self.smooth_order, self.rate_hz = smooth, smooth_order, rate_hz
 
     def __call__(self, Bh, target, present, w, ridge):
-        from facevis.kinematics.weights import _options, _solve_core, design_matrix
+        from facevis.kinematics.weights import solve_weights
 
-        sq = np.sqrt(w)
-        A = design_matrix(Bh * sq[None, :, None])
-        b = (np.where(present[..., None], target, 0.0) * sq[None, :, None]).reshape(target.shape[0], -1)
+        sq = np.sqrt(w)[None, :, None]
         use = present & (w > 0)[None, :]
-        opts = _options(self.S, "affine", None, ridge, self.smooth, self.smooth_order, self.rate_hz,
-                        np.eye(self.S)[self.neutral], "nan", self.who)
-        return _solve_core(A, b, use, opts)
+        b = np.where(use[..., None], target * sq, np.nan)
+        sol = solve_weights(Bh * sq, b, method="affine", ridge=ridge, reference=np.eye(self.S)[self.neutral],
+                            smooth=self.smooth, smooth_order=self.smooth_order, rate_hz=self.rate_hz)
+        return np.array(sol.weights), np.array(sol.solved)
 
 
 def _residuals(G, B, K, target, present):
@@ -500,10 +499,8 @@ class _Group:
     """The frames of one pattern of present markers, by their moments: count, sum and sum of outer products."""
 
     def __init__(self, pattern, frames, y):
-        from facevis.kinematics.weights import _rows
-
         self.pattern = pattern
-        self.rows = _rows(pattern)
+        self.rows = (3 * np.flatnonzero(pattern)[:, None] + np.arange(3)).reshape(-1)
         yy = y[frames][:, self.rows]
         self.n = frames.size
         self.s1 = yy.sum(axis=0)
@@ -511,10 +508,10 @@ class _Group:
 
 
 def _groups(Mc, present):
-    from facevis.kinematics.weights import _pattern_groups
+    from facevis.kinematics.weights import pattern_groups
 
     y = np.where(present[..., None], Mc, 0.0).reshape(Mc.shape[0], -1)
-    return [_Group(pattern, frames, y) for pattern, frames in _pattern_groups(present) if pattern.any()]
+    return [_Group(pattern, frames, y) for pattern, frames in pattern_groups(present) if pattern.any()]
 
 
 def _group_stats(g, Bc, Bh_flat, o_flat, sq_flat, ridge, neutral, S):

@@ -23,7 +23,7 @@ from facevis.errors import FileFormatError, InputError
 from facevis.fit.generic import marker_nodes
 
 __all__ = ["PRIOR_SD", "REGISTRATIONS", "SOLVE_FILES", "SolveResult", "check_solve_model", "read_solve",
-           "solve_session"]
+           "solve_recording", "solve_session"]
 
 #: The files of a solve folder that :func:`read_solve` needs (besides ``basis/<shape>.vtp``).
 SOLVE_FILES = ("report.json", "weights.csv", "head_pose.csv", "markers_head.trc", "held_out.csv")
@@ -379,6 +379,71 @@ def _solve_paper(session, fits, fit_dir, measured, face, face_names, options, *,
             "excluded": list(session.registration_exclude), "rest_weights": _rest_weights(weights, shapes, neutral)}
 
 
+def solve_recording(session, fits: dict, recording, *, who=None, fit_dir=None, method: str = "affine", bounds=None,
+                    ridge: float = 0.0, smooth: float = 0.0, smooth_order: int = 2, registration: str = "joint",
+                    prior_sd: float | None = PRIOR_SD, offsets: bool = True, robust: bool = True,
+                    scan_frames: str = "auto", use_exclusions: bool = False, fill_gaps: int = 5,
+                    smooth_pose: int = 0) -> dict:
+    """The solve of one recording on fitted basis meshes, in memory: what :func:`solve_session` writes.
+
+    Parameters
+    ----------
+    session : Session
+    fits : dict of str to pyvista.PolyData
+        The fitted basis meshes (scan frames), in the session's shape order.
+    recording : MarkerData
+        The markers (lab frame), with the session's face and head markers.
+    who : path-like, optional
+        What to name in errors (the marker file).
+    method, bounds, ridge, smooth, smooth_order, registration, prior_sd, offsets, robust, scan_frames,
+    use_exclusions, fill_gaps, smooth_pose
+        As for :func:`solve_session`.
+
+    Returns
+    -------
+    dict
+        ``weights`` (n_frames, n_shapes), ``held`` (leave-one-marker-out errors), ``offsets`` (n_markers, 3),
+        ``registered`` (shape to registered mesh), ``head_motion``, ``rms`` and the report's sections
+        (``settings``, ``conditioning``, ``registration``, ``scan_alignment``, ``markers``, ``rest_weights``).
+    """
+    from facevis.kinematics.headmotion import remove_head_motion
+
+    check_solve_model(method=method, bounds=bounds, ridge=ridge, registration=registration, prior_sd=prior_sd,
+                      scan_frames=scan_frames)
+    who = who or recording.source or "the markers"
+    fit_dir = Path(fit_dir) if fit_dir is not None else Path("fit")
+    face_names = list(session.face_markers)
+    head_names = list(session.head_markers)
+    missing = [n for n in face_names + head_names if n not in recording.names]
+    if missing:
+        raise InputError(f"{who}: markers {missing} of the session are not in the file "
+                         f"(it has {list(recording.names)})")
+    if len(face_names) < 3:
+        raise InputError(f"{session.manifest}: at least 3 face markers are needed, the session lists {len(face_names)}")
+    try:
+        hm = remove_head_motion(recording, head=head_names, face=face_names, reference="mean", fill_gaps=fill_gaps,
+                                smooth_pose=smooth_pose)
+    except InputError as exc:
+        raise InputError(f"{who}: {exc}") from None
+    face = hm.markers
+    measured = np.asarray(face.positions)
+    empty = ~np.isfinite(measured).all(axis=2).any(axis=1)
+    if empty.all():
+        raise InputError(f"{who}: no frame has a face marker (and a head pose)")
+    options = {"method": method, "bounds": bounds, "ridge": ridge, "smooth": smooth, "smooth_order": smooth_order,
+               "rate_hz": face.rate_hz}
+    neutral = session.shapes.index(session.neutral)
+    if registration == "joint":
+        fit = _solve_joint(session, fits, fit_dir, measured, face_names, options, neutral=neutral,
+                           prior_sd=prior_sd, offsets=offsets, robust=robust, scan_frames=scan_frames,
+                           use_exclusions=use_exclusions)
+    else:
+        fit = _solve_paper(session, fits, fit_dir, measured, face, face_names, options, registration=registration,
+                           neutral=neutral, prior_sd=prior_sd)
+    fit["head_motion"] = hm
+    return fit
+
+
 def _stored_path(path, solve_dir: Path) -> str:
     """How report.json names a file: relative to the solve folder when it lies in the same run, else absolute."""
     path = Path(path).absolute()
@@ -468,7 +533,6 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
     from facevis.fit.stage import fit_session, read_fitted_meshes
     from facevis.io.markers import read_markers, write_markers
     from facevis.io.tables import weights_to_csv, write_head_poses
-    from facevis.kinematics.headmotion import remove_head_motion
     from facevis.kinematics.synthesis import CORRECTION_RADIUS_MM, BlendShapes, write_time_series
     from facevis.kinematics.weights import held_out_summary
 
@@ -491,37 +555,16 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
     if marker_path is None:
         raise InputError(f"{session.manifest}: [markers] names no marker file, and none was given")
     rec = read_markers(marker_path)
-    face_names = list(session.face_markers)
-    head_names = list(session.head_markers)
-    missing = [n for n in face_names + head_names if n not in rec.names]
-    if missing:
-        raise InputError(f"{marker_path}: markers {missing} of the session are not in the file "
-                         f"(it has {list(rec.names)})")
-    if len(face_names) < 3:
-        raise InputError(f"{session.manifest}: at least 3 face markers are needed, the session lists {len(face_names)}")
-    try:
-        hm = remove_head_motion(rec, head=head_names, face=face_names, reference="mean", fill_gaps=fill_gaps,
-                                smooth_pose=smooth_pose)
-    except InputError as exc:
-        raise InputError(f"{marker_path}: {exc}") from None
+    fit = solve_recording(session, fits, rec, who=marker_path, fit_dir=fit_dir, method=method, bounds=bounds,
+                          ridge=ridge, smooth=smooth, smooth_order=smooth_order, registration=registration,
+                          prior_sd=prior_sd, offsets=offsets, robust=robust, scan_frames=scan_frames,
+                          use_exclusions=use_exclusions, fill_gaps=fill_gaps, smooth_pose=smooth_pose)
+    hm = fit["head_motion"]
     face = hm.markers
+    face_names = list(session.face_markers)
     measured = np.asarray(face.positions)
-    empty = ~np.isfinite(measured).all(axis=2).any(axis=1)
-    if empty.all():
-        raise InputError(f"{marker_path}: no frame has a face marker (and a head pose)")
-
     solve_dir = out / "solve"
     (solve_dir / "basis").mkdir(parents=True, exist_ok=True)
-    options = {"method": method, "bounds": bounds, "ridge": ridge, "smooth": smooth, "smooth_order": smooth_order,
-               "rate_hz": face.rate_hz}
-    neutral = session.shapes.index(session.neutral)
-    if registration == "joint":
-        fit = _solve_joint(session, fits, fit_dir, measured, face_names, options, neutral=neutral,
-                           prior_sd=prior_sd, offsets=offsets, robust=robust, scan_frames=scan_frames,
-                           use_exclusions=use_exclusions)
-    else:
-        fit = _solve_paper(session, fits, fit_dir, measured, face, face_names, options, registration=registration,
-                           neutral=neutral, prior_sd=prior_sd)
     registered = fit["registered"]
     for name, m in registered.items():
         with atomic_path(solve_dir / "basis" / f"{name}.vtp") as tmp:

@@ -52,6 +52,7 @@ __all__ = [
     "blend",
     "condition_number",
     "design_matrix",
+    "pattern_groups",
     "held_out_errors",
     "held_out_summary",
     "solve_weights",
@@ -273,8 +274,20 @@ def _check_mask(mask, n_markers: int, who: str) -> np.ndarray:
     return m
 
 
-def _pattern_groups(present: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Group frames by their pattern of present markers: ``[(pattern (m,) bool, frames), ...]``, largest first."""
+def pattern_groups(present) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Group frames by their pattern of present markers: ``[(pattern (m,) bool, frames), ...]``, largest first.
+
+    Parameters
+    ----------
+    present : array_like (n_frames, n_markers) of bool
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> [(p.tolist(), f.tolist()) for p, f in pattern_groups(np.array([[1, 1], [1, 0], [1, 1]], dtype=bool))]
+    [([True, True], [0, 2]), ([True, False], [1])]
+    """
+    present = np.asarray(present, dtype=bool)
     n_frames, m = present.shape
     if present.all():
         return [(np.ones(m, dtype=bool), np.arange(n_frames))]
@@ -351,7 +364,7 @@ def _solve_core(A: np.ndarray, B: np.ndarray, present: np.ndarray, opts: dict) -
     else:
         Z = np.full((n_frames, n), np.nan)
         solved = np.zeros(n_frames, dtype=bool)
-        for g, (pattern, frames) in enumerate(_pattern_groups(present)):
+        for g, (pattern, frames) in enumerate(pattern_groups(present)):
             _solve_pattern(prob, B, pattern, frames, opts, Z, solved, largest=g == 0)
     if opts["method"] == "affine":
         K = prob.k0 + Z @ prob.T.T

@@ -213,7 +213,9 @@ def speaker_solve(speaker_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("reference")
     session = load_session(speaker_dir)
     fit_session(session, out, crosscheck=False, show_progress=False)
-    solve_session(session, out, time_series=False, show_progress=False)
+    # the paper's procedure: its errors are the large, structured ones the error fields are there to show
+    solve_session(session, out, time_series=False, show_progress=False, method="lstsq", registration="lstsq",
+                  prior_sd=None, offsets=False, robust=False)
     return out
 
 

@@ -6,8 +6,16 @@ import numpy as np
 import pytest
 
 from facevis import InputError
-from facevis.kinematics.joint import (_alternate, _by_moments, _Weights, align_scans, basis_conditioning,
-                                      joint_held_out, marker_flags, solve_joint)
+from facevis.kinematics.joint import (
+    _alternate,
+    _by_moments,
+    _Weights,
+    align_scans,
+    basis_conditioning,
+    joint_held_out,
+    marker_flags,
+    solve_joint,
+)
 from facevis.kinematics.rigid import apply_rigid, rotation_angle
 
 

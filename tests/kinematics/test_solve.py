@@ -46,19 +46,91 @@ def test_solve_writes_its_files_and_runs_the_fit_first(solved, speaker_dir):
     for key in ("method", "condition_number", "marker_rms_mm", "marker_rms_per_marker_mm", "marker_rms_per_frame_mm",
                 "held_out", "excluded_markers", "registration"):
         assert key in report
-    assert report["excluded_markers"] == list(session.registration_exclude)
+    # the joint solve uses every marker, with its robust weight; the session's list is an option
+    assert report["registration_method"] == "joint" and report["excluded_markers"] == []
+    assert set(report["registration"]["marker_weights"]) == set(session.face_markers)
+    listed = solve_session(session, out / "listed", fit_dir=out / "fit", time_series=False, use_exclusions=True)
+    assert listed["excluded_markers"] == list(session.registration_exclude)
+    paper = solve_session(session, out / "paper", fit_dir=out / "fit", time_series=False, method="lstsq",
+                          registration="lstsq", prior_sd=None, offsets=False, robust=False)
+    assert paper["excluded_markers"] == list(session.registration_exclude)
 
 
 def test_targets_on_the_digital_speaker(solved):
     _, report = solved
-    assert report["held_out"]["rms"] <= 1.5  # issue 4: held-out marker RMS
-    assert report["truth"]["surface"]["rms_mm"] <= 1.5  # synthesized face against the true surface
+    assert report["held_out"]["rms"] <= 0.6  # issue 14: held-out marker RMS (the paper's procedure: 0.87)
+    assert report["truth"]["surface"]["rms_mm"] <= 0.5  # synthesized face against the true surface (paper: 0.70)
+    reg = report["truth"]["registration"]
+    assert reg["rotation_error_deg_max"] < 0.5    # every scan registered within half a degree (paper: up to 5.9)
+    floor = reg["floor"]
+    assert floor["true_basis"]["marker_rms_mm"] < floor["fitted_nodes"]["marker_rms_mm"] < report["marker_rms_mm"] + 0.1
+    # the solve's held-out error against what the fitted marker nodes allow with the true registration
+    assert report["held_out"]["rms"] <= floor["fitted_nodes"]["held_out_rms_mm"] + 0.05
     worst = report["truth"]["closure_max_abs_difference_mm"]
     assert len(report["truth"]["closures"]) == 2  # /b/ in obaasan, /m/ in dekakemashita
-    # the paper's known failure: the plain blend misses the closures by more than a millimetre ...
+    # the plain blend still misses the closures by more than a millimetre: the fitted lip nodes are off (the
+    # floor with the fitted nodes and the true registration misses them as much; with the true markers it does not)
     assert worst["blend"] > 1.0
     # ... the local correction, fed every marker but the two lip markers, closes them within 1 mm
     assert worst["corrected_held_out"] <= 1.0
+    assert report["flagged_markers"] == {}
+
+
+def _synthetic_recording(result, session, weights, *, noise=0.0, seed=0):
+    """The session's recording with its face markers replaced by the registered basis blended with ``weights``."""
+    from facevis.kinematics.rigid import apply_rigid
+
+    rec = read_markers(session.markers)
+    head = np.einsum("fs,smc->fmc", weights, result.basis_markers)
+    lab = np.stack([apply_rigid(result.R[f], result.t[f], head[f]) for f in range(len(head))])
+    lab += np.random.default_rng(seed).normal(scale=noise, size=lab.shape) if noise else 0.0
+    pos = np.array(rec.positions)
+    for i, name in enumerate(result.names):
+        pos[:, rec.names.index(name)] = lab[:, i]
+    return MarkerData(pos, rec.names, rec.rate_hz, rec.start_time_s)
+
+
+def test_known_weights_come_back(solved, speaker_dir, tmp_path):
+    """Markers made from the registered basis with known weights, the recording's head motion: solved back."""
+    from facevis.kinematics.solve import read_solve
+
+    out, _ = solved
+    session = load_session(speaker_dir)
+    result = read_solve(out / "solve")
+    known = np.array(result.weights)
+    rest = slice(0, 40)
+    known[rest] = np.eye(len(session.shapes))[0]          # at rest: neutral
+    errors = {}
+    for noise in (0.0, 0.1):
+        path = write_markers(_synthetic_recording(result, session, known, noise=noise), tmp_path / f"k{noise}.trc")
+        solve_session(session, tmp_path / f"o{noise}", markers=path, fit_dir=out / "fit", time_series=False)
+        _, weights, _ = read_weights_csv(tmp_path / f"o{noise}" / "solve" / "weights.csv")
+        errors[noise] = weights - known
+        if noise == 0.0:
+            assert np.abs(errors[noise]).max() < 1e-3
+        else:
+            assert np.sqrt(np.mean(errors[noise] ** 2)) < 0.05
+            assert abs(weights[rest, 0].mean() - 1.0) <= 0.05
+
+
+def test_rotating_and_moving_the_lab_changes_no_weight(solved, speaker_dir):
+    """The whole lab turned and shifted (no up/front in the manifest): the solver's weights agree to 1e-9."""
+    from scipy.spatial.transform import Rotation
+
+    from facevis.fit.stage import read_fitted_meshes
+    from facevis.kinematics.solve import solve_recording
+
+    out, _ = solved
+    session = load_session(speaker_dir)
+    fits = read_fitted_meshes(out / "fit", session.shapes)
+    rec = read_markers(session.markers)
+    R = Rotation.from_euler("xyz", [-90, 35, 8], degrees=True).as_matrix()
+    moved = MarkerData(np.asarray(rec.positions) @ R.T + [-800.0, 300.0, 2000.0], rec.names, rec.rate_hz,
+                       rec.start_time_s)
+    a = solve_recording(session, fits, rec)
+    b = solve_recording(session, fits, moved)
+    assert np.nanmax(np.abs(a["weights"] - b["weights"])) < 1e-9
+    assert abs(a["rms"] - b["rms"]) < 1e-9 and np.nanmax(np.abs(a["held"] - b["held"])) < 1e-9
 
 
 def test_registered_basis_shapes_are_in_the_head_frame(solved, speaker_dir):
@@ -126,12 +198,21 @@ def test_too_few_face_markers_in_the_session(solved, speaker_dir, tmp_path):
         solve_session(load_session(root), out, time_series=False)
 
 
-def test_the_solve_saves_its_held_out_errors_and_read_solve_gives_them_back(solved, speaker_dir):
+def test_the_solve_saves_its_held_out_errors_and_read_solve_gives_them_back(solved, speaker_dir, tmp_path):
     from facevis.kinematics.solve import read_solve
     from facevis.kinematics.weights import held_out_errors
 
     out, _ = solved
-    result = read_solve(out / "solve")
+    joint = read_solve(out / "solve")
+    assert np.sqrt(np.nanmean(joint.held_out ** 2)) == pytest.approx(joint.report["held_out"]["rms"], rel=1e-6)
+    offsets = joint.report["calibration"]["offsets_mm"]
+    np.testing.assert_allclose(joint.offsets, [offsets[n] for n in joint.names])
+    np.testing.assert_allclose(joint.synthesized_markers() - joint.offsets,
+                               np.einsum("fs,smc->fmc", joint.weights, joint.basis_markers), atol=1e-9)
+    # the paper's procedure: its held-out errors solved again from the files
+    solve_session(load_session(speaker_dir), tmp_path, fit_dir=out / "fit", time_series=False, method="lstsq",
+                  registration="lstsq", prior_sd=None, offsets=False, robust=False)
+    result = read_solve(tmp_path / "solve")
     report = result.report
     st = report["settings"]
     again = held_out_errors(result.basis_markers, result.markers.positions, method=st["method"], ridge=st["ridge"],
@@ -206,5 +287,5 @@ def test_the_solve_stage_evaluates_only_through_the_evaluation_it_is_given(solve
     report = solve_session(session, tmp_path / "o2", fit_dir=out / "fit", time_series=False, evaluate=evaluate)
     assert report["truth"] == {"checked": True}
     assert calls == [(list(session.shapes), (300, 8), list(session.face_markers),
-                      ["correction_radius", "show_progress"])]
+                      ["correction_radius", "fits", "offsets", "show_progress"])]
     assert json.loads((tmp_path / "o2" / "solve" / "report.json").read_text())["truth"] == {"checked": True}
