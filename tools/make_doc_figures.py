@@ -193,8 +193,9 @@ def lip_closures(session):
     from facevis.kinematics.synthesis import local_correction
     from facevis.kinematics.weights import blend
 
-    with tempfile.TemporaryDirectory() as tmp:
-        solve_session(session, tmp, time_series=False)
+    with tempfile.TemporaryDirectory() as tmp:     # the paper's procedure, whose failure the figure shows
+        solve_session(session, tmp, time_series=False, method="lstsq", registration="lstsq", prior_sd=None,
+                      offsets=False, robust=False)
         times, weights, shapes = read_weights_csv(Path(tmp) / "solve" / "weights.csv")
         head = read_markers(Path(tmp) / "solve" / "markers_head.trc")
         meshes = [pv.read(Path(tmp) / "solve" / "basis" / f"{s}.vtp") for s in shapes]
@@ -234,12 +235,88 @@ def lip_closures(session):
     plt.close(fig)
 
 
+def joint_solve(session):
+    """The joint solve against the paper's procedure: registration per scan, held-out error per marker, weights."""
+    import json
+    import tempfile
+
+    from facevis.evaluation.reference import evaluate_solution
+    from facevis.io.tables import read_weights_csv
+    from facevis.kinematics.solve import solve_session
+
+    paper_options = {"method": "lstsq", "registration": "lstsq", "prior_sd": None, "offsets": False, "robust": False}
+    reports, weights = {}, {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, options in (("paper", paper_options), ("joint", {})):
+            out = Path(tmp) / name
+            reports[name] = solve_session(session, out, time_series=False, evaluate=evaluate_solution,
+                                          fit_dir=Path(tmp) / "paper" / "fit" if name == "joint" else None,
+                                          **options)
+            times, weights[name], shapes = read_weights_csv(out / "solve" / "weights.csv")
+    names = list(session.face_markers)
+    colors = {"paper": "tab:red", "joint": "tab:blue"}
+    labels = {"paper": "paper's procedure (--paper)", "joint": "joint solve (default)"}
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7.2), dpi=150)
+    ax = axes[0, 0]
+    x = np.arange(len(shapes))
+    for k, name in enumerate(("paper", "joint")):
+        reg = reports[name]["truth"]["registration"]["shapes"]
+        ax.bar(x + (k - 0.5) * 0.38, [reg[s]["rotation_error_deg"] for s in shapes], 0.38, color=colors[name],
+               label=labels[name])
+    ax.set_xticks(x, shapes)
+    ax.set_ylabel("rotation error of the registration (deg)")
+    ax.set_title("(a) each scan's registration against the truth", fontsize=10)
+    ax.legend(fontsize=8, frameon=False)
+    ax = axes[0, 1]
+    x = np.arange(len(names))
+    for k, name in enumerate(("paper", "joint")):
+        ax.bar(x + (k - 0.5) * 0.38, reports[name]["held_out"]["rms_per_marker"], 0.38, color=colors[name],
+               label=f"{labels[name]}: {reports[name]['held_out']['rms']:.2f} mm RMS")
+    floor = reports["joint"]["truth"]["registration"]["floor"]
+    ax.axhline(floor["fitted_nodes"]["held_out_rms_mm"], color="0.3", lw=1, ls="--",
+               label=f"floor, fitted nodes truly registered: {floor['fitted_nodes']['held_out_rms_mm']:.2f} mm")
+    ax.axhline(floor["true_basis"]["held_out_rms_mm"], color="0.3", lw=1, ls=":",
+               label=f"floor, true markers truly registered: {floor['true_basis']['held_out_rms_mm']:.2f} mm")
+    ax.set_xticks(x, names, rotation=90, fontsize=7)
+    ax.set_ylabel("held-out marker RMS (mm)")
+    ax.set_title("(b) each marker left out of the solve", fontsize=10)
+    ax.legend(fontsize=7, frameon=False)
+    for ax, name in zip(axes[1], ("paper", "joint")):
+        for j, s in enumerate(shapes):
+            ax.plot(times, weights[name][:, j], lw=1.1, label=s)
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("blend weight")
+        ax.set_xlim(times[0], times[-1])
+        ax.set_title(f"({'c' if name == 'paper' else 'd'}) weights, {labels[name]}", fontsize=10)
+    lo = min(np.nanmin(w) for w in weights.values())
+    hi = max(np.nanmax(w) for w in weights.values())
+    for ax in axes[1]:
+        ax.set_ylim(lo - 0.05, hi + 0.05)
+    axes[1, 1].legend(fontsize=7, ncol=4, frameon=False, loc="upper right")
+    fig.suptitle(f"{session.name}: the joint solve against the paper's procedure (surface RMS against the truth "
+                 f"{reports['paper']['truth']['surface']['rms_mm']:.2f} -> "
+                 f"{reports['joint']['truth']['surface']['rms_mm']:.2f} mm)", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(STATIC / "joint_solve.png")
+    plt.close(fig)
+    (STATIC / "joint_solve_numbers.json").write_text(json.dumps(
+        {k: {"marker_rms_mm": r["marker_rms_mm"], "held_out_rms_mm": r["held_out"]["rms"],
+             "surface_rms_mm": r["truth"]["surface"]["rms_mm"],
+             "lip_gap_blend_mm": r["truth"]["closure_max_abs_difference_mm"]["blend"],
+             "lip_gap_corrected_held_out_mm": r["truth"]["closure_max_abs_difference_mm"]["corrected_held_out"],
+             "rotation_error_deg_max": r["truth"]["registration"]["rotation_error_deg_max"],
+             "rest_neutral_weight": r["rest_weights"]["neutral_weight"],
+             "condition_number": r["condition_number"]} for k, r in reports.items()}, indent=1) + "\n")
+
+
 def main():
     """Write every figure into docs/_static/; ``via``: the via-point ones only, ``heatmaps``: those with a bar."""
     if sys.argv[1:] == ["via"]:  # only the via-point figures
         return via_points(load_session(SESSION))
     if sys.argv[1:] == ["own"]:  # only the figures of "a speaker of your own" (builds three variants)
         return own_speaker()
+    if sys.argv[1:] == ["joint"]:  # only the joint solve's figure
+        return joint_solve(load_session(SESSION))
     if sys.argv[1:] == ["heatmaps"]:  # only the figures with a colour bar
         session = load_session(SESSION)
         fran(ROOT)
@@ -254,6 +331,7 @@ def main():
     fit_heatmaps(session)
     error_figures(session)
     lip_closures(session)
+    joint_solve(session)
     via_points(session)
     own_speaker()
 

@@ -215,7 +215,8 @@ def _mean_rigid(R, t) -> tuple[np.ndarray, np.ndarray]:
     return u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt, t.mean(axis=0)
 
 
-def registration_truth(session, reference, registered: dict, head_motion, face_names, fits=None) -> dict | None:
+def registration_truth(session, reference, registered: dict, head_motion, face_names, fits=None,
+                       closures=()) -> dict | None:
     """The solve's registration of each scan against the true one, and the floor of the data.
 
     Needs the true pose of the head in each scan (``pose`` in ``[truth] scan_markers``,
@@ -234,7 +235,9 @@ def registration_truth(session, reference, registered: dict, head_motion, face_n
         posture truly registered (``true_basis``, when the file lists every face
         marker of every shape) and with the fitted marker nodes truly
         registered (``fitted_nodes``): what the data allow, before the solve's
-        registration.
+        registration; with ``closures`` (``(frame, upper, lower, measured gap)``:
+        the frames of the lip closures and the lip markers' columns) also the
+        largest difference of the floor's lip gap from the measured one.
     """
     from facevis.io.reference import read_scan_markers, read_scan_poses
     from facevis.kinematics.rigid import apply_rigid, invert_rigid, rotation_angle
@@ -272,7 +275,14 @@ def registration_truth(session, reference, registered: dict, head_motion, face_n
     def floor(basis):
         sol = solve_weights(basis, measured, method="affine")
         held = held_out_errors(basis, measured, method="affine")
-        return {"marker_rms_mm": float(sol.rms), "held_out_rms_mm": float(np.sqrt(np.nanmean(held ** 2)))}
+        out = {"marker_rms_mm": float(sol.rms), "held_out_rms_mm": float(np.sqrt(np.nanmean(held ** 2)))}
+        gaps = []
+        for f, u, lo, gap in closures:
+            if np.isfinite(sol.weights[f]).all():
+                p = (np.asarray(sol.weights)[f] @ basis.reshape(len(shapes), -1)).reshape(-1, 3)
+                gaps.append(abs(float(np.linalg.norm(p[u] - p[lo])) - gap))
+        out["lip_gap_max_abs_difference_mm"] = max(gaps) if gaps else None
+        return out
 
     result = {"shapes": out_shapes,
               "rotation_error_deg_max": max(v["rotation_error_deg"] for v in out_shapes.values()),
@@ -386,7 +396,7 @@ def evaluate_solution(session, registered: dict, weights, head_motion, face_name
                 "p95_mm": float(np.percentile(d, 95)), "max_mm": float(d.max()),
                 "frame_step": SURFACE_FRAME_STEP, "n_frames": len(per_frame), "per_frame": per_frame}
 
-    closures = []
+    closures, closure_frames = [], []
     lips = list(session.lip_markers)
     if len(lips) == 2 and all(n in face_names for n in lips):
         u, lo = face_names.index(lips[0]), face_names.index(lips[1])
@@ -406,6 +416,7 @@ def evaluate_solution(session, registered: dict, weights, head_motion, face_name
                 "corrected_held_out": local_correction(pts, nodes[others], target[others], radius=radius),
             }
             entry = {"phoneme": ph, "time_s": float(times[f]), "measured_gap_mm": float(mgap[f])}
+            closure_frames.append((f, u, lo, float(mgap[f])))
             for k, p in versions.items():
                 gap = float(np.linalg.norm(p[nodes[u]] + offsets[u] - p[nodes[lo]] - offsets[lo]))
                 entry[f"{k}_gap_mm"] = gap
@@ -419,7 +430,8 @@ def evaluate_solution(session, registered: dict, weights, head_motion, face_name
         "correction_radius_mm": radius,
         "closures": closures,
         "closure_max_abs_difference_mm": worst,
-        "registration": registration_truth(session, reference, registered, head_motion, face_names, fits=fits),
+        "registration": registration_truth(session, reference, registered, head_motion, face_names, fits=fits,
+                                           closures=closure_frames),
     }
 
 

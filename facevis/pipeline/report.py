@@ -186,6 +186,10 @@ def _summary_rows(report: Mapping) -> list[list]:
         ["fit: marker RMS on the scans (mm)", _get(fit, "summary", "marker_rms_mm")],
         ["fit: generic mesh adapted to the session's markers", _adapted(fit)],
         ["solve: method", _get(solve, "method")],
+        ["solve: registration", _get(solve, "registration_method")],
+        ["solve: flagged markers", None if solve is None or not isinstance(solve.get("flagged_markers"), Mapping)
+         else (", ".join(f"{n} ({', '.join(f)})" for n, f in solve["flagged_markers"].items()) or "none")],
+        ["solve: neutral weight at rest", _get(solve, "rest_weights", "neutral_weight")],
         ["solve: frames solved", None if solve is None else
          f"{_get(solve, 'frames_solved')} of {_get(solve, 'n_frames')}"],
         ["solve: condition number of the basis", _get(solve, "condition_number")],
@@ -193,6 +197,10 @@ def _summary_rows(report: Mapping) -> list[list]:
         ["solve: held-out marker RMS (mm)", _get(solve, "held_out", "rms")],
         ["truth: surface RMS (mm)", _get(solve, "truth", "surface", "rms_mm")],
         ["truth: surface RMS, corrected (mm)", _get(solve, "truth", "surface_corrected", "rms_mm")],
+        ["truth: largest registration error of a scan (deg)",
+         _get(solve, "truth", "registration", "rotation_error_deg_max")],
+        ["truth: floor, held-out RMS with the fitted nodes truly registered (mm)",
+         _get(solve, "truth", "registration", "floor", "fitted_nodes", "held_out_rms_mm")],
     ]
     return [r for r in rows if r[1] is not None]
 
@@ -229,7 +237,14 @@ def _marker_rows(solve: Mapping | None) -> list[list]:
     held = held if isinstance(held, list) and len(held) == len(names) else [None] * len(names)
     n_held = n_held if isinstance(n_held, list) and len(n_held) == len(names) else [None] * len(names)
     excluded = set(_get(solve, "excluded_markers") or [])
-    return [[name, per[name], held[i], n_held[i], name not in excluded] for i, name in enumerate(names)]
+    markers = _get(solve, "markers", "markers")
+    markers = markers if isinstance(markers, Mapping) else {}
+
+    def extra(name):
+        m = markers.get(name) if isinstance(markers.get(name), Mapping) else {}
+        return [m.get("weight"), m.get("offset_norm_mm"), ", ".join(m.get("flags") or []) or None]
+
+    return [[name, per[name], held[i], n_held[i], name not in excluded, *extra(name)] for i, name in enumerate(names)]
 
 
 def _registration_rows(solve: Mapping | None) -> list[list]:
@@ -379,8 +394,8 @@ def write_report_html(report: Mapping, figures: Mapping[str, str | os.PathLike],
             parts += ["<h3>Per marker</h3>\n",
                       "<p>RMS over the frames of the distance between the measured and the blended marker; "
                       "held out: the same with the marker left out of the solve.</p>\n",
-                      _table(["marker", "RMS (mm)", "held-out RMS (mm)", "held-out frames", "used in registration"],
-                             marker_rows)]
+                      _table(["marker", "RMS (mm)", "held-out RMS (mm)", "held-out frames", "used in registration",
+                              "robust weight", "offset (mm)", "flags"], marker_rows)]
         reg_rows = _registration_rows(solve)
         if reg_rows:
             parts += ["<h3>Registration per shape</h3>\n",

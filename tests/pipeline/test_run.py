@@ -89,7 +89,9 @@ def test_the_figures_of_every_solve_method(run, speaker_dir, tmp_path, method, b
 
     session = load_session(speaker_dir)
     out = tmp_path / method
-    report = solve_session(session, out, method=method, bounds=bounds, fit_dir=run / "fit", time_series=False)
+    registration = "joint" if method == "affine" else "lstsq"       # bounds go with the paper's registration
+    report = solve_session(session, out, method=method, bounds=bounds, registration=registration,
+                           fit_dir=run / "fit", time_series=False)
 
     def no_solving(*a, **k):
         raise AssertionError("the figures solved again")
@@ -127,12 +129,21 @@ def test_a_session_without_a_reference_is_solved_and_drawn_without_the_truth(run
     assert "error_comparison.png" not in names and {"lip_gap.png", "error_heatmap.png", "weights.png"} <= names
 
 
-def test_the_demo_gives_the_numbers_it_gave_before_the_redesign(run):
+@pytest.fixture(scope="module")
+def paper_run(speaker_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("paper") / "demo"
+    assert main(["run", str(speaker_dir), "--paper", "--out", str(out)]) == 0
+    return out
+
+
+def test_the_demo_gives_the_numbers_it_gave_before_the_redesign(paper_run):
     """Every number of report.json (timings aside) as before the architecture redesign (docs: architecture).
 
+    The paper's procedure (``--paper``; the default solve is the joint one since issue 14, with numbers of its own).
     The docs show the comparison at 1e-9 on the machine that made it; here 1e-6 relative, so that another
     machine's floating point (BLAS kernels, iterative solvers) cannot fail it while any real change does.
     """
+    run = paper_run
     import importlib.util
 
     root = Path(__file__).resolve().parents[2]
@@ -141,10 +152,12 @@ def test_the_demo_gives_the_numbers_it_gave_before_the_redesign(run):
     spec.loader.exec_module(tool)
     reference = json.loads(tool.REFERENCE.read_text())["numbers"]
     numbers = tool.report_numbers(json.loads((run / "report.json").read_text()))
-    # later work adds numbers (the view the animation used, the marks to check first, issue 13); none may change
-    # or go missing
+    # later work adds numbers (the view the animation used, the marks to check first, issue 13; the basis
+    # conditioning, the calibration, the rest weights and the registration against the truth, issue 14); none
+    # may change or go missing
     result = tool.compare(reference, numbers, tol=1e-6,
-                          allow_new=("/outputs/animation/view/", "/fit/scans/*/low_confidence/"))
+                          allow_new=("/outputs/animation/view/", "/fit/scans/*/low_confidence/", "/solve/conditioning/",
+                                     "/solve/calibration/", "/solve/rest_weights/", "/solve/truth/registration/"))
     assert result["compared"] == len(reference) > 2000
     assert not result["missing"] and not result["new"], (result["missing"][:5], result["new"][:5])
     assert not result["differ"], result["differ"][:5]

@@ -57,9 +57,15 @@ def test_every_variant_runs_and_fits_every_posture_without_a_fold(runs, name):
         # the marker nodes land within the marks' error of the true markers (0.57 mm RMS per mark in the plane)
         errors = [m["error_mm"] for m in r["markers"]["per_marker"].values()]
         assert np.sqrt(np.mean(np.square(errors))) < 1.0, (name, shape)
-    assert report["solve"]["marker_rms_mm"] < 1.5, name
-    truth = report["solve"]["truth"]
-    assert truth is not None and truth["surface"]["rms_mm"] < 1.5, name
+    solve = report["solve"]
+    assert solve["marker_rms_mm"] < 1.5, name
+    truth = solve["truth"]
+    # issue 14's targets for every variant: held-out and surface error, each scan's registration, no flag
+    assert solve["held_out"]["rms"] <= 0.6, (name, solve["held_out"]["rms"])
+    assert truth is not None and truth["surface"]["rms_mm"] <= 0.5, (name, truth["surface"]["rms_mm"])
+    assert truth["registration"]["rotation_error_deg_max"] < 0.5, name
+    assert solve["flagged_markers"] == {}, name
+    assert solve["scan_alignment"]["shared_frame"] == (name == "shared-frame"), name
     for png in ("weights.png", "error_heatmap.png", "lip_gap.png"):
         assert (out / "figures" / png).is_file(), (name, png)
 
