@@ -32,6 +32,7 @@ def solve_options(args) -> dict:
                "correction": args.correct, "prior_sd": None if prior == "none" else prior,
                "offsets": not args.no_offsets and not args.paper, "robust": not args.no_robust and not args.paper,
                "scan_frames": args.scan_frames, "use_exclusions": args.use_exclusions,
+               "nodes": not args.no_node_calibration and not args.paper, "node_sd": args.node_sd,
                "smooth_pose": args.smooth_pose}
     if args.smooth_pose not in (0,) and (args.smooth_pose < 5 or args.smooth_pose % 2 == 0):
         raise InputError(f"--smooth-pose {args.smooth_pose}: expected 0 (none) or an odd number of frames >= 5")
@@ -76,7 +77,7 @@ def add_solve_options(parser) -> None:
     parser.add_argument("--paper", action="store_true",
                         help="the paper's procedure: per-scan registration on the non-excluded markers, then "
                              "unconstrained least-squares weights (--registration lstsq --method lstsq --prior none, "
-                             "no offsets, no robust weights)")
+                             "no offsets, no node calibration, no robust weights)")
     parser.add_argument("--method", choices=("affine", "lstsq", "bounded", "nnls"), default=None,
                         help="weight solver (default: affine, weights that sum to one; lstsq is the paper's, any "
                              "sum; bounded and nnls need --registration lstsq)")
@@ -85,6 +86,12 @@ def add_solve_options(parser) -> None:
                              f"(default {PRIOR_SD}; 'none' for no prior); it decides only what the markers do not")
     parser.add_argument("--no-offsets", action="store_true",
                         help="do not calibrate a constant offset per marker (where the marker sits from its node)")
+    parser.add_argument("--no-node-calibration", action="store_true",
+                        help="do not slide each marker's node along each scan's surface to where the recording "
+                             "puts the marker (the calibration of the marks' error)")
+    parser.add_argument("--node-sd", type=number("standard deviation", minimum=0.0), default=None, metavar="MM",
+                        help="prior of that slide: standard deviation in mm per direction (default 0.3, a mark's "
+                             "error on a scan), the recording's frames counted by their correlation time")
     parser.add_argument("--no-robust", action="store_true",
                         help="weight every marker fully, even one that no basis shape fits")
     parser.add_argument("--scan-frames", choices=("auto", "shared", "separate"), default="auto",

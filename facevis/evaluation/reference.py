@@ -300,7 +300,8 @@ def registration_truth(session, reference, registered: dict, head_motion, face_n
 
 
 def evaluate_solution(session, registered: dict, weights, head_motion, face_names, *,
-                      correction_radius: float | None = None, show_progress=None, offsets=None, fits=None) -> dict:
+                      correction_radius: float | None = None, show_progress=None, offsets=None, node_offsets=None,
+                      fits=None) -> dict:
     """Hold a solved face against the session's reference: surface distance and lip closures.
 
     The synthesized mesh of a frame is carried into the lab frame by the
@@ -336,6 +337,9 @@ def evaluate_solution(session, registered: dict, weights, head_motion, face_name
     offsets : array_like (n_markers, 3), optional
         The markers' calibrated offsets from their nodes (head frame): the
         synthesized markers are the blended nodes plus these.
+    node_offsets : array_like (n_shapes, n_markers, 3), optional
+        How far the solve slid each marker's node along each shape's surface
+        (head frame): the blended slides are added to the blended nodes too.
     fits : dict of str to pyvista.PolyData, optional
         The fitted basis meshes (scan frames), for the floor of
         :func:`registration_truth`.
@@ -376,6 +380,8 @@ def evaluate_solution(session, registered: dict, weights, head_motion, face_name
     times = np.asarray(head_motion.markers.times)
     measured = np.asarray(head_motion.markers.positions)
     offsets = np.zeros((len(face_names), 3)) if offsets is None else np.asarray(offsets, dtype=np.float64)
+    node_offsets = np.zeros((len(registered), len(face_names), 3)) if node_offsets is None else \
+        np.asarray(node_offsets, dtype=np.float64)
     ok = np.isfinite(weights).all(axis=1) & np.asarray(head_motion.valid)
     mesh0 = registered[shapes[0]]
     nodes = marker_nodes(mesh0, face_names, who="the registered basis")
@@ -385,7 +391,8 @@ def evaluate_solution(session, registered: dict, weights, head_motion, face_name
         for f in progress(np.nonzero(ok)[0][::SURFACE_FRAME_STEP], desc="truth", enable=show_progress):
             pts = blend(basis, weights[f])
             if corrected:
-                pts = local_correction(pts, nodes, measured[f] - offsets, radius=radius)
+                slide = (weights[f] @ node_offsets.reshape(len(shapes), -1)).reshape(-1, 3)
+                pts = local_correction(pts, nodes, measured[f] - offsets - slide, radius=radius)
             pts = apply_rigid(head_motion.R[f], head_motion.t[f], pts)
             surface = reference.reference_surface(float(times[f]), frame="lab", resolution=SURFACE_RESOLUTION)
             d = np.abs(scan_to_mesh_distance(pts, surface, signed=False))
@@ -409,7 +416,9 @@ def evaluate_solution(session, registered: dict, weights, head_motion, face_name
                 continue
             f = int(inside[np.argmin(mgap[inside])])
             pts = blend(basis, weights[f])
-            target = measured[f] - offsets              # where the nodes should be, for the measured markers
+            slide = weights[f] @ node_offsets.reshape(len(shapes), -1)
+            slide = slide.reshape(-1, 3)
+            target = measured[f] - offsets - slide      # where the nodes should be, for the measured markers
             versions = {
                 "blend": pts,
                 "corrected": local_correction(pts, nodes, target, radius=radius),
@@ -418,7 +427,8 @@ def evaluate_solution(session, registered: dict, weights, head_motion, face_name
             entry = {"phoneme": ph, "time_s": float(times[f]), "measured_gap_mm": float(mgap[f])}
             closure_frames.append((f, u, lo, float(mgap[f])))
             for k, p in versions.items():
-                gap = float(np.linalg.norm(p[nodes[u]] + offsets[u] - p[nodes[lo]] - offsets[lo]))
+                marks = p[nodes] + offsets + slide          # the model's markers
+                gap = float(np.linalg.norm(marks[u] - marks[lo]))
                 entry[f"{k}_gap_mm"] = gap
                 entry[f"{k}_difference_mm"] = gap - float(mgap[f])
             closures.append(entry)

@@ -63,6 +63,7 @@ from facevis.errors import InputError
 from facevis.kinematics.rigid import apply_rigid, kabsch, rotation_angle
 
 __all__ = [
+    "NODE_SD",
     "OFFSET_FLAG_MM",
     "ROBUST_K",
     "SCAN_FRAMES",
@@ -80,6 +81,10 @@ SCAN_FRAMES = ("auto", "shared", "separate")
 
 #: A marker whose RMS residual exceeds this many times the median marker's is weighted down.
 ROBUST_K = 3.0
+
+#: The prior of the node calibration: standard deviation (mm) of a marker node's slide along a scan's surface,
+#: per direction (the error of a mark placed on a scan's texture).
+NODE_SD = 0.3
 
 #: A calibrated offset (marker from its node) beyond this many mm is flagged in the report.
 OFFSET_FLAG_MM = 2.0
@@ -258,6 +263,9 @@ class JointSolution:
         ``G``: head frame from the common scan frame, ``p_head = R p_common + t``.
     offsets : ndarray (n_markers, 3)
         Each marker's calibrated offset from its node (head frame, mm); zeros without calibration.
+    node_offsets : ndarray (n_shapes, n_markers, 3)
+        How far each marker's node was slid along each shape's surface (common scan frame, mm; zeros
+        without the node calibration): the shape's marker is at ``basis + node_offsets``.
     marker_weights : ndarray (n_markers,)
         The robust weights ``w_i`` in (0, 1] (0 for a marker excluded by the caller).
     residual : ndarray (n_frames, n_markers)
@@ -281,6 +289,7 @@ class JointSolution:
     R: np.ndarray
     t: np.ndarray
     offsets: np.ndarray
+    node_offsets: np.ndarray
     marker_weights: np.ndarray
     residual: np.ndarray
     rms_per_marker: np.ndarray
@@ -294,7 +303,8 @@ class JointSolution:
     settings: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        for name in ("weights", "solved", "R", "t", "offsets", "marker_weights", "residual", "rms_per_marker"):
+        for name in ("weights", "solved", "R", "t", "offsets", "node_offsets", "marker_weights", "residual",
+                     "rms_per_marker"):
             arr = np.array(getattr(self, name), copy=True)
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
@@ -303,11 +313,18 @@ class JointSolution:
         """Common-frame points ``(..., 3)`` carried into the head frame by ``G``."""
         return apply_rigid(self.R, self.t, basis)
 
+    def markers(self, basis) -> np.ndarray:
+        """The shapes' calibrated markers ``(n_shapes, n_markers, 3)``, head frame: ``G(basis + node_offsets)``."""
+        return self.registered(np.asarray(basis, dtype=np.float64) + self.node_offsets)
+
     def synthesized(self, basis) -> np.ndarray:
-        """The model's markers ``(n_frames, n_markers, 3)``: ``G(blend) + offsets`` (NaN where unsolved)."""
+        """The model's markers ``(n_frames, n_markers, 3)``: the blend of :meth:`markers` plus the offsets.
+
+        NaN where unsolved.
+        """
         from facevis.kinematics.weights import blend
 
-        out = blend(self.registered(np.asarray(basis, dtype=np.float64)), np.nan_to_num(self.weights)) + self.offsets
+        out = blend(self.markers(basis), np.nan_to_num(self.weights)) + self.offsets
         out[~self.solved] = np.nan
         return out
 
@@ -451,6 +468,65 @@ def _offsets_exact(Bh, groups, w, ridge, neutral):
     return (Q @ np.linalg.lstsq(L, Q.T @ (sq * h), rcond=None)[0]).reshape(m, 3)
 
 
+def _tangents(normals):
+    """Two unit vectors ``(S, m, 3, 2)`` across each normal ``(S, m, 3)``: the plane a node may slide in."""
+    n = np.asarray(normals, dtype=np.float64)
+    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    helper = np.where(np.abs(n[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    a = np.cross(n, helper)
+    a /= np.linalg.norm(a, axis=-1, keepdims=True)
+    b = np.cross(n, a)
+    return np.stack([a, b], axis=-1)
+
+
+def _node_offsets(k2, ky, k1, B0, G, o, T, w, mu):
+    """Each marker's node on every scan slid along the scan's surface to where the recording puts it.
+
+    Per marker ``i`` (with ``k2``: the sum over its frames of ``k k^T``, ``ky``: of
+    ``k m_i^T``, ``k1``: of ``k``; centred head frame): the slides ``d_s,i = T_s,i a_s,i``
+    (``T``: the tangent planes) minimize ``w_i sum_f |G(sum_s k_f,s (b_s,i + d_s,i)) + o_i -
+    m_f,i|^2 + mu sum_s |a_s,i|^2``, one ``(2 S)``-square solve per marker.
+    """
+    S, m = B0.shape[:2]
+    R, t = G
+    out = np.zeros_like(B0)
+    for i in range(m):
+        if w[i] <= 0 or not np.any(k2[i]):
+            continue
+        Ti = T[:, i]                                        # (S, 3, 2)
+        # the residual target in the common frame: R^T (m - o - t) - sum_s k_s b_s, summed with k
+        c = (ky[i] - np.outer(k1[i], o[i] + t)) @ R - k2[i] @ B0[:, i]        # (S, 3)
+        g = np.einsum("sca,sc->sa", Ti, c).reshape(-1)
+        H = np.einsum("st,sca,tcb->satb", k2[i], Ti, Ti).reshape(2 * S, 2 * S)
+        a = np.linalg.solve(w[i] * H + mu * np.eye(2 * S), w[i] * g).reshape(S, 2)
+        out[:, i] = np.einsum("sca,sa->sc", Ti, a)
+    return out
+
+
+def _correlation_time(r) -> float:
+    """The residuals' integrated autocorrelation time in frames (median over the marker coordinates, >= 1).
+
+    ``r`` (n_frames, m, 3), NaN where missing: each coordinate's series, less its
+    mean, with its autocorrelation summed up to its first negative lag.
+    """
+    F = r.shape[0]
+    if F < 4:
+        return 1.0
+    x = np.nan_to_num(r - np.nanmean(r, axis=0)).reshape(F, -1)
+    n = 1 << int(np.ceil(np.log2(2 * F)))
+    spec = np.fft.rfft(x, n=n, axis=0)
+    ac = np.fft.irfft(spec * np.conj(spec), n=n, axis=0)[:F]
+    taus = []
+    for j in range(ac.shape[1]):
+        if ac[0, j] <= 0:
+            continue
+        rho = ac[:, j] / ac[0, j]
+        neg = np.flatnonzero(rho < 0)
+        end = int(neg[0]) if neg.size else F
+        taus.append(1.0 + 2.0 * float(rho[1:end].sum()))
+    return float(np.clip(np.median(taus), 1.0, F)) if taus else 1.0
+
+
 def _sigma2(r, w):
     d2 = np.einsum("fmc,fmc->fm", np.nan_to_num(r), np.nan_to_num(r))
     valid = np.isfinite(r).all(axis=2)
@@ -458,10 +534,14 @@ def _sigma2(r, w):
     return float((d2 * w[None, :]).sum()) / den if den > 0 else 0.0
 
 
-def _alternate(state, solve_k, B, Mc, present, allowed, base, neutral, prior_sd, offsets, robust, max_iter, tol):
-    """The alternation over the frames: weights, then ``G`` (or the offsets), then the marker weights."""
+def _alternate(state, solve_k, B, Mc, present, allowed, base, neutral, prior_sd, offsets, robust, max_iter, tol,
+               T=None, node_sd=None):
+    """The alternation over the frames: weights, then ``G`` (the nodes, the offsets), then the marker weights."""
     S, m = B.shape[:2]
+    B0 = B
     G, o, w, ridge = state["G"], state["o"], state["w"], state["ridge"]
+    delta = state.get("delta", np.zeros_like(B0))
+    B = B0 + delta
     iterations, converged = 0, False
 
     def objective(r, K, ridge):
@@ -469,14 +549,26 @@ def _alternate(state, solve_k, B, Mc, present, allowed, base, neutral, prior_sd,
         dk = np.nan_to_num(K) - np.eye(S)[neutral]
         return float((d2 * w[None, :]).sum()) + ridge * float(np.einsum("fs,fs->", dk, dk))
 
-    for phase in ("registration", "offsets") if offsets else ("registration",):
+    phases = state.get("phases") or (["registration"] + (["nodes"] if T is not None else [])
+                                     + (["offsets"] if offsets else []))
+    for phase in phases:
         previous = math.inf
         for _ in range(max_iter):
             iterations += 1
             Bh = apply_rigid(G[0], G[1], B)
             K, solved = solve_k(Bh, Mc - o, present, w, ridge)
             q, r = _residuals(G, B, K, Mc - o, present)
-            if phase == "registration":
+            if phase == "nodes":
+                Kz = np.nan_to_num(K)
+                use = present & np.isfinite(K).all(axis=1)[:, None]
+                target = np.where(use[..., None], Mc, 0.0)
+                k2 = np.einsum("fi,fs,ft->ist", use, Kz, Kz)
+                ky = np.einsum("fi,fs,fic->isc", use, Kz, target)
+                k1 = np.einsum("fi,fs->is", use, Kz)
+                delta = _node_offsets(k2, ky, k1, B0, G, o, T, w, _sigma2(r, w) * state.get("tau", 1.0) / node_sd ** 2)
+                B = B0 + delta
+                q, r = _residuals(G, B, K, Mc - o, present)
+            if phase in ("registration", "nodes"):
                 valid = np.isfinite(r).all(axis=2) & (w > 0)[None, :]
                 ww = np.broadcast_to(w[None, :], valid.shape)[valid]
                 G = kabsch(q[valid], (Mc - o)[valid], weights=ww)
@@ -491,7 +583,7 @@ def _alternate(state, solve_k, B, Mc, present, allowed, base, neutral, prior_sd,
             if converged:
                 break
             previous = value
-    state.update(G=G, o=o, w=w, ridge=ridge)
+    state.update(G=G, o=o, w=w, ridge=ridge, delta=delta)
     return iterations, converged
 
 
@@ -561,7 +653,8 @@ def _null_one(S):
     return np.linalg.svd(np.ones((1, S)))[2][1:].T
 
 
-def _by_moments(state, B, Mc, present, allowed, base, neutral, prior_sd, offsets, robust, max_iter, tol):
+def _by_moments(state, B, Mc, present, allowed, base, neutral, prior_sd, offsets, robust, max_iter, tol,
+                T=None, node_sd=None):
     """The alternation on sufficient statistics: one pass over the frames, then work independent of their number.
 
     Per pattern of present markers the weights of a frame are a linear function
@@ -571,10 +664,14 @@ def _by_moments(state, B, Mc, present, allowed, base, neutral, prior_sd, offsets
     pattern's frames.
     """
     S, m = B.shape[:2]
+    B0 = B
     G, o, w, ridge = state["G"], state["o"], state["w"], state["ridge"]
+    delta = state.get("delta", np.zeros_like(B0))
+    B = B0 + delta
     groups = _groups(Mc, present)
     Bc = B.transpose(1, 2, 0).reshape(3 * m, S)          # design of the common-frame basis
     e0 = np.eye(S)[neutral]
+    sigma2 = 0.0
     iterations, converged = 0, False
     scale = max(float(np.sqrt((base ** 2).sum(axis=1).mean())), 1.0)     # mm: a rotation's reach over the face
     step = math.inf
@@ -617,7 +714,7 @@ def _by_moments(state, B, Mc, present, allowed, base, neutral, prior_sd, offsets
         return R, ubar - R @ qbar
 
     def update(st):
-        nonlocal w, ridge
+        nonlocal w, ridge, sigma2
         sse, n, prior = marker_sums(st)
         sse = np.maximum(sse, 0.0)          # exact data: the sums' rounding may dip below zero
         prior = max(prior, 0.0)
@@ -631,13 +728,38 @@ def _by_moments(state, B, Mc, present, allowed, base, neutral, prior_sd, offsets
         ridge = 0.0 if prior_sd is None else sigma2 / prior_sd ** 2
         return value
 
-    for phase in ("registration", "offsets") if offsets else ("registration",):
+    def node_sums(st):
+        k2, ky, k1 = np.zeros((m, S, S)), np.zeros((m, S, 3)), np.zeros((m, S))
+        for g, r in st:
+            if r is None:
+                continue
+            for a, i in enumerate(np.flatnonzero(g.pattern)):
+                k2[i] += r["k2"]
+                ky[i] += r["ky"][:, 3 * a:3 * a + 3]
+                k1[i] += r["k1"]
+        return k2, ky, k1
+
+    phases = state.get("phases") or (["registration"] + (["nodes"] if T is not None else [])
+                                     + (["offsets"] if offsets else []))
+    for phase in phases:
         previous = math.inf
         for _ in range(max_iter):
             iterations += 1
             if phase == "registration":
                 G_new = procrustes(stats(G, o, w, ridge), o, w)
                 step = float(rotation_angle(G_new[0] @ G[0].T)) * scale + float(np.linalg.norm(G_new[1] - G[1]))
+                G = G_new
+            elif phase == "nodes":
+                if sigma2 == 0.0:
+                    update(stats(G, o, w, ridge))
+                mu = sigma2 * state.get("tau", 1.0) / node_sd ** 2
+                new = _node_offsets(*node_sums(stats(G, o, w, ridge)), B0, G, o, T, w, mu)
+                step = float(np.abs(new - delta).max())
+                delta = new
+                B = B0 + delta
+                Bc = B.transpose(1, 2, 0).reshape(3 * m, S)
+                G_new = procrustes(stats(G, o, w, ridge), o, w)
+                step += float(rotation_angle(G_new[0] @ G[0].T)) * scale + float(np.linalg.norm(G_new[1] - G[1]))
                 G = G_new
             else:
                 Bh = apply_rigid(G[0], G[1], B)
@@ -665,13 +787,14 @@ def _by_moments(state, B, Mc, present, allowed, base, neutral, prior_sd, offsets
             if converged:
                 break
             previous = value
-    state.update(G=G, o=o, w=w, ridge=ridge)
+    state.update(G=G, o=o, w=w, ridge=ridge, delta=delta)
     return iterations, converged
 
 
 def solve_joint(basis, measured, *, neutral: int = 0, prior_sd: float | None = 0.5, offsets: bool = True,
-                robust: bool = True, exclude=None, smooth: float = 0.0, smooth_order: int = 2,
-                rate_hz: float | None = None, max_iter: int = 200, tol: float = 1e-13) -> JointSolution:
+                robust: bool = True, exclude=None, normals=None, node_sd: float = NODE_SD, smooth: float = 0.0,
+                smooth_order: int = 2, rate_hz: float | None = None, max_iter: int = 200,
+                tol: float = 1e-13) -> JointSolution:
     """The rigid registration ``G``, the affine weights of every frame and the markers' offsets, together.
 
     See the module docstring for the model and its objective.
@@ -692,6 +815,13 @@ def solve_joint(basis, measured, *, neutral: int = 0, prior_sd: float | None = 0
         Weight down markers whose residual stays far above the others'.
     exclude : array_like (n_markers,) of bool, optional
         Markers given no weight at all (a hand-made exclusion list; their residuals are still computed).
+    normals : array_like (n_shapes, n_markers, 3), optional
+        The surface normals of the basis shapes at their marker nodes (common frame).  Given, each
+        marker's node on each shape is calibrated: slid along that shape's surface (in its tangent
+        plane) to where the recording puts the marker, with a Gaussian prior of ``node_sd`` mm per
+        direction (the marks' error on a scan).
+    node_sd : float
+        See ``normals``.
     smooth, smooth_order, rate_hz
         Temporal smoothing of the weights (:func:`facevis.kinematics.weights.solve_weights`).
     max_iter, tol
@@ -737,6 +867,15 @@ def solve_joint(basis, measured, *, neutral: int = 0, prior_sd: float | None = 0
         allowed &= ~ex
     if (allowed & present.any(axis=0)).sum() < 3:
         raise InputError(f"{who}: fewer than 3 markers are measured and not excluded; the registration needs 3")
+    T = None
+    if normals is not None:
+        nrm = np.asarray(normals, dtype=np.float64)
+        if nrm.shape != B.shape or not np.isfinite(nrm).all() or (np.linalg.norm(nrm, axis=-1) < 1e-9).any():
+            raise InputError(f"{who}: normals must be finite, non-zero vectors of shape {B.shape}")
+        if isinstance(node_sd, bool) or not isinstance(node_sd, int | float) or not math.isfinite(node_sd) \
+                or node_sd <= 0:
+            raise InputError(f"{who}: node_sd must be a positive number of mm, got {node_sd!r}")
+        T = _tangents(nrm)
 
     # about the centroid of the measured markers (no precision lost to a far lab origin)
     centre = np.nanmean(np.where(present[..., None], M, np.nan).reshape(-1, 3), axis=0)
@@ -752,11 +891,26 @@ def solve_joint(basis, measured, *, neutral: int = 0, prior_sd: float | None = 0
 
     state = {"G": G, "o": o, "w": w, "ridge": 0.0}
     args = (B, Mc, present, allowed, base, int(neutral), prior_sd, offsets, robust, max_iter, tol)
-    if smooth > 0:      # frames coupled in time: alternate over the frames themselves
-        iterations, converged = _alternate(state, solve_k, *args)
-    else:               # frames independent: alternate on the moments of the markers, per missing-marker pattern
-        iterations, converged = _by_moments(state, *args)
+    iterations, converged, tau = 0, True, 1.0
+    later = (["nodes"] if T is not None else []) + (["offsets"] if offsets else [])
+    for phases in (["registration"], later):
+        if not phases:
+            continue
+        state["phases"] = phases
+        if phases[0] != "registration":
+            # the residuals' correlation time: how many frames count as one independent observation
+            Bh = apply_rigid(state["G"][0], state["G"][1], B)
+            K, _ = solve_k(Bh, Mc - state["o"], present, state["w"], state["ridge"])
+            tau = _correlation_time(_residuals(state["G"], B, K, Mc - state["o"], present)[1])
+            state["tau"] = tau
+        if smooth > 0:      # frames coupled in time: alternate over the frames themselves
+            n, ok = _alternate(state, solve_k, *args, T=T, node_sd=node_sd)
+        else:               # frames independent: alternate on the moments of the markers, per missing-marker pattern
+            n, ok = _by_moments(state, *args, T=T, node_sd=node_sd)
+        iterations, converged = iterations + n, converged and ok
     G, o, w, ridge = state["G"], state["o"], state["w"], state["ridge"]
+    delta = state.get("delta", np.zeros_like(B))
+    B = B + delta
     Bh = apply_rigid(G[0], G[1], B)
     K, solved = solve_k(Bh, Mc - o, present, w, ridge)
     _, r = _residuals(G, B, K, Mc - o, present)
@@ -776,23 +930,60 @@ def solve_joint(basis, measured, *, neutral: int = 0, prior_sd: float | None = 0
                 "robust": bool(robust), "robust_k": ROBUST_K, "smooth": float(smooth),
                 "smooth_order": int(smooth_order),
                 "rate_hz": None if rate_hz is None else float(rate_hz),
-                "excluded": [int(i) for i in np.flatnonzero(~allowed)]}
-    return JointSolution(weights=K, solved=solved, R=R, t=t, offsets=o, marker_weights=w, residual=dist,
+                "excluded": [int(i) for i in np.flatnonzero(~allowed)],
+                "nodes": T is not None, "node_sd_mm": float(node_sd) if T is not None else None,
+                "correlation_frames": float(tau)}
+    return JointSolution(weights=K, solved=solved, R=R, t=t, offsets=o, node_offsets=delta, marker_weights=w,
+                         residual=dist,
                          rms_per_marker=rms_i, rms=rms, sigma_mm=sigma, ridge=ridge,
                          prior_sd=prior_sd, neutral=int(neutral), iterations=iterations, converged=converged,
                          settings=settings)
 
 
-def joint_held_out(solution: JointSolution, basis, measured, *, blocks: int = 2) -> np.ndarray:
-    """Leave-one-marker-out errors of a joint solve, with the offsets calibrated on other frames.
+def _leave_one_out(sol: JointSolution, basis, M, present, who) -> np.ndarray:
+    """Leave-one-marker-out errors ``(n_frames, m)`` of the frames ``M`` with the calibration of ``sol``."""
+    S, m = basis.shape[:2]
+    st = sol.settings
+    solve_k = _Weights(S, sol.neutral, st.get("smooth", 0.0), st.get("smooth_order", 2), st.get("rate_hz"), who)
+    Bh = sol.markers(basis)
+    o = np.asarray(sol.offsets)
+    w = np.asarray(sol.marker_weights)
+    errors = np.full(M.shape[:2], np.nan)
+    for i in range(m):
+        if not present[:, i].any():
+            continue
+        pres = present.copy()
+        pres[:, i] = False
+        K, solved = solve_k(Bh, M - o, pres, w, sol.ridge)
+        pred = np.nan_to_num(K) @ Bh[:, i, :] + o[i]
+        d = np.linalg.norm(pred - M[:, i, :], axis=1)
+        d[~solved | ~present[:, i]] = np.nan
+        errors[:, i] = d
+    return errors
+
+
+def joint_held_out(solution: JointSolution, basis, measured, *, normals=None, blocks: int = 2) -> np.ndarray:
+    """Leave-one-marker-out errors of a joint solve, each frame's from a calibration that never saw it.
 
     For each marker ``i`` the weights of every frame are solved again without
-    it (``G``, the other markers' weights and offsets, and the prior as
-    solved), and the blended node of marker ``i``, plus its offset, is held
-    against the measured marker.  The offset of marker ``i`` itself is
-    calibrated on the frames of the other time blocks only (the recording cut
-    in ``blocks`` equal parts), so that no marker is predicted with a
-    calibration made from the very frames it is tested on.
+    it, and the model's marker ``i`` (its calibrated node blended, plus its
+    offset) is held against the measured marker.  Without calibration
+    (offsets, nodes) ``G`` and the prior are those of the solve.  With it, the
+    recording is cut in ``blocks`` equal parts in time and the frames of each
+    part are predicted by a joint solve of the other parts only (``G``, the
+    calibration, the marker weights and the prior all made without them), so
+    that no marker is predicted with a calibration made from the frames it is
+    tested on.
+
+    Parameters
+    ----------
+    solution : JointSolution
+    basis, measured
+        As given to :func:`solve_joint`.
+    normals : array_like, optional
+        As given to :func:`solve_joint` (needed when the solve calibrated the nodes).
+    blocks : int
+        Parts of the recording for the cross-validation of the calibration.
 
     Returns
     -------
@@ -801,37 +992,29 @@ def joint_held_out(solution: JointSolution, basis, measured, *, blocks: int = 2)
     """
     who = "joint_held_out"
     B, M, present = _check_inputs(basis, measured, who)
-    S, m = B.shape[:2]
-    F = M.shape[0]
-    sol = solution
-    settings = sol.settings
-    solve_k = _Weights(S, sol.neutral, settings.get("smooth", 0.0), settings.get("smooth_order", 2),
-                       settings.get("rate_hz"), who)
-    Bh = apply_rigid(sol.R, sol.t, B)
-    o = np.asarray(sol.offsets)
-    cv_offsets = np.broadcast_to(o, (F, m, 3)).copy()
-    if settings.get("offsets") and blocks >= 2 and F >= blocks:
-        # the residuals of the solve against the raw markers: o + (what the offsets did not take)
-        synth = np.einsum("fs,smc->fmc", np.nan_to_num(sol.weights), Bh)
-        raw = M - synth
-        raw[~present] = np.nan
-        raw[~sol.solved] = np.nan
-        block = np.minimum((np.arange(F) * blocks) // F, blocks - 1)
-        for b in range(blocks):
-            others = block != b
-            cv_offsets[block == b] = _project_offsets(_offsets(raw[others]), Bh, sol.neutral,
-                                                      np.asarray(sol.marker_weights) > 0)
+    st = solution.settings
+    calibrated = bool(st.get("offsets")) or bool(st.get("nodes"))
+    F, m = M.shape[:2]
+    if st.get("nodes") and normals is None:
+        raise InputError(f"{who}: the solve calibrated the nodes; pass the same normals")
+    if not calibrated or blocks < 2 or F < 2 * blocks:
+        return _leave_one_out(solution, B, M, present, who)
+    exclude = np.zeros(m, dtype=bool)
+    exclude[list(st.get("excluded", []))] = True
+    block = np.minimum((np.arange(F) * blocks) // F, blocks - 1)
     errors = np.full((F, m), np.nan)
-    w = np.asarray(sol.marker_weights)
-    for i in range(m):
-        pres = present.copy()
-        pres[:, i] = False
-        target = M - o
-        K, solved = solve_k(Bh, target, pres, w, sol.ridge)
-        pred = np.nan_to_num(K) @ Bh[:, i, :] + cv_offsets[:, i, :]
-        d = np.linalg.norm(pred - M[:, i, :], axis=1)
-        d[~solved | ~present[:, i]] = np.nan
-        errors[:, i] = d
+    for b in range(blocks):
+        mine = block == b
+        others = M.copy()
+        others[mine] = np.nan
+        if not np.isfinite(others).all(axis=2).any():
+            continue
+        sub = solve_joint(B, others, neutral=solution.neutral, prior_sd=solution.prior_sd, offsets=st["offsets"],
+                          robust=st["robust"], exclude=exclude if exclude.any() else None,
+                          normals=normals if st.get("nodes") else None, node_sd=st.get("node_sd_mm") or NODE_SD,
+                          smooth=st.get("smooth", 0.0), smooth_order=st.get("smooth_order", 2),
+                          rate_hz=st.get("rate_hz"))
+        errors[mine] = _leave_one_out(sub, B, M[mine], present[mine], who)
     return errors
 
 

@@ -124,6 +124,20 @@ class SolveResult:
         return self.basis[:, self.marker_nodes]
 
     @property
+    def node_offsets(self) -> np.ndarray:
+        """How far each marker's node was slid along each shape's surface ``(n_shapes, n_markers, 3)``, head frame, mm.
+
+        Zeros when the solve did not calibrate the nodes.
+        """
+        stored = (self.report.get("calibration") or {}).get("node_offsets_mm") or {}
+        out = np.zeros((len(self.shapes), len(self.names), 3))
+        for j, s in enumerate(self.shapes):
+            for i, n in enumerate(self.names):
+                if n in stored.get(s, {}):
+                    out[j, i] = np.asarray(stored[s][n], dtype=np.float64)
+        return out
+
+    @property
     def offsets(self) -> np.ndarray:
         """Each face marker's calibrated offset from its node ``(n_markers, 3)``, head frame, mm (zeros if none)."""
         stored = (self.report.get("calibration") or {}).get("offsets_mm") or {}
@@ -141,11 +155,12 @@ class SolveResult:
     def synthesized_markers(self) -> np.ndarray:
         """The model's markers of every frame ``(n_frames, n_markers, 3)``, head frame (NaN if unsolved).
 
-        The blended marker nodes plus each marker's calibrated offset (:attr:`offsets`).
+        The blended marker nodes, each slid along its shape's surface as calibrated
+        (:attr:`node_offsets`), plus each marker's calibrated offset (:attr:`offsets`).
         """
         from facevis.kinematics.weights import blend
 
-        synth = blend(self.basis_markers, np.nan_to_num(self.weights)) + self.offsets
+        synth = blend(self.basis_markers + self.node_offsets, np.nan_to_num(self.weights)) + self.offsets
         synth[~self.solved] = np.nan
         return synth
 
@@ -238,7 +253,8 @@ def read_solve(folder: str | os.PathLike, *, session=None) -> SolveResult:
 
 
 def check_solve_model(*, method: str = "affine", bounds=None, ridge: float = 0.0, registration: str = "joint",
-                      prior_sd: float | None = PRIOR_SD, scan_frames: str = "auto", **_ignored) -> None:
+                      prior_sd: float | None = PRIOR_SD, scan_frames: str = "auto", node_sd: float | None = None,
+                      **_ignored) -> None:
     """The choices of the solve's model checked together, before any work (raises InputError naming the options)."""
     from facevis.kinematics.joint import SCAN_FRAMES
 
@@ -257,6 +273,9 @@ def check_solve_model(*, method: str = "affine", bounds=None, ridge: float = 0.0
         raise InputError(f"--prior {prior_sd!r}: expected a standard deviation > 0, or none")
     if scan_frames not in SCAN_FRAMES:
         raise InputError(f"--scan-frames {scan_frames!r}: expected one of {', '.join(SCAN_FRAMES)}")
+    if node_sd is not None and (isinstance(node_sd, bool) or not isinstance(node_sd, int | float)
+                                or not np.isfinite(node_sd) or node_sd <= 0):
+        raise InputError(f"--node-sd {node_sd!r}: expected a standard deviation > 0 (mm)")
 
 
 def _per_frame_rms(residual: np.ndarray) -> np.ndarray:
@@ -300,10 +319,25 @@ def _rest_weights(weights: np.ndarray, shapes, neutral: int) -> dict:
             "closest_frame_distance": float(d.min())}
 
 
+def _normals_at(mesh, nodes) -> np.ndarray:
+    """The surface normals of a fitted mesh at the given nodes (its own ``Normals`` when it has them)."""
+    if "Normals" not in mesh.point_data:
+        mesh = mesh.compute_normals(point_normals=True, cell_normals=False, auto_orient_normals=False,
+                                    consistent_normals=True, split_vertices=False)
+    return np.asarray(mesh.point_data["Normals"], dtype=np.float64)[nodes]
+
+
 def _solve_joint(session, fits, fit_dir, measured, face_names, options, *, neutral, prior_sd, offsets, robust,
-                 scan_frames, use_exclusions) -> dict:
+                 scan_frames, use_exclusions, nodes_calibration=True, node_sd=None) -> dict:
     """The joint solve (:mod:`facevis.kinematics.joint`) and what the solve stage writes of it."""
-    from facevis.kinematics.joint import align_scans, basis_conditioning, joint_held_out, marker_flags, solve_joint
+    from facevis.kinematics.joint import (
+        NODE_SD,
+        align_scans,
+        basis_conditioning,
+        joint_held_out,
+        marker_flags,
+        solve_joint,
+    )
     from facevis.kinematics.rigid import rotation_angle
 
     shapes = list(session.shapes)
@@ -314,10 +348,12 @@ def _solve_joint(session, fits, fit_dir, measured, face_names, options, *, neutr
     alignment = align_scans(P, shapes, reference=neutral, frames=scan_frames)
     B = np.stack([alignment.apply(j, P[j][nodes]) for j in range(len(shapes))])
     exclude = np.array([n in session.registration_exclude for n in face_names]) if use_exclusions else None
+    normals = np.stack([_normals_at(fits[s], nodes) @ alignment.R[j].T for j, s in enumerate(shapes)]) \
+        if nodes_calibration else None
     sol = solve_joint(B, measured, neutral=neutral, prior_sd=prior_sd, offsets=offsets, robust=robust,
-                      exclude=exclude, smooth=options["smooth"], smooth_order=options["smooth_order"],
-                      rate_hz=options["rate_hz"])
-    held = joint_held_out(sol, B, measured)
+                      exclude=exclude, normals=normals, node_sd=node_sd or NODE_SD, smooth=options["smooth"],
+                      smooth_order=options["smooth_order"], rate_hz=options["rate_hz"])
+    held = joint_held_out(sol, B, measured, normals=normals)
     registered, per_shape = {}, {}
     for j, s in enumerate(shapes):
         R = sol.R @ alignment.R[j]
@@ -333,6 +369,7 @@ def _solve_joint(session, fits, fit_dir, measured, face_names, options, *, neutr
     weights = np.asarray(sol.weights)
     return {
         "registered": registered, "weights": weights, "held": held, "offsets": np.asarray(sol.offsets),
+        "node_offsets": np.asarray(sol.node_offsets) @ sol.R.T,
         "rms": sol.rms, "rms_per_marker": np.asarray(sol.rms_per_marker),
         "rms_per_frame": _per_frame_rms(np.asarray(sol.residual)), "settings": settings,
         "conditioning": basis_conditioning(sol.registered(B), shapes, neutral=neutral),
@@ -372,6 +409,7 @@ def _solve_paper(session, fits, fit_dir, measured, face, face_names, options, *,
         conditioning["condition_number"] = conditioning["condition_number_design"]
     weights = np.asarray(sol.weights)
     return {"registered": registered, "weights": weights, "held": held, "offsets": np.zeros((len(face_names), 3)),
+            "node_offsets": np.zeros((len(shapes), len(face_names), 3)),
             "rms": sol.rms, "rms_per_marker": np.asarray(sol.rms_per_marker),
             "rms_per_frame": np.asarray(sol.rms_per_frame), "settings": dict(sol.settings, registration=registration,
                                                                              prior_sd=prior_sd),
@@ -382,8 +420,8 @@ def _solve_paper(session, fits, fit_dir, measured, face, face_names, options, *,
 def solve_recording(session, fits: dict, recording, *, who=None, fit_dir=None, method: str = "affine", bounds=None,
                     ridge: float = 0.0, smooth: float = 0.0, smooth_order: int = 2, registration: str = "joint",
                     prior_sd: float | None = PRIOR_SD, offsets: bool = True, robust: bool = True,
-                    scan_frames: str = "auto", use_exclusions: bool = False, fill_gaps: int = 5,
-                    smooth_pose: int = 0) -> dict:
+                    scan_frames: str = "auto", use_exclusions: bool = False, nodes: bool = True,
+                    node_sd: float | None = None, fill_gaps: int = 5, smooth_pose: int = 0) -> dict:
     """The solve of one recording on fitted basis meshes, in memory: what :func:`solve_session` writes.
 
     Parameters
@@ -396,7 +434,7 @@ def solve_recording(session, fits: dict, recording, *, who=None, fit_dir=None, m
     who : path-like, optional
         What to name in errors (the marker file).
     method, bounds, ridge, smooth, smooth_order, registration, prior_sd, offsets, robust, scan_frames,
-    use_exclusions, fill_gaps, smooth_pose
+    use_exclusions, nodes, node_sd, fill_gaps, smooth_pose
         As for :func:`solve_session`.
 
     Returns
@@ -436,7 +474,7 @@ def solve_recording(session, fits: dict, recording, *, who=None, fit_dir=None, m
     if registration == "joint":
         fit = _solve_joint(session, fits, fit_dir, measured, face_names, options, neutral=neutral,
                            prior_sd=prior_sd, offsets=offsets, robust=robust, scan_frames=scan_frames,
-                           use_exclusions=use_exclusions)
+                           use_exclusions=use_exclusions, nodes_calibration=nodes, node_sd=node_sd)
     else:
         fit = _solve_paper(session, fits, fit_dir, measured, face, face_names, options, registration=registration,
                            neutral=neutral, prior_sd=prior_sd)
@@ -457,7 +495,7 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
                   method: str = "affine", bounds=None, ridge: float = 0.0, smooth: float = 0.0,
                   smooth_order: int = 2, registration: str = "joint", prior_sd: float | None = PRIOR_SD,
                   offsets: bool = True, robust: bool = True, scan_frames: str = "auto", use_exclusions: bool = False,
-                  fill_gaps: int = 5, smooth_pose: int = 0,
+                  nodes: bool = True, node_sd: float | None = None, fill_gaps: int = 5, smooth_pose: int = 0,
                   correction: bool = False, correction_radius: float | None = None,
                   time_series: bool = True, fit_dir: str | os.PathLike | None = None,
                   truth_of: str | os.PathLike | None = None, evaluate=None, show_progress=None) -> dict:
@@ -496,6 +534,11 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
     use_exclusions : bool
         Joint: leave the session's ``registration_exclude`` markers out of the
         solve (by default every marker counts, with its robust weight).
+    nodes : bool
+        Joint: calibrate each marker's node on each shape, slid along the shape's
+        surface to where the recording puts the marker (the marks' error).
+    node_sd : float, optional
+        The prior of that slide, mm (default :data:`facevis.kinematics.joint.NODE_SD`).
     fill_gaps : int
         Fill marker gaps up to this many frames (:mod:`facevis.kinematics.headmotion`).
     smooth_pose : int
@@ -537,7 +580,7 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
     from facevis.kinematics.weights import held_out_summary
 
     check_solve_model(method=method, bounds=bounds, ridge=ridge, registration=registration, prior_sd=prior_sd,
-                      scan_frames=scan_frames)
+                      scan_frames=scan_frames, node_sd=node_sd)
     out = Path(out)
     if fit_dir is not None:
         fit_dir = Path(fit_dir)
@@ -558,7 +601,8 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
     fit = solve_recording(session, fits, rec, who=marker_path, fit_dir=fit_dir, method=method, bounds=bounds,
                           ridge=ridge, smooth=smooth, smooth_order=smooth_order, registration=registration,
                           prior_sd=prior_sd, offsets=offsets, robust=robust, scan_frames=scan_frames,
-                          use_exclusions=use_exclusions, fill_gaps=fill_gaps, smooth_pose=smooth_pose)
+                          use_exclusions=use_exclusions, nodes=nodes, node_sd=node_sd, fill_gaps=fill_gaps,
+                          smooth_pose=smooth_pose)
     hm = fit["head_motion"]
     face = hm.markers
     face_names = list(session.face_markers)
@@ -572,6 +616,7 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
     held = fit["held"]
     weights = fit["weights"]
     offsets_mm = fit["offsets"]
+    node_offsets_mm = fit["node_offsets"]
     times = np.asarray(face.times)
     weights_to_csv(solve_dir / "weights.csv", times, weights, list(session.shapes))
     weights_to_csv(solve_dir / "held_out.csv", times, held, face_names)
@@ -584,8 +629,12 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
     solved = np.isfinite(weights).all(axis=1)
     blend.SetWeights(times, np.where(solved[:, None], weights, np.nan_to_num(weights)))
     if correction:
-        nodes = marker_nodes(registered[session.shapes[0]], face_names, who="the registered basis")
-        blend.SetCorrection(nodes, measured - offsets_mm, radius=correction_radius or CORRECTION_RADIUS_MM)
+        from facevis.kinematics.weights import blend as blend_points
+
+        # where the nodes should be for the measured markers: less the offsets and the blended node slides
+        slides = blend_points(node_offsets_mm, np.nan_to_num(weights))
+        blend.SetCorrection(marker_nodes(registered[session.shapes[0]], face_names, who="the registered basis"),
+                            measured - offsets_mm - slides, radius=correction_radius or CORRECTION_RADIUS_MM)
     if time_series:
         write_time_series(blend, solve_dir, name="face", show_progress=show_progress)
 
@@ -607,7 +656,13 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
         "registration": fit["registration"],
         "excluded_markers": fit["excluded"],
         "calibration": {"offsets": bool(np.any(offsets_mm != 0)),
-                        "offsets_mm": {n: [float(v) for v in o] for n, o in zip(face_names, offsets_mm)}},
+                        "offsets_mm": {n: [float(v) for v in o] for n, o in zip(face_names, offsets_mm)},
+                        "nodes": bool(np.any(node_offsets_mm != 0)),
+                        "node_sd_mm": fit["settings"].get("node_sd_mm"),
+                        "node_offset_rms_mm": {s: float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+                                               for s, d in zip(session.shapes, node_offsets_mm)},
+                        "node_offsets_mm": {s: {n: [float(v) for v in d[i]] for i, n in enumerate(face_names)}
+                                            for s, d in zip(session.shapes, node_offsets_mm)}},
         "markers": fit.get("markers"),
         "flagged_markers": (fit.get("markers") or {}).get("flagged", {}),
         "rest_weights": fit["rest_weights"],
@@ -630,6 +685,6 @@ def solve_session(session, out: str | os.PathLike, *, markers: str | os.PathLike
         else:
             report["truth"] = evaluate(session, registered, weights, hm, face_names,
                                        correction_radius=correction_radius, show_progress=show_progress,
-                                       offsets=offsets_mm, fits=fits)
+                                       offsets=offsets_mm, node_offsets=node_offsets_mm, fits=fits)
     write_json(solve_dir / "report.json", report)
     return report
