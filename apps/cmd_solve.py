@@ -90,8 +90,8 @@ def add_solve_options(parser) -> None:
                         help="do not slide each marker's node along each scan's surface to where the recording "
                              "puts the marker (the calibration of the marks' error)")
     parser.add_argument("--node-sd", type=number("standard deviation", minimum=0.0), default=None, metavar="MM",
-                        help="prior of that slide: standard deviation in mm per direction (default 0.3, a mark's "
-                             "error on a scan), the recording's frames counted by their correlation time")
+                        help="prior of that slide: standard deviation in mm per direction (default 1.0, about twice a "
+                             "mark's error on a scan), the recording's frames counted by their correlation time")
     parser.add_argument("--no-robust", action="store_true",
                         help="weight every marker fully, even one that no basis shape fits")
     parser.add_argument("--scan-frames", choices=("auto", "shared", "separate"), default="auto",

@@ -83,8 +83,9 @@ SCAN_FRAMES = ("auto", "shared", "separate")
 ROBUST_K = 3.0
 
 #: The prior of the node calibration: standard deviation (mm) of a marker node's slide along a scan's surface,
-#: per direction (the error of a mark placed on a scan's texture).
-NODE_SD = 0.3
+#: per direction.  Weak (about twice a mark's error on a scan's texture): the slides a change of the weights
+#: would make up for are taken out, so the prior only keeps the slides of little-used shapes small.
+NODE_SD = 1.0
 
 #: A calibrated offset (marker from its node) beyond this many mm is flagged in the report.
 OFFSET_FLAG_MM = 2.0
@@ -404,38 +405,41 @@ def _offsets(r):
     return o
 
 
-def _shape_free(Bh, neutral, keep):
+def _shape_free(Bh, neutral, keep, trust):
     """An orthonormal basis ``(3 m, k)`` of the offset fields that no change of the weights can make.
 
     A change ``dk`` of the weights (sum zero) moves the markers by the field
     ``sum_s dk_s (b_s - b_neutral)``; an offset along such a field cannot be told
     from a weight, so the offsets are kept orthogonal to them (on the markers
-    ``keep``; the others' offsets are zero here).
+    ``keep``; the others' offsets are zero here), in the metric of ``trust``
+    (per marker, the robust weights of the registration): a marker that no shape
+    fitted before its offset was calibrated does not decide what the weights are.
     """
     S, m = Bh.shape[:2]
     D = np.stack([(Bh[s] - Bh[neutral]).reshape(-1) for s in range(S) if s != neutral], axis=1) if S > 1 else \
         np.zeros((3 * m, 0))
     rows = np.repeat(keep, 3)
-    D = D[rows]
+    WD = (D * np.repeat(trust, 3)[:, None])[rows]
     Q = np.zeros((3 * m, 0))
     if rows.any():
-        U, sv, _ = np.linalg.svd(D, full_matrices=True)
+        # {o : D^T W o = 0}: the null space of (W D)^T
+        U, sv, _ = np.linalg.svd(WD, full_matrices=True)
         rank = int((sv > sv[0] * 1e-10).sum()) if sv.size and sv[0] > 0 else 0
         Q = np.zeros((3 * m, U.shape[1] - rank))
         Q[rows] = U[:, rank:]
     return Q
 
 
-def _project_offsets(o, Bh, neutral, keep):
+def _project_offsets(o, Bh, neutral, keep, trust):
     """``o`` with its part along the fields the weights can make taken out (markers ``keep``; the rest as given)."""
-    Q = _shape_free(Bh, neutral, keep)
+    Q = _shape_free(Bh, neutral, keep, trust)
     flat = o.reshape(-1).copy()
     rows = np.repeat(keep, 3)
-    flat[rows] = (Q @ (Q.T @ flat))[rows]
+    flat[rows] = (Q @ np.linalg.lstsq(Q, flat, rcond=None)[0])[rows] if Q.shape[1] else 0.0
     return flat.reshape(o.shape)
 
 
-def _offsets_exact(Bh, groups, w, ridge, neutral):
+def _offsets_exact(Bh, groups, w, ridge, neutral, trust):
     """The offsets that, with each frame's weights eliminated, minimize the joint objective exactly (``G`` held).
 
     Per pattern of present markers ``p``, minimizing over a frame's weights leaves
@@ -463,7 +467,7 @@ def _offsets_exact(Bh, groups, w, ridge, neutral):
         Hs[np.ix_(rows, rows)] += g.n * H
         h[rows] += H @ ysum
     # an offset field the blend itself can make (a difference of shapes) is left to the weights
-    Q = _shape_free(Bh, neutral, w > 0)
+    Q = _shape_free(Bh, neutral, w > 0, trust)
     L = Q.T @ (sq[:, None] * Hs * sq[None, :]) @ Q
     return (Q @ np.linalg.lstsq(L, Q.T @ (sq * h), rcond=None)[0]).reshape(m, 3)
 
@@ -479,17 +483,18 @@ def _tangents(normals):
     return np.stack([a, b], axis=-1)
 
 
-def _node_offsets(k2, ky, k1, B0, G, o, T, w, mu):
+def _node_offsets(k2, ky, k1, B0, G, o, T, w, mu, neutral=0):
     """Each marker's node on every scan slid along the scan's surface to where the recording puts it.
 
     Per marker ``i`` (with ``k2``: the sum over its frames of ``k k^T``, ``ky``: of
     ``k m_i^T``, ``k1``: of ``k``; centred head frame): the slides ``d_s,i = T_s,i a_s,i``
     (``T``: the tangent planes) minimize ``w_i sum_f |G(sum_s k_f,s (b_s,i + d_s,i)) + o_i -
-    m_f,i|^2 + mu sum_s |a_s,i|^2``, one ``(2 S)``-square solve per marker.
+    m_f,i|^2 + mu sum_s |a_s,i|^2``, one ``(2 S)``-square solve per marker, then kept apart
+    from the slides that a change of the weights would make up for.
     """
     S, m = B0.shape[:2]
     R, t = G
-    out = np.zeros_like(B0)
+    a = np.zeros((S, m, 2))
     for i in range(m):
         if w[i] <= 0 or not np.any(k2[i]):
             continue
@@ -498,24 +503,32 @@ def _node_offsets(k2, ky, k1, B0, G, o, T, w, mu):
         c = (ky[i] - np.outer(k1[i], o[i] + t)) @ R - k2[i] @ B0[:, i]        # (S, 3)
         g = np.einsum("sca,sc->sa", Ti, c).reshape(-1)
         H = np.einsum("st,sca,tcb->satb", k2[i], Ti, Ti).reshape(2 * S, 2 * S)
-        a = np.linalg.solve(w[i] * H + mu * np.eye(2 * S), w[i] * g).reshape(S, 2)
-        out[:, i] = np.einsum("sca,sa->sc", Ti, a)
-    return out
+        a[:, i] = np.linalg.solve(w[i] * H + mu * np.eye(2 * S), w[i] * g).reshape(S, 2)
+    # Slides along the differences of the shapes trade with the weights (scaling every shape's difference
+    # from neutral by 1 + e and the weights' by 1 / (1 + e) changes no marker): they are left out.
+    D = B0 - B0[neutral]
+    for s in range(S):
+        modes = np.einsum("mca,tmc->mat", T[s], np.delete(D, neutral, axis=0)).reshape(2 * m, -1)
+        if modes.size and np.any(modes):
+            a[s] -= (modes @ np.linalg.lstsq(modes, a[s].reshape(-1), rcond=None)[0]).reshape(m, 2)
+    a[:, w <= 0] = 0.0
+    return np.einsum("smca,sma->smc", T, a)
 
 
 def _correlation_time(r) -> float:
-    """The residuals' integrated autocorrelation time in frames (median over the marker coordinates, >= 1).
+    """The residuals' integrated autocorrelation time in frames (median over the markers, >= 1).
 
-    ``r`` (n_frames, m, 3), NaN where missing: each coordinate's series, less its
-    mean, with its autocorrelation summed up to its first negative lag.
+    ``r`` (n_frames, m, 3), NaN where missing: each marker's residual vectors, less
+    their mean, with the trace of their autocovariance (so that no axis of the lab
+    matters) summed up to its first negative lag.
     """
     F = r.shape[0]
     if F < 4:
         return 1.0
-    x = np.nan_to_num(r - np.nanmean(r, axis=0)).reshape(F, -1)
+    x = np.nan_to_num(r - np.nanmean(r, axis=0))
     n = 1 << int(np.ceil(np.log2(2 * F)))
     spec = np.fft.rfft(x, n=n, axis=0)
-    ac = np.fft.irfft(spec * np.conj(spec), n=n, axis=0)[:F]
+    ac = np.fft.irfft(spec * np.conj(spec), n=n, axis=0)[:F].sum(axis=2)      # (F, m): trace over x, y, z
     taus = []
     for j in range(ac.shape[1]):
         if ac[0, j] <= 0:
@@ -543,14 +556,14 @@ def _alternate(state, solve_k, B, Mc, present, allowed, base, neutral, prior_sd,
     delta = state.get("delta", np.zeros_like(B0))
     B = B0 + delta
     iterations, converged = 0, False
+    trust = None
 
     def objective(r, K, ridge):
         d2 = np.einsum("fmc,fmc->fm", np.nan_to_num(r), np.nan_to_num(r))
         dk = np.nan_to_num(K) - np.eye(S)[neutral]
         return float((d2 * w[None, :]).sum()) + ridge * float(np.einsum("fs,fs->", dk, dk))
 
-    phases = state.get("phases") or (["registration"] + (["nodes"] if T is not None else [])
-                                     + (["offsets"] if offsets else []))
+    phases = state.get("phases") or (["registration"] + (["calibration"] if T is not None or offsets else []))
     for phase in phases:
         previous = math.inf
         for _ in range(max_iter):
@@ -558,22 +571,26 @@ def _alternate(state, solve_k, B, Mc, present, allowed, base, neutral, prior_sd,
             Bh = apply_rigid(G[0], G[1], B)
             K, solved = solve_k(Bh, Mc - o, present, w, ridge)
             q, r = _residuals(G, B, K, Mc - o, present)
-            if phase == "nodes":
+            if phase == "calibration" and T is not None:
                 Kz = np.nan_to_num(K)
                 use = present & np.isfinite(K).all(axis=1)[:, None]
                 target = np.where(use[..., None], Mc, 0.0)
                 k2 = np.einsum("fi,fs,ft->ist", use, Kz, Kz)
                 ky = np.einsum("fi,fs,fic->isc", use, Kz, target)
                 k1 = np.einsum("fi,fs->is", use, Kz)
-                delta = _node_offsets(k2, ky, k1, B0, G, o, T, w, _sigma2(r, w) * state.get("tau", 1.0) / node_sd ** 2)
+                delta = _node_offsets(k2, ky, k1, B0, G, o, T, w, _sigma2(r, w) * state.get("tau", 1.0) / node_sd ** 2,
+                                      neutral)
                 B = B0 + delta
                 q, r = _residuals(G, B, K, Mc - o, present)
-            if phase in ("registration", "nodes"):
+            if phase == "registration":
                 valid = np.isfinite(r).all(axis=2) & (w > 0)[None, :]
                 ww = np.broadcast_to(w[None, :], valid.shape)[valid]
                 G = kabsch(q[valid], (Mc - o)[valid], weights=ww)
-            else:
-                o = _project_offsets(_offsets(r + o), Bh, neutral, w > 0)   # r + o: the raw markers' residual
+            elif offsets:
+                if trust is None:
+                    trust = w.copy()
+                Bh = apply_rigid(G[0], G[1], B)
+                o = _project_offsets(_offsets(r + o), Bh, neutral, w > 0, trust)   # r + o: the raw markers' residual
             q, r = _residuals(G, B, K, Mc - o, present)
             if robust:
                 w = _robust(_marker_rms(r), allowed)
@@ -673,6 +690,7 @@ def _by_moments(state, B, Mc, present, allowed, base, neutral, prior_sd, offsets
     e0 = np.eye(S)[neutral]
     sigma2 = 0.0
     iterations, converged = 0, False
+    trust = None
     scale = max(float(np.sqrt((base ** 2).sum(axis=1).mean())), 1.0)     # mm: a rotation's reach over the face
     step = math.inf
 
@@ -739,8 +757,7 @@ def _by_moments(state, B, Mc, present, allowed, base, neutral, prior_sd, offsets
                 k1[i] += r["k1"]
         return k2, ky, k1
 
-    phases = state.get("phases") or (["registration"] + (["nodes"] if T is not None else [])
-                                     + (["offsets"] if offsets else []))
+    phases = state.get("phases") or (["registration"] + (["calibration"] if T is not None or offsets else []))
     for phase in phases:
         previous = math.inf
         for _ in range(max_iter):
@@ -749,22 +766,22 @@ def _by_moments(state, B, Mc, present, allowed, base, neutral, prior_sd, offsets
                 G_new = procrustes(stats(G, o, w, ridge), o, w)
                 step = float(rotation_angle(G_new[0] @ G[0].T)) * scale + float(np.linalg.norm(G_new[1] - G[1]))
                 G = G_new
-            elif phase == "nodes":
+            step = step if phase == "registration" else 0.0
+            if phase == "calibration" and T is not None:
                 if sigma2 == 0.0:
                     update(stats(G, o, w, ridge))
                 mu = sigma2 * state.get("tau", 1.0) / node_sd ** 2
-                new = _node_offsets(*node_sums(stats(G, o, w, ridge)), B0, G, o, T, w, mu)
+                new = _node_offsets(*node_sums(stats(G, o, w, ridge)), B0, G, o, T, w, mu, neutral)
                 step = float(np.abs(new - delta).max())
                 delta = new
                 B = B0 + delta
                 Bc = B.transpose(1, 2, 0).reshape(3 * m, S)
-                G_new = procrustes(stats(G, o, w, ridge), o, w)
-                step += float(rotation_angle(G_new[0] @ G[0].T)) * scale + float(np.linalg.norm(G_new[1] - G[1]))
-                G = G_new
-            else:
+            if phase == "calibration" and offsets:
                 Bh = apply_rigid(G[0], G[1], B)
                 o_previous = o
-                o = _offsets_exact(Bh, groups, w, ridge, neutral)
+                if trust is None:
+                    trust = w.copy()                  # the robust weights of the markers before their offsets
+                o = _offsets_exact(Bh, groups, w, ridge, neutral, trust)
                 excluded = (w <= 0) & present.any(axis=0)
                 if excluded.any():                 # not in the solve: their offset is their mean residual
                     st = stats(G, np.zeros_like(o), np.where(excluded, 1.0, w), ridge)
@@ -777,8 +794,7 @@ def _by_moments(state, B, Mc, present, allowed, base, neutral, prior_sd, offsets
                                 tot += r["e1"][3 * a:3 * a + 3]
                                 cnt += g.n
                         o[i] = tot / max(cnt, 1)
-            if phase == "offsets":
-                step = float(np.abs(o - o_previous).max())
+                step = max(step, float(np.abs(o - o_previous).max()))
             w_previous = w
             value = update(stats(G, o, w, ridge))
             step = max(step, float(np.abs(w - w_previous).max()) * scale)
@@ -892,7 +908,7 @@ def solve_joint(basis, measured, *, neutral: int = 0, prior_sd: float | None = 0
     state = {"G": G, "o": o, "w": w, "ridge": 0.0}
     args = (B, Mc, present, allowed, base, int(neutral), prior_sd, offsets, robust, max_iter, tol)
     iterations, converged, tau = 0, True, 1.0
-    later = (["nodes"] if T is not None else []) + (["offsets"] if offsets else [])
+    later = ["calibration"] if T is not None or offsets else []
     for phases in (["registration"], later):
         if not phases:
             continue

@@ -142,9 +142,11 @@ def test_rotating_and_moving_the_lab_changes_no_weight():
     head[rng.random(head.shape[:2]) < 0.03] = np.nan                 # some markers missing
     Q = _rotation(rng, np.pi)
     other = head @ Q.T + [-700.0, 2500.0, 30.0]
-    a = solve_joint(basis, head)
-    b = solve_joint(basis, other)
+    normals = _normals(basis)          # the scans' frame: the lab does not move them
+    a = solve_joint(basis, head, normals=normals)
+    b = solve_joint(basis, other, normals=normals)
     assert np.nanmax(np.abs(a.weights - b.weights)) < 1e-9
+    np.testing.assert_allclose(b.node_offsets, a.node_offsets, atol=1e-9)
     np.testing.assert_allclose(b.R, Q @ a.R, atol=1e-9)
     np.testing.assert_allclose(b.offsets, a.offsets @ Q.T, atol=1e-8)
     np.testing.assert_allclose(b.marker_weights, a.marker_weights, atol=1e-9)
@@ -247,3 +249,34 @@ def test_smoothing_goes_through_the_frames():
     assert float(rotation_angle(smooth.R @ R.T)) < 1e-3
     jitter = [np.abs(np.diff(s.weights, 2, axis=0)).mean() for s in (rough, smooth)]
     assert jitter[1] < 0.5 * jitter[0]
+
+
+def _normals(basis):
+    """Radial normals of the cylinder the synthetic face's markers sit on (about the y axis)."""
+    n = basis * [1.0, 0.0, 1.0]
+    return n / np.linalg.norm(n, axis=2, keepdims=True)
+
+
+def test_the_nodes_slide_along_the_surface_to_where_the_markers_are():
+    rng = np.random.default_rng(13)
+    basis, K, (R, t), _, _ = _recording(rng)
+    normals = _normals(basis)
+    # every shape's marker nodes placed 0.5 mm off along its surface (the marks' error), independently
+    T = np.stack([np.cross(normals, [0.0, 1.0, 0.0]), np.broadcast_to([0.0, 1.0, 0.0], normals.shape)], axis=-1)
+    slide = np.einsum("smca,sma->smc", T, rng.normal(size=basis.shape[:2] + (2,)) * 0.5)
+    true_markers = basis + slide
+    head = np.einsum("fs,smc->fmc", K, true_markers) @ R.T + t + rng.normal(scale=0.05, size=(len(K), 18, 3))
+    plain = solve_joint(basis, head, offsets=False)
+    cal = solve_joint(basis, head, offsets=False, normals=normals)
+    assert np.allclose(np.einsum("smc,smc->sm", cal.node_offsets, normals), 0.0, atol=1e-9)   # along the surface
+    before = np.sqrt(np.mean(np.sum(slide ** 2, axis=2)))
+    after = np.sqrt(np.mean(np.sum((cal.node_offsets - slide) ** 2, axis=2)))
+    assert after < 0.5 * before                    # the nodes moved toward where the markers are
+    assert cal.rms < 0.5 * plain.rms and cal.settings["correlation_frames"] >= 1.0
+    held = joint_held_out(cal, basis, head, normals=normals)
+    held_plain = joint_held_out(plain, basis, head)
+    assert np.sqrt(np.nanmean(held ** 2)) < 0.7 * np.sqrt(np.nanmean(held_plain ** 2))
+    with pytest.raises(InputError, match="normals"):
+        joint_held_out(cal, basis, head)
+    with pytest.raises(InputError, match="normals"):
+        solve_joint(basis, head, normals=normals[:, :5])

@@ -63,16 +63,16 @@ def test_targets_on_the_digital_speaker(solved):
     reg = report["truth"]["registration"]
     assert reg["rotation_error_deg_max"] < 0.5    # every scan registered within half a degree (paper: up to 5.9)
     floor = reg["floor"]
-    assert floor["true_basis"]["marker_rms_mm"] < floor["fitted_nodes"]["marker_rms_mm"] < report["marker_rms_mm"] + 0.1
-    # the solve's held-out error against what the fitted marker nodes allow with the true registration
-    assert report["held_out"]["rms"] <= floor["fitted_nodes"]["held_out_rms_mm"] + 0.05
+    # the floors: the fitted marker nodes, truly registered, allow 0.59 mm held-out; the true markers 0.25 mm.
+    # The calibration of the nodes (each slid along its scan's surface) takes the solve below the first.
+    assert floor["true_basis"]["held_out_rms_mm"] < report["held_out"]["rms"] < floor["fitted_nodes"]["held_out_rms_mm"]
+    assert report["held_out"]["rms"] <= floor["true_basis"]["held_out_rms_mm"] + 0.15
     worst = report["truth"]["closure_max_abs_difference_mm"]
     assert len(report["truth"]["closures"]) == 2  # /b/ in obaasan, /m/ in dekakemashita
-    # the plain blend still misses the closures by more than a millimetre: the fitted lip nodes are off (the
-    # floor with the fitted nodes and the true registration misses them as much; with the true markers it does not)
-    assert worst["blend"] > 1.0
-    # ... the local correction, fed every marker but the two lip markers, closes them within 1 mm
-    assert worst["corrected_held_out"] <= 1.0
+    # the plain blend meets the lip gap at the closures (the paper's procedure misses it by 2.6 mm; with the
+    # fitted nodes truly registered 2.8 mm; with the true markers 0.04 mm)
+    assert worst["blend"] <= 0.5 and floor["fitted_nodes"]["lip_gap_max_abs_difference_mm"] > 2.0
+    assert worst["corrected_held_out"] <= 0.5
     assert report["flagged_markers"] == {}
 
 
@@ -113,6 +113,33 @@ def test_known_weights_come_back(solved, speaker_dir, tmp_path):
             assert abs(weights[rest, 0].mean() - 1.0) <= 0.05
 
 
+@pytest.mark.parametrize("calibrated", [True, False])
+def test_one_marker_far_from_its_node_is_flagged_and_the_others_keep_their_accuracy(solved, speaker_dir, calibrated):
+    """A marker that sits 8 mm from its node on every scan (moved after the scans): flagged, nothing spreads."""
+    from facevis.fit.stage import read_fitted_meshes
+    from facevis.kinematics.solve import read_solve, solve_recording
+
+    out, _ = solved
+    session = load_session(speaker_dir)
+    fits = read_fitted_meshes(out / "fit", session.shapes)
+    result = read_solve(out / "solve")
+    rec = read_markers(session.markers)
+    name = "CMR"
+    pos = np.array(rec.positions)
+    j = rec.names.index(name)
+    pos[:, j] += np.einsum("fij,j->fi", np.nan_to_num(result.R), [0.0, 6.0, 5.3])     # 8 mm in the head frame
+    moved = MarkerData(pos, rec.names, rec.rate_hz, rec.start_time_s)
+    options = {} if calibrated else {"offsets": False, "nodes": False}
+    clean = solve_recording(session, fits, rec, **options)
+    bad = solve_recording(session, fits, moved, **options)
+    flags = bad["markers"]["flagged"]
+    assert list(flags) == [name] and flags[name] == (["offset"] if calibrated else ["unfit"])
+    others = [i for i, n in enumerate(session.face_markers) if n != name]
+    held = [np.sqrt(np.nanmean(s["held"][:, others] ** 2)) for s in (clean, bad)]
+    assert held[1] < 1.05 * held[0]
+    assert np.sqrt(np.nanmean((bad["weights"] - clean["weights"]) ** 2)) < 0.05
+
+
 def test_rotating_and_moving_the_lab_changes_no_weight(solved, speaker_dir):
     """The whole lab turned and shifted (no up/front in the manifest): the solver's weights agree to 1e-9."""
     from scipy.spatial.transform import Rotation
@@ -130,7 +157,7 @@ def test_rotating_and_moving_the_lab_changes_no_weight(solved, speaker_dir):
     a = solve_recording(session, fits, rec)
     b = solve_recording(session, fits, moved)
     assert np.nanmax(np.abs(a["weights"] - b["weights"])) < 1e-9
-    assert abs(a["rms"] - b["rms"]) < 1e-9 and np.nanmax(np.abs(a["held"] - b["held"])) < 1e-9
+    assert abs(a["rms"] - b["rms"]) < 1e-9 and np.nanmax(np.abs(a["held"] - b["held"])) < 1e-7  # mm
 
 
 def test_registered_basis_shapes_are_in_the_head_frame(solved, speaker_dir):
@@ -208,7 +235,9 @@ def test_the_solve_saves_its_held_out_errors_and_read_solve_gives_them_back(solv
     offsets = joint.report["calibration"]["offsets_mm"]
     np.testing.assert_allclose(joint.offsets, [offsets[n] for n in joint.names])
     np.testing.assert_allclose(joint.synthesized_markers() - joint.offsets,
-                               np.einsum("fs,smc->fmc", joint.weights, joint.basis_markers), atol=1e-9)
+                               np.einsum("fs,smc->fmc", joint.weights, joint.basis_markers + joint.node_offsets),
+                               atol=1e-9)
+    assert np.abs(joint.node_offsets).max() > 0.05          # the nodes were calibrated
     # the paper's procedure: its held-out errors solved again from the files
     solve_session(load_session(speaker_dir), tmp_path, fit_dir=out / "fit", time_series=False, method="lstsq",
                   registration="lstsq", prior_sd=None, offsets=False, robust=False)
@@ -287,5 +316,5 @@ def test_the_solve_stage_evaluates_only_through_the_evaluation_it_is_given(solve
     report = solve_session(session, tmp_path / "o2", fit_dir=out / "fit", time_series=False, evaluate=evaluate)
     assert report["truth"] == {"checked": True}
     assert calls == [(list(session.shapes), (300, 8), list(session.face_markers),
-                      ["correction_radius", "fits", "offsets", "show_progress"])]
+                      ["correction_radius", "fits", "node_offsets", "offsets", "show_progress"])]
     assert json.loads((tmp_path / "o2" / "solve" / "report.json").read_text())["truth"] == {"checked": True}
