@@ -1,9 +1,10 @@
 """Benchmark: the joint solve (registration, weights and offsets together) for one hour of markers, and its error.
 
-Speed: :func:`facevis.kinematics.joint.solve_joint` on 216,000 frames (one hour at 60 Hz) x 18 markers x 8
-shapes (the problem of ``bench_solve.py`` with weights that sum to one, the lab rotated and its origin 1.9 m
-away, 0.1 mm noise and gaps), beside today's per-frame least-squares weights (``solve_weights(method="lstsq")``
-on the same frames, with the registration given) measured in the same run.  Target: >= 1e5 frames/s.
+Speed: :func:`facevis.kinematics.joint.solve_joint` (registration, node slides and offsets, as ``facevis
+solve`` runs it) on 216,000 frames (one hour at 60 Hz) x 18 markers x 8 shapes (the problem of
+``bench_solve.py`` with weights that sum to one, the lab rotated and its origin 1.9 m away, 0.1 mm noise
+and gaps), beside today's per-frame least-squares weights (``solve_weights(method="lstsq")`` on the same
+frames, with the registration given) measured in the same run.  Target: >= 1e5 frames/s.
 
 Error: ``facevis solve`` on the digital speaker (the joint default and ``--paper``), each number beside the floor
 the solve reports (the true marker positions of the postures, truly registered; the fitted marker nodes, truly
@@ -66,10 +67,12 @@ def _median_time(fn, repeats):
 def speed(n_frames: int = N_FRAMES, *, repeats: int = 3) -> dict:
     basis, truth, lab, R = joint_problem(n_frames)
     given = lab @ R - np.array([40.0, 1500.0, 1150.0]) @ R          # the paper's lstsq needs the registration given
-    solve_joint(basis, lab[:2000])                                   # warm up
-    t_joint, best_joint = _median_time(lambda: solve_joint(basis, lab), repeats)
+    normals = basis * [1.0, 0.0, 1.0]                                 # the face's cylinder: radial normals
+    normals /= np.linalg.norm(normals, axis=2, keepdims=True)
+    solve_joint(basis, lab[:2000], normals=normals)                   # warm up
+    t_joint, best_joint = _median_time(lambda: solve_joint(basis, lab, normals=normals), repeats)
     t_lstsq, best_lstsq = _median_time(lambda: solve_weights(basis, given, method="lstsq"), repeats)
-    sol = solve_joint(basis, lab)
+    sol = solve_joint(basis, lab, normals=normals)
     err = (sol.weights - truth)[sol.solved]
     lst = solve_weights(basis, given, method="lstsq")
     err_l = (np.asarray(lst.weights) - truth)[np.asarray(lst.solved)]
@@ -117,10 +120,13 @@ def digital_speaker() -> dict:
         known = np.array(result.weights)
         known[:40] = np.eye(known.shape[1])[0]
         basis_common = result.basis_markers
+        normals = np.stack([np.asarray(m.compute_normals(point_normals=True, cell_normals=False)
+                                       .point_data["Normals"])[result.marker_nodes] for m in result.basis_meshes])
         clean = np.einsum("fs,smc->fmc", known, basis_common)
         rng = np.random.default_rng(0)
         for noise in (0.0, NOISE_MM):
-            sol = solve_joint(basis_common, clean + rng.normal(scale=noise, size=clean.shape) if noise else clean)
+            sol = solve_joint(basis_common, clean + rng.normal(scale=noise, size=clean.shape) if noise else clean,
+                              normals=normals)
             err = sol.weights - known
             print(f"  known weights, noise {noise:.1f} mm: weight error RMS {np.sqrt(np.mean(err ** 2)):.2e}, max "
                   f"{np.abs(err).max():.2e}; at rest the neutral weight reads {sol.weights[:40, 0].mean():.3f}")

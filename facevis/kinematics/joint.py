@@ -93,8 +93,6 @@ OFFSET_FLAG_MM = 2.0
 #: The fraction of the mesh nodes that :func:`align_scans` takes as rigid anatomy.
 RIGID_FRACTION = 0.4
 
-#: ``"auto"`` takes the scans to share one frame when aligning them moves no node by more than this (mm RMS).
-SHARED_FRAME_MM = 0.1
 
 
 # ---------------------------------------------------------------------------------------------
@@ -188,7 +186,8 @@ def align_scans(points, shapes, *, reference: int = 0, frames: str = "auto", rig
         ``"separate"``: apply the alignment.  ``"shared"``: the scans share one
         scanner frame (the alignment is measured and reported, not applied).
         ``"auto"``: shared when the alignment moves no scan's rigid nodes by more
-        than :data:`SHARED_FRAME_MM` RMS, else separate.
+        than they still disagree with the reference scan's after it (RMS): the
+        motion found is then within the fitted meshes' own scatter.
     rigid_fraction : float
         In (0, 1]: the share of the nodes taken as rigid.
 
@@ -238,7 +237,8 @@ def align_scans(points, shapes, *, reference: int = 0, frames: str = "auto", rig
     Q = np.einsum("sij,snj->sni", Rs, P) + ts[:, None, :]
     rms = np.sqrt(((Q[:, rigid] - Q[reference, rigid]) ** 2).sum(axis=2).mean(axis=1))
     moved = np.sqrt(((Q[:, rigid] - P[:, rigid]) ** 2).sum(axis=2).mean(axis=1))
-    shared = frames == "shared" or (frames == "auto" and float(moved.max()) <= SHARED_FRAME_MM)
+    others = np.arange(S) != reference
+    shared = frames == "shared" or (frames == "auto" and bool(np.all(moved[others] <= rms[others] + 1e-6)))
     if shared:
         spread = np.sqrt(((P - P.mean(axis=0)) ** 2).sum(axis=2).mean(axis=0))
         rms = np.sqrt(((P[:, rigid] - P[reference, rigid]) ** 2).sum(axis=2).mean(axis=1))
