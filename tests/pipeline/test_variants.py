@@ -64,6 +64,7 @@ def test_every_variant_runs_and_fits_every_posture_without_a_fold(runs, name):
     assert solve["held_out"]["rms"] <= 0.6, (name, solve["held_out"]["rms"])
     assert truth is not None and truth["surface"]["rms_mm"] <= 0.5, (name, truth["surface"]["rms_mm"])
     assert truth["registration"]["rotation_error_deg_max"] < 0.5, name
+    assert truth["closure_max_abs_difference_mm"]["blend"] <= 0.5, name       # the lip gap at /b/ and /m/
     assert solve["flagged_markers"] == {}, name
     assert solve["scan_alignment"]["shared_frame"] == (name == "shared-frame"), name
     for png in ("weights.png", "error_heatmap.png", "lip_gap.png"):
