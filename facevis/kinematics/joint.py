@@ -87,6 +87,9 @@ ROBUST_K = 3.0
 #: would make up for are taken out, so the prior only keeps the slides of little-used shapes small.
 NODE_SD = 1.0
 
+#: The frames (from the first) on which the residuals' correlation time is measured.
+TAU_FRAMES = 1 << 15
+
 #: A calibrated offset (marker from its node) beyond this many mm is flagged in the report.
 OFFSET_FLAG_MM = 2.0
 
@@ -483,7 +486,7 @@ def _tangents(normals):
     return np.stack([a, b], axis=-1)
 
 
-def _node_offsets(k2, ky, k1, B0, G, o, T, w, mu, neutral=0):
+def _node_offsets(k2, ky, k1, B0, G, o, T, w, mu, neutral=0, centred=False):
     """Each marker's node on every scan slid along the scan's surface to where the recording puts it.
 
     Per marker ``i`` (with ``k2``: the sum over its frames of ``k k^T``, ``ky``: of
@@ -503,7 +506,12 @@ def _node_offsets(k2, ky, k1, B0, G, o, T, w, mu, neutral=0):
         c = (ky[i] - np.outer(k1[i], o[i] + t)) @ R - k2[i] @ B0[:, i]        # (S, 3)
         g = np.einsum("sca,sc->sa", Ti, c).reshape(-1)
         H = np.einsum("st,sca,tcb->satb", k2[i], Ti, Ti).reshape(2 * S, 2 * S)
-        a[:, i] = np.linalg.solve(w[i] * H + mu * np.eye(2 * S), w[i] * g).reshape(S, 2)
+        if centred:     # the slides sum to zero over the shapes: what all scans share is the offset's
+            C = Ti.transpose(1, 0, 2).reshape(3, 2 * S)
+            kkt = np.block([[w[i] * H + mu * np.eye(2 * S), C.T], [C, np.zeros((3, 3))]])
+            a[:, i] = np.linalg.lstsq(kkt, np.r_[w[i] * g, np.zeros(3)], rcond=None)[0][:2 * S].reshape(S, 2)
+        else:
+            a[:, i] = np.linalg.solve(w[i] * H + mu * np.eye(2 * S), w[i] * g).reshape(S, 2)
     # Slides along the differences of the shapes trade with the weights (scaling every shape's difference
     # from neutral by 1 + e and the weights' by 1 / (1 + e) changes no marker): they are left out.
     D = B0 - B0[neutral]
@@ -526,9 +534,14 @@ def _correlation_time(r) -> float:
     if F < 4:
         return 1.0
     x = np.nan_to_num(r - np.nanmean(r, axis=0))
-    n = 1 << int(np.ceil(np.log2(2 * F)))
-    spec = np.fft.rfft(x, n=n, axis=0)
-    ac = np.fft.irfft(spec * np.conj(spec), n=n, axis=0)[:F].sum(axis=2)      # (F, m): trace over x, y, z
+    # the autocovariance summed over chunks of the recording (lags up to a chunk's length): O(F log chunk)
+    L = min(F, 4096)
+    n = 1 << int(np.ceil(np.log2(2 * L)))
+    ac = np.zeros((L, r.shape[1]))
+    for start in range(0, F - L + 1, L):
+        spec = np.fft.rfft(x[start:start + L], n=n, axis=0)
+        ac += np.fft.irfft(spec * np.conj(spec), n=n, axis=0)[:L].sum(axis=2)      # trace over x, y, z
+    F = L
     taus = []
     for j in range(ac.shape[1]):
         if ac[0, j] <= 0:
@@ -579,7 +592,7 @@ def _alternate(state, solve_k, B, Mc, present, allowed, base, neutral, prior_sd,
                 ky = np.einsum("fi,fs,fic->isc", use, Kz, target)
                 k1 = np.einsum("fi,fs->is", use, Kz)
                 delta = _node_offsets(k2, ky, k1, B0, G, o, T, w, _sigma2(r, w) * state.get("tau", 1.0) / node_sd ** 2,
-                                      neutral)
+                                      neutral, centred=offsets)
                 B = B0 + delta
                 q, r = _residuals(G, B, K, Mc - o, present)
             if phase == "registration":
@@ -685,7 +698,9 @@ def _by_moments(state, B, Mc, present, allowed, base, neutral, prior_sd, offsets
     G, o, w, ridge = state["G"], state["o"], state["w"], state["ridge"]
     delta = state.get("delta", np.zeros_like(B0))
     B = B0 + delta
-    groups = _groups(Mc, present)
+    if "groups" not in state:
+        state["groups"] = _groups(Mc, present)
+    groups = state["groups"]
     Bc = B.transpose(1, 2, 0).reshape(3 * m, S)          # design of the common-frame basis
     e0 = np.eye(S)[neutral]
     sigma2 = 0.0
@@ -771,7 +786,7 @@ def _by_moments(state, B, Mc, present, allowed, base, neutral, prior_sd, offsets
                 if sigma2 == 0.0:
                     update(stats(G, o, w, ridge))
                 mu = sigma2 * state.get("tau", 1.0) / node_sd ** 2
-                new = _node_offsets(*node_sums(stats(G, o, w, ridge)), B0, G, o, T, w, mu, neutral)
+                new = _node_offsets(*node_sums(stats(G, o, w, ridge)), B0, G, o, T, w, mu, neutral, centred=offsets)
                 step = float(np.abs(new - delta).max())
                 delta = new
                 B = B0 + delta
@@ -810,7 +825,7 @@ def _by_moments(state, B, Mc, present, allowed, base, neutral, prior_sd, offsets
 def solve_joint(basis, measured, *, neutral: int = 0, prior_sd: float | None = 0.5, offsets: bool = True,
                 robust: bool = True, exclude=None, normals=None, node_sd: float = NODE_SD, smooth: float = 0.0,
                 smooth_order: int = 2, rate_hz: float | None = None, max_iter: int = 200,
-                tol: float = 1e-13) -> JointSolution:
+                tol: float = 1e-10) -> JointSolution:
     """The rigid registration ``G``, the affine weights of every frame and the markers' offsets, together.
 
     See the module docstring for the model and its objective.
@@ -914,10 +929,12 @@ def solve_joint(basis, measured, *, neutral: int = 0, prior_sd: float | None = 0
             continue
         state["phases"] = phases
         if phases[0] != "registration":
-            # the residuals' correlation time: how many frames count as one independent observation
+            # the residuals' correlation time: how many frames count as one independent observation (a local
+            # property of the recording: measured on its first TAU_FRAMES frames)
             Bh = apply_rigid(state["G"][0], state["G"][1], B)
-            K, _ = solve_k(Bh, Mc - state["o"], present, state["w"], state["ridge"])
-            tau = _correlation_time(_residuals(state["G"], B, K, Mc - state["o"], present)[1])
+            part = slice(0, TAU_FRAMES)
+            K, _ = solve_k(Bh, (Mc - state["o"])[part], present[part], state["w"], state["ridge"])
+            tau = _correlation_time(_residuals(state["G"], B, K, (Mc - state["o"])[part], present[part])[1])
             state["tau"] = tau
         if smooth > 0:      # frames coupled in time: alternate over the frames themselves
             n, ok = _alternate(state, solve_k, *args, T=T, node_sd=node_sd)
