@@ -87,6 +87,9 @@ ROBUST_K = 3.0
 #: would make up for are taken out, so the prior only keeps the slides of little-used shapes small.
 NODE_SD = 1.0
 
+#: Over-relaxation of the node calibration's rounds.
+RELAX = 1.8
+
 #: The frames (from the first) on which the residuals' correlation time is measured.
 TAU_FRAMES = 1 << 15
 
@@ -620,20 +623,31 @@ def _alternate(state, solve_k, B, Mc, present, allowed, base, neutral, prior_sd,
 class _Group:
     """The frames of one pattern of present markers, by their moments: count, sum and sum of outer products."""
 
-    def __init__(self, pattern, frames, y):
+    def __init__(self, pattern, n, s1, S2):
         self.pattern = pattern
         self.rows = (3 * np.flatnonzero(pattern)[:, None] + np.arange(3)).reshape(-1)
-        yy = y[frames][:, self.rows]
-        self.n = frames.size
-        self.s1 = yy.sum(axis=0)
-        self.S2 = yy.T @ yy
+        self.n = int(n)
+        self.s1 = s1[self.rows]
+        self.S2 = S2[np.ix_(self.rows, self.rows)]
 
 
 def _groups(Mc, present):
+    """The moments of every pattern of present markers; the largest one's as the whole less the others (no copy)."""
     from facevis.kinematics.weights import pattern_groups
 
     y = np.where(present[..., None], Mc, 0.0).reshape(Mc.shape[0], -1)
-    return [_Group(pattern, frames, y) for pattern, frames in pattern_groups(present) if pattern.any()]
+    groups = [(p, f) for p, f in pattern_groups(present) if p.any()]
+    if not groups:
+        return []
+    moments = []
+    for pattern, frames in groups[1:]:
+        yy = y[frames]
+        moments.append((pattern, frames.size, yy.sum(axis=0), yy.T @ yy))
+    # missing markers are zeros in y: the others' sums subtract exactly from the totals
+    s1 = y.sum(axis=0) - sum((mo[2] for mo in moments), np.zeros(y.shape[1]))
+    S2 = y.T @ y - sum((mo[3] for mo in moments), np.zeros((y.shape[1], y.shape[1])))
+    first = groups[0]
+    return [_Group(first[0], first[1].size, s1, S2)] + [_Group(p, n, a, b) for p, n, a, b in moments]
 
 
 def _group_stats(g, Bc, Bh_flat, o_flat, sq_flat, ridge, neutral, S):
@@ -787,7 +801,10 @@ def _by_moments(state, B, Mc, present, allowed, base, neutral, prior_sd, offsets
                     update(stats(G, o, w, ridge))
                 mu = sigma2 * state.get("tau", 1.0) / node_sd ** 2
                 new = _node_offsets(*node_sums(stats(G, o, w, ridge)), B0, G, o, T, w, mu, neutral, centred=offsets)
-                step = float(np.abs(new - delta).max())
+                # over-relaxed: the slides and the weights converge together slowly (a ratio near 0.95 per
+                # round on the digital speaker); the same fixed point, reached in a fraction of the rounds
+                new = delta + RELAX * (new - delta) if iterations > 1 and np.any(delta) else new
+                step = float(np.linalg.norm(new - delta, axis=2).max())
                 delta = new
                 B = B0 + delta
                 Bc = B.transpose(1, 2, 0).reshape(3 * m, S)
@@ -809,12 +826,12 @@ def _by_moments(state, B, Mc, present, allowed, base, neutral, prior_sd, offsets
                                 tot += r["e1"][3 * a:3 * a + 3]
                                 cnt += g.n
                         o[i] = tot / max(cnt, 1)
-                step = max(step, float(np.abs(o - o_previous).max()))
+                step = max(step, float(np.linalg.norm(o - o_previous, axis=1).max()))
             w_previous = w
             value = update(stats(G, o, w, ridge))
             step = max(step, float(np.abs(w - w_previous).max()) * scale)
             # the sums carry the rounding of the moments (about 1e-12 of them): stop on the steps too
-            converged = abs(previous - value) <= tol * max(value, 1e-300) or value <= 1e-24 or step <= 1e-10 * scale
+            converged = abs(previous - value) <= tol * max(value, 1e-300) or value <= 1e-24 or step <= 1e-8 * scale
             if converged:
                 break
             previous = value
@@ -825,7 +842,7 @@ def _by_moments(state, B, Mc, present, allowed, base, neutral, prior_sd, offsets
 def solve_joint(basis, measured, *, neutral: int = 0, prior_sd: float | None = 0.5, offsets: bool = True,
                 robust: bool = True, exclude=None, normals=None, node_sd: float = NODE_SD, smooth: float = 0.0,
                 smooth_order: int = 2, rate_hz: float | None = None, max_iter: int = 200,
-                tol: float = 1e-10) -> JointSolution:
+                tol: float = 1e-9) -> JointSolution:
     """The rigid registration ``G``, the affine weights of every frame and the markers' offsets, together.
 
     See the module docstring for the model and its objective.
@@ -909,11 +926,12 @@ def solve_joint(basis, measured, *, neutral: int = 0, prior_sd: float | None = 0
         T = _tangents(nrm)
 
     # about the centroid of the measured markers (no precision lost to a far lab origin)
-    centre = np.nanmean(np.where(present[..., None], M, np.nan).reshape(-1, 3), axis=0)
+    M = np.where(present[..., None], M, np.nan)             # a marker with one NaN coordinate is missing
+    centre = np.nanmean(M.reshape(-1, 3), axis=0)
     Mc = M - centre
     count = present.sum(axis=0)
     base = np.zeros((m, 3))
-    base[count > 0] = np.nansum(np.where(present[..., None], Mc, 0.0), axis=0)[count > 0] / count[count > 0, None]
+    base[count > 0] = np.nansum(Mc, axis=0)[count > 0] / count[count > 0, None]
     solve_k = _Weights(S, int(neutral), float(smooth), smooth_order, rate_hz, who)
     w = allowed.astype(np.float64)
     use0 = allowed & (count > 0)
