@@ -360,7 +360,8 @@ class _Weights:
         self.S, self.neutral, self.who = n_shapes, neutral, who
         self.smooth, self.smooth_order, self.rate_hz = smooth, smooth_order, rate_hz
 
-    def __call__(self, Bh, target, present, w, ridge):
+    def __call__(self, Bh, target, present, w, ridge, *, residual=False):
+        """Weights (n_frames, S) and solved (n_frames,); with ``residual`` also each marker's distance (mm)."""
         from facevis.kinematics.weights import solve_weights
 
         sq = np.sqrt(w)[None, :, None]
@@ -368,7 +369,19 @@ class _Weights:
         b = np.where(use[..., None], target * sq, np.nan)
         sol = solve_weights(Bh * sq, b, method="affine", ridge=ridge, reference=np.eye(self.S)[self.neutral],
                             smooth=self.smooth, smooth_order=self.smooth_order, rate_hz=self.rate_hz)
-        return np.array(sol.weights), np.array(sol.solved)
+        K, solved = np.array(sol.weights), np.array(sol.solved)
+        if not residual:
+            return K, solved
+        # the solver's residuals are of the scaled markers: sqrt(w_i) times the distance
+        dist = np.asarray(sol.residual) / np.where(w > 0, np.sqrt(np.maximum(w, 1e-300)), 1.0)[None, :]
+        if not use.all() and (present & (w <= 0)[None, :]).any():      # markers left out of the solve
+            idx = np.flatnonzero(w <= 0)
+            d = np.einsum("fs,smc->fmc", np.nan_to_num(K), Bh[:, idx]) - target[:, idx]
+            left = np.sqrt(np.einsum("fmc,fmc->fm", d, d))
+            left[~present[:, idx]] = np.nan
+            dist[:, idx] = left
+            dist[~solved] = np.nan
+        return K, solved, dist
 
 
 def _residuals(G, B, K, target, present):
@@ -963,9 +976,8 @@ def solve_joint(basis, measured, *, neutral: int = 0, prior_sd: float | None = 0
     delta = state.get("delta", np.zeros_like(B))
     B = B + delta
     Bh = apply_rigid(G[0], G[1], B)
-    K, solved = solve_k(Bh, Mc - o, present, w, ridge)
-    _, r = _residuals(G, B, K, Mc - o, present)
-    d2 = np.einsum("fmc,fmc->fm", r, r)                  # NaN where missing or unsolved
+    K, solved, dist = solve_k(Bh, Mc - o, present, w, ridge, residual=True)
+    d2 = dist * dist                                     # NaN where missing or unsolved
     fin = np.isfinite(d2)
     sse = np.where(fin, d2, 0.0).sum(axis=0)
     n_i = fin.sum(axis=0)
@@ -974,7 +986,6 @@ def solve_joint(basis, measured, *, neutral: int = 0, prior_sd: float | None = 0
     rms = float(np.sqrt(sse.sum() / n_i.sum())) if n_i.sum() else math.nan
     den = 3.0 * float((w * n_i).sum())
     sigma = math.sqrt(float((w * sse).sum()) / den) if den > 0 else 0.0
-    dist = np.sqrt(d2)
     R, t = G[0], G[1] + centre
     settings = {"registration": "joint", "method": "affine", "neutral": int(neutral),
                 "prior_sd": None if prior_sd is None else float(prior_sd), "offsets": bool(offsets),

@@ -280,3 +280,18 @@ def test_the_nodes_slide_along_the_surface_to_where_the_markers_are():
         joint_held_out(cal, basis, head)
     with pytest.raises(InputError, match="normals"):
         solve_joint(basis, head, normals=normals[:, :5])
+
+
+def test_excluded_markers_are_left_out_and_still_measured():
+    rng = np.random.default_rng(14)
+    basis, K, _, _, head = _recording(rng, noise=0.05)
+    bad = head.copy()
+    bad[:, [3, 7]] += 5.0                                # two markers no basis fits, left out by hand
+    exclude = np.zeros(18, bool)
+    exclude[[3, 7]] = True
+    sol = solve_joint(basis, bad, exclude=exclude, offsets=False, robust=False)
+    ref = solve_joint(basis, head, offsets=False, robust=False)
+    assert np.sqrt(np.mean((sol.weights - ref.weights) ** 2)) < 0.01
+    assert sol.marker_weights[[3, 7]].tolist() == [0.0, 0.0]
+    assert np.all(sol.rms_per_marker[[3, 7]] > 7.0) and np.isfinite(sol.residual[:, [3, 7]]).all()
+    assert sol.settings["excluded"] == [3, 7]
