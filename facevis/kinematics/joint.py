@@ -458,7 +458,7 @@ def _project_offsets(o, Bh, neutral, keep, trust):
     return flat.reshape(o.shape)
 
 
-def _offsets_exact(Bh, groups, w, ridge, neutral, trust):
+def _offsets_exact(Bh, groups, w, ridge, neutral, trust, measured):
     """The offsets that, with each frame's weights eliminated, minimize the joint objective exactly (``G`` held).
 
     Per pattern of present markers ``p``, minimizing over a frame's weights leaves
@@ -486,7 +486,7 @@ def _offsets_exact(Bh, groups, w, ridge, neutral, trust):
         Hs[np.ix_(rows, rows)] += g.n * H
         h[rows] += H @ ysum
     # an offset field the blend itself can make (a difference of shapes) is left to the weights
-    Q = _shape_free(Bh, neutral, w > 0, trust)
+    Q = _shape_free(Bh, neutral, (w > 0) & measured, trust)      # a marker never seen has no offset
     L = Q.T @ (sq[:, None] * Hs * sq[None, :]) @ Q
     return (Q @ np.linalg.lstsq(L, Q.T @ (sq * h), rcond=None)[0]).reshape(m, 3)
 
@@ -530,12 +530,15 @@ def _node_offsets(k2, ky, k1, B0, G, o, T, w, mu, neutral=0, centred=False):
             a[:, i] = np.linalg.solve(w[i] * H + mu * np.eye(2 * S), w[i] * g).reshape(S, 2)
     # Slides along the differences of the shapes trade with the weights (scaling every shape's difference
     # from neutral by 1 + e and the weights' by 1 / (1 + e) changes no marker): they are left out.
-    D = B0 - B0[neutral]
+    active = (w > 0) & np.array([np.any(k2[i]) for i in range(m)])
+    a[:, ~active] = 0.0
+    D = (B0 - B0[neutral])[:, active]
     for s in range(S):
-        modes = np.einsum("mca,tmc->mat", T[s], np.delete(D, neutral, axis=0)).reshape(2 * m, -1)
+        modes = np.einsum("mca,tmc->mat", T[s][active], np.delete(D, neutral, axis=0))
+        modes = modes.reshape(2 * int(active.sum()), -1)
         if modes.size and np.any(modes):
-            a[s] -= (modes @ np.linalg.lstsq(modes, a[s].reshape(-1), rcond=None)[0]).reshape(m, 2)
-    a[:, w <= 0] = 0.0
+            part = a[s][active].reshape(-1)
+            a[s][active] = (part - modes @ np.linalg.lstsq(modes, part, rcond=None)[0]).reshape(-1, 2)
     return np.einsum("smca,sma->smc", T, a)
 
 
@@ -549,6 +552,10 @@ def _correlation_time(r) -> float:
     F = r.shape[0]
     if F < 4:
         return 1.0
+    seen = np.isfinite(r).any(axis=(0, 2))
+    if not seen.any():
+        return 1.0
+    r = r[:, seen]
     x = np.nan_to_num(r - np.nanmean(r, axis=0))
     # the autocovariance summed over chunks of the recording (lags up to a chunk's length): O(F log chunk)
     L = min(F, 4096)
@@ -619,7 +626,7 @@ def _alternate(state, solve_k, B, Mc, present, allowed, base, neutral, prior_sd,
                 if trust is None:
                     trust = w.copy()
                 Bh = apply_rigid(G[0], G[1], B)
-                o = _project_offsets(_offsets(r + o), Bh, neutral, w > 0, trust)   # r + o: the raw markers' residual
+                o = _project_offsets(_offsets(r + o), Bh, neutral, (w > 0) & present.any(axis=0), trust)  # raw residual
             q, r = _residuals(G, B, K, Mc - o, present)
             if robust:
                 w = _robust(_marker_rms(r), allowed)
@@ -826,10 +833,11 @@ def _by_moments(state, B, Mc, present, allowed, base, neutral, prior_sd, offsets
                 o_previous = o
                 if trust is None:
                     trust = w.copy()                  # the robust weights of the markers before their offsets
-                o = _offsets_exact(Bh, groups, w, ridge, neutral, trust)
+                o = _offsets_exact(Bh, groups, w, ridge, neutral, trust, present.any(axis=0))
                 excluded = (w <= 0) & present.any(axis=0)
                 if excluded.any():                 # not in the solve: their offset is their mean residual
-                    st = stats(G, np.zeros_like(o), np.where(excluded, 1.0, w), ridge)
+                    # the solve without them (their columns of the weights' map are zero), their offset zeroed
+                    st = stats(G, np.where(excluded[:, None], 0.0, o), w, ridge)
                     o = o.copy()
                     for i in np.flatnonzero(excluded):
                         tot, cnt = np.zeros(3), 0
@@ -1073,7 +1081,8 @@ def joint_held_out(solution: JointSolution, basis, measured, *, normals=None, bl
             continue
         sub = solve_joint(B, others, neutral=solution.neutral, prior_sd=solution.prior_sd, offsets=st["offsets"],
                           robust=st["robust"], exclude=exclude if exclude.any() else None,
-                          normals=normals if st.get("nodes") else None, node_sd=st.get("node_sd_mm") or NODE_SD,
+                          normals=normals if st.get("nodes") else None,
+                          node_sd=NODE_SD if st.get("node_sd_mm") is None else st["node_sd_mm"],
                           smooth=st.get("smooth", 0.0), smooth_order=st.get("smooth_order", 2),
                           rate_hz=st.get("rate_hz"))
         errors[mine] = _leave_one_out(sub, B, M[mine], present[mine], who)

@@ -351,7 +351,8 @@ def _solve_joint(session, fits, fit_dir, measured, face_names, options, *, neutr
     normals = np.stack([_normals_at(fits[s], nodes) @ alignment.R[j].T for j, s in enumerate(shapes)]) \
         if nodes_calibration else None
     sol = solve_joint(B, measured, neutral=neutral, prior_sd=prior_sd, offsets=offsets, robust=robust,
-                      exclude=exclude, normals=normals, node_sd=node_sd or NODE_SD, smooth=options["smooth"],
+                      exclude=exclude, normals=normals, node_sd=NODE_SD if node_sd is None else node_sd,
+                      smooth=options["smooth"],
                       smooth_order=options["smooth_order"], rate_hz=options["rate_hz"])
     held = joint_held_out(sol, B, measured, normals=normals)
     registered, per_shape = {}, {}
@@ -447,7 +448,7 @@ def solve_recording(session, fits: dict, recording, *, who=None, fit_dir=None, m
     from facevis.kinematics.headmotion import remove_head_motion
 
     check_solve_model(method=method, bounds=bounds, ridge=ridge, registration=registration, prior_sd=prior_sd,
-                      scan_frames=scan_frames)
+                      scan_frames=scan_frames, node_sd=node_sd)
     who = who or recording.source or "the markers"
     fit_dir = Path(fit_dir) if fit_dir is not None else Path("fit")
     face_names = list(session.face_markers)

@@ -295,3 +295,18 @@ def test_excluded_markers_are_left_out_and_still_measured():
     assert sol.marker_weights[[3, 7]].tolist() == [0.0, 0.0]
     assert np.all(sol.rms_per_marker[[3, 7]] > 7.0) and np.isfinite(sol.residual[:, [3, 7]]).all()
     assert sol.settings["excluded"] == [3, 7]
+
+
+def test_a_marker_never_seen_gets_no_calibration_and_others_are_not_disturbed():
+    rng = np.random.default_rng(15)
+    basis, K, _, _, head = _recording(rng, noise=0.2)
+    normals = _normals(basis)
+    gone = head.copy()
+    gone[:, 7] = np.nan                                   # never measured
+    sol = solve_joint(basis, gone, normals=normals)
+    assert np.all(sol.offsets[7] == 0.0) and np.all(sol.node_offsets[:, 7] == 0.0)
+    assert not marker_flags(sol, [f"m{i}" for i in range(18)])["flagged"]
+    half = head.copy()
+    half[:200, 7] = np.nan                                # missing in the first half only
+    held = joint_held_out(solve_joint(basis, half, normals=normals), basis, half, normals=normals)
+    assert np.nanmax(np.sqrt(np.nanmean(held ** 2, axis=0))) < 1.0
