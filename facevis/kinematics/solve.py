@@ -434,9 +434,10 @@ def solve_recording(session, fits: dict, recording, *, who=None, fit_dir=None, m
         The markers (lab frame), with the session's face and head markers.
     who : path-like, optional
         What to name in errors (the marker file).
-    method, bounds, ridge, smooth, smooth_order, registration, prior_sd, offsets, robust, scan_frames,
-    use_exclusions, nodes, node_sd, fill_gaps, smooth_pose
-        As for :func:`solve_session`.
+    **options
+        ``method``, ``bounds``, ``ridge``, ``smooth``, ``smooth_order``, ``registration``, ``prior_sd``,
+        ``offsets``, ``robust``, ``scan_frames``, ``use_exclusions``, ``nodes``, ``node_sd``,
+        ``fill_gaps``, ``smooth_pose``: as for :func:`solve_session`.
 
     Returns
     -------
