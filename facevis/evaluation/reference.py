@@ -241,7 +241,7 @@ def registration_truth(session, reference, registered: dict, head_motion, face_n
     """
     from facevis.io.reference import read_scan_markers, read_scan_poses
     from facevis.kinematics.rigid import apply_rigid, invert_rigid, rotation_angle
-    from facevis.kinematics.weights import held_out_errors, solve_weights
+    from facevis.kinematics.weights import blend, held_out_errors, solve_weights
 
     if getattr(session, "truth_scan_markers", None) is None:
         return None
@@ -279,7 +279,7 @@ def registration_truth(session, reference, registered: dict, head_motion, face_n
         gaps = []
         for f, u, lo, gap in closures:
             if np.isfinite(sol.weights[f]).all():
-                p = (np.asarray(sol.weights)[f] @ basis.reshape(len(shapes), -1)).reshape(-1, 3)
+                p = blend(basis, np.asarray(sol.weights)[f])
                 gaps.append(abs(float(np.linalg.norm(p[u] - p[lo])) - gap))
         out["lip_gap_max_abs_difference_mm"] = max(gaps) if gaps else None
         return out
@@ -391,7 +391,7 @@ def evaluate_solution(session, registered: dict, weights, head_motion, face_name
         for f in progress(np.nonzero(ok)[0][::SURFACE_FRAME_STEP], desc="truth", enable=show_progress):
             pts = blend(basis, weights[f])
             if corrected:
-                slide = (weights[f] @ node_offsets.reshape(len(shapes), -1)).reshape(-1, 3)
+                slide = blend(node_offsets, weights[f])
                 pts = local_correction(pts, nodes, measured[f] - offsets - slide, radius=radius)
             pts = apply_rigid(head_motion.R[f], head_motion.t[f], pts)
             surface = reference.reference_surface(float(times[f]), frame="lab", resolution=SURFACE_RESOLUTION)
@@ -416,8 +416,7 @@ def evaluate_solution(session, registered: dict, weights, head_motion, face_name
                 continue
             f = int(inside[np.argmin(mgap[inside])])
             pts = blend(basis, weights[f])
-            slide = weights[f] @ node_offsets.reshape(len(shapes), -1)
-            slide = slide.reshape(-1, 3)
+            slide = blend(node_offsets, weights[f])
             target = measured[f] - offsets - slide      # where the nodes should be, for the measured markers
             versions = {
                 "blend": pts,

@@ -16,24 +16,29 @@ The model
     frame the marker nodes of shape ``s`` are ``b_s,i``.  Then, for every frame
     ``f`` and face marker ``i``, the measured marker in the head frame is
 
-        ``m_f,i = G(sum_s k_f,s b_s,i) + o_i + noise``,  with ``sum_s k_f,s = 1``,
+        ``m_f,i = G(sum_s k_f,s (b_s,i + d_s,i)) + o_i + noise``,  with ``sum_s k_f,s = 1``,
 
     where ``G`` is one rigid transform (common scan frame to head frame), ``k_f``
-    the affine blend weights of the frame and ``o_i`` a constant offset of the
-    marker from its node (where the marker really sits).  The unknowns are
-    found by minimizing
+    the affine blend weights of the frame, ``d_s,i = T_s,i a_s,i`` the slide of
+    marker ``i``'s node along scan ``s``'s surface (its tangent plane; given the
+    ``normals``, :func:`solve_joint`) and ``o_i`` a constant offset of the marker
+    from its node (where the marker really sits).  The unknowns are found by
+    minimizing
 
-        ``sum_f,i w_i |G(sum_s k_f,s b_s,i) + o_i - m_f,i|^2 + lambda sum_f |k_f - e_neutral|^2``
+        ``sum_f,i w_i |G(sum_s k_f,s (b_s,i + d_s,i)) + o_i - m_f,i|^2 + lambda sum_f |k_f - e_neutral|^2
+        + mu sum_s,i |a_s,i|^2``
 
     by alternation: the weights of every frame (one batched linear solve,
     :mod:`facevis.kinematics.weights`), then ``G`` (one weighted Procrustes over
     every frame and marker), then the marker weights ``w_i``.  ``G`` is found
-    first with ``o = 0`` (and the robust marker weights); the offsets are then
-    calibrated with ``G`` held, so that a marker's offset never tilts the
-    registration of the surface, and orthogonal to the fields that a change of
-    the weights makes (the differences of the shapes at the markers), which are
-    left to the weights.  Without offsets in the
-    data every unknown comes back exactly from exact markers.
+    first with ``d = 0`` and ``o = 0`` (and the robust marker weights); the
+    slides and the offsets are then calibrated together with ``G`` held, so that
+    a marker's calibration never tilts the registration of the surface.  The
+    offsets are kept orthogonal to the fields that a change of the weights makes
+    (the differences of the shapes at the markers), which are left to the
+    weights, and so are the slides; ``mu = sigma^2 tau / node_sd^2`` counts the
+    frames by the residuals' correlation time ``tau``.  Without slides or offsets
+    in the data every unknown comes back exactly from exact markers.
 
     * **Affine weights** (sum one) make the answer independent of the lab frame:
       a rotation or translation of the lab moves ``G`` and leaves every weight
