@@ -53,6 +53,18 @@ def add_subverbs(subparsers, name: str, *, help: str, description: str):  # noqa
     return parser.add_subparsers(dest=f"{name}_verb", metavar="SUBVERB", required=True)
 
 
+def add_marks_option(parser) -> None:
+    """``--marks DIR``: the scans' marks from DIR/<scan>.json (the folder of 'facevis marks auto')."""
+    parser.add_argument("--marks", type=Path, default=None, metavar="DIR",
+                        help="take each scan's feature marks from DIR/<scan>.json where it exists (the folder "
+                             "'facevis marks auto' writes) instead of the manifest's")
+
+
+def session_with_marks(session, args):
+    """The session with ``--marks`` applied (:meth:`facevis.io.session.Session.with_marks`)."""
+    return session if getattr(args, "marks", None) is None else session.with_marks(args.marks)
+
+
 def run_inputs(session, *extra) -> list[Path]:
     """Every input of a call on ``session``: the session's files and any extra ones given (None skipped)."""
     return [*session.inputs(), *(Path(p) for p in extra if p is not None)]

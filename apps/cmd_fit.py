@@ -6,7 +6,7 @@ import logging
 import time
 from pathlib import Path
 
-from ._common import add_verb, default_out, fold_pictures, number, run_inputs
+from ._common import add_marks_option, add_verb, default_out, fold_pictures, number, run_inputs, session_with_marks
 
 log = logging.getLogger("facevis")
 
@@ -28,6 +28,7 @@ def register(subparsers) -> None:
     parser.add_argument("--tolerance", type=number("tolerance", unit="mm", positive=True), default=None, metavar="MM",
                         help="draw |distance| <= MM in neutral grey on the heatmaps")
     parser.add_argument("--no-crosscheck", action="store_true", help="skip the pymeshlab cross-check")
+    add_marks_option(parser)
     parser.add_argument("--no-figures", action="store_true",
                         help="write the fitted meshes and report.json only, not heatmaps.png and histogram.png")
     parser.set_defaults(func=run)
@@ -60,7 +61,7 @@ def run(args) -> int:
     from facevis.io.session import load_session
     from facevis.pipeline.validate import check_session
 
-    session = load_session(args.session)
+    session = session_with_marks(load_session(args.session), args)
     out = default_out(args, session)
     inputs = run_inputs(session)
     check_output_folder(out, inputs)  # the cheap check first

@@ -7,7 +7,8 @@ import logging
 import time
 from pathlib import Path
 
-from ._common import add_frame_times, add_verb, default_out, fold_pictures, number, run_inputs
+from ._common import (add_frame_times, add_marks_option, add_verb, default_out, fold_pictures, number, run_inputs,
+                      session_with_marks)
 from .cmd_compress import components, tolerance_mm
 from .cmd_session import format_text
 from .cmd_solve import add_solve_options, solve_options
@@ -26,6 +27,7 @@ def register(subparsers) -> None:
         session=True, out="output folder (default: out/<session name>)", progress="show progress bars")
     parser.add_argument("--fit-method", dest="fit_method", choices=("beier-neely", "tps"), default="beier-neely",
                         help="fitting warp (see 'facevis fit')")
+    add_marks_option(parser)
     add_solve_options(parser)
     parser.add_argument("--tolerance", type=number("tolerance", unit="mm", positive=True), default=None, metavar="MM",
                         help="heatmap tolerance band")
@@ -62,7 +64,7 @@ def run(args) -> int:
 
     t0 = time.perf_counter()
     options = solve_options(args)
-    session = load_session(args.session)
+    session = session_with_marks(load_session(args.session), args)
     args.out = default_out(args, session)
     inputs = run_inputs(session, args.markers)
     check_output_folder(args.out, inputs)  # the cheap check first

@@ -29,7 +29,7 @@ import numpy as np
 from facevis.errors import FileFormatError
 from facevis.files import open_regular_file
 
-__all__ = ["read_scan_markers", "read_scan_poses"]
+__all__ = ["read_scan_marks", "read_scan_markers", "read_scan_poses"]
 
 
 def read_scan_markers(path: str | os.PathLike, shapes) -> dict[str, dict[str, np.ndarray]]:
@@ -118,4 +118,51 @@ def read_scan_poses(path: str | os.PathLike, shapes) -> dict[str, tuple[np.ndarr
                 and np.linalg.det(R) > 0):
             raise FileFormatError(path, f"{name}: pose R is not a rotation")
         out[name] = (R, t)
+    return out
+
+
+def read_scan_marks(path: str | os.PathLike, shapes) -> dict[str, dict]:
+    """The true feature marks of each scan, where the file gives them: shape -> ``{"contours", "markers"}``.
+
+    ``contours`` maps a contour to its (n, 2) (theta, height) points (the
+    file's ``marks``, in the layout of the feature-marks format) and
+    ``markers`` a marker to its (2,) point (the ``theta`` and ``height`` of
+    its reference position).  Shapes without ``marks`` are left out.
+
+    Raises
+    ------
+    FileFormatError
+        When the file is unreadable or a shape's ``marks`` are not lists of
+        (theta, height) pairs.
+
+    Examples
+    --------
+    >>> from pathlib import Path
+    >>> import facevis
+    >>> from facevis.io.session import load_session
+    >>> s = load_session(Path(facevis.__file__).resolve().parents[1] / "sample_data" / "digital_speaker")
+    >>> m = read_scan_marks(s.truth_scan_markers, ["a"])["a"]
+    >>> m["contours"]["jaw"].shape[1], m["markers"]["ULC"].shape
+    (2, (2,))
+    """
+    path = Path(path)
+    with open_regular_file(path, "the reference markers of the scans (JSON)") as fh:
+        try:
+            d = json.loads(fh.read().decode("utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+            raise FileFormatError(path, f"not valid JSON ({type(exc).__name__}: {exc})") from None
+    if not isinstance(d, dict):
+        raise FileFormatError(path, "not the reference markers of the scans: a JSON object of shapes expected")
+    out = {}
+    for name in shapes:
+        entry = d.get(name)
+        if not isinstance(entry, dict) or "marks" not in entry:
+            continue
+        try:
+            contours = {k: np.asarray(v, dtype=np.float64).reshape(-1, 2) for k, v in entry["marks"].items()}
+            markers = {k: np.array([float(v["theta"]), float(v["height"])])
+                       for k, v in entry.get("markers", {}).items() if "theta" in v and "height" in v}
+        except (AttributeError, KeyError, TypeError, ValueError):
+            raise FileFormatError(path, f"{name}: marks must be (theta, height) points per contour") from None
+        out[name] = {"contours": contours, "markers": markers}
     return out

@@ -128,6 +128,35 @@ class Session:
                               self.camera, self.truth, self.phonemes, self.truth_scan_markers) if p is not None]
         return paths + [p for p in self.truth_recordings if p not in paths]
 
+    def with_marks(self, folder: str | os.PathLike) -> Session:
+        """This session with the marks of ``folder/<scan>.json`` for every scan that has such a file.
+
+        The marks the manifest names are replaced for those scans (``facevis
+        fit --marks DIR``, ``facevis run --marks DIR``: the folder of
+        ``facevis marks auto``); the manifest itself is not changed.
+
+        Raises
+        ------
+        InputError
+            ``folder`` is not a folder, holds no scan's marks, or a scan is
+            left without marks.
+        """
+        import dataclasses
+
+        folder = Path(folder)
+        if not folder.is_dir():
+            raise InputError(f"{folder}: --marks must be a folder of <scan>.json marks files")
+        scans = {}
+        for name, e in self.scans.items():
+            p = folder / f"{name}.json"
+            scans[name] = dataclasses.replace(e, marks=p.resolve()) if p.is_file() else e
+        if all(scans[n].marks == self.scans[n].marks for n in scans):
+            raise InputError(f"{folder}: holds the marks of none of the scans {list(self.shapes)} (<scan>.json)")
+        unmarked = [n for n, e in scans.items() if e.marks is None]
+        if unmarked:
+            raise InputError(f"{folder}: no marks for scans {unmarked}, and the manifest gives none")
+        return dataclasses.replace(self, scans=scans)
+
     def read_scan(self, name: str):
         """Read basis scan ``name`` with its texture (a :class:`~facevis.io.scan.CylindricalScan`)."""
         from facevis.io.scans import read_scan

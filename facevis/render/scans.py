@@ -13,7 +13,7 @@ import numpy as np
 from facevis.errors import InputError
 from facevis.render.scene import front_camera, plotter, screenshot, write_png
 
-__all__ = ["render_front", "render_scan_grid"]
+__all__ = ["add_scan_mesh", "render_front", "render_scan_grid"]
 
 
 def render_front(mesh, *, texture: np.ndarray | None = None, window_size: tuple[int, int] = (480, 600),
@@ -52,7 +52,7 @@ def render_front(mesh, *, texture: np.ndarray | None = None, window_size: tuple[
     p = plotter(window_size, multi_samples=None)
     try:
         p.set_background(background)
-        _add_scan_mesh(p, mesh, texture)
+        add_scan_mesh(p, mesh, texture)
         front_camera(p, mesh.bounds, window_size, zoom=zoom)
         image = screenshot(p)
     finally:
@@ -62,7 +62,7 @@ def render_front(mesh, *, texture: np.ndarray | None = None, window_size: tuple[
     return image
 
 
-def _add_scan_mesh(plotter, mesh, texture=None):
+def add_scan_mesh(plotter, mesh, texture=None):
     """Add a scan mesh: textured when a grid texture is given, else by its ``rgb`` point data, else grey."""
     import pyvista as pv
 
@@ -115,7 +115,7 @@ def render_scan_grid(items, *, ncols: int = 4, tile_size: tuple[int, int] = (360
         for k, (label, mesh) in enumerate(items):
             p.subplot(k // ncols, k % ncols)
             p.set_background(background)
-            _add_scan_mesh(p, mesh)
+            add_scan_mesh(p, mesh)
             p.add_text(label, position="upper_left", font_size=14, color="black")
             front_camera(p, union, tile_size)
         if title:
