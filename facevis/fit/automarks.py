@@ -190,6 +190,7 @@ class ScanLandmarks:
     uv: np.ndarray            # (468, 2) pixels
     theta_height: np.ndarray  # (468, 2), NaN where the ray missed
     score: float
+    depth: np.ndarray = None  # (h, w) mm along the camera axis, NaN off the surface
 
 
 def landmarks_on_scan(scan, mesh, landmarker, *, size: int = IMAGE_SIZE) -> ScanLandmarks:
@@ -210,7 +211,7 @@ def landmarks_on_scan(scan, mesh, landmarker, *, size: int = IMAGE_SIZE) -> Scan
     xyz = cast_to_surface(depth, camera, found.uv)
     th, h, _ = cartesian_to_cylindrical(xyz)
     th_h = np.stack([th, h], axis=1)
-    return ScanLandmarks(image=image, camera=camera, uv=found.uv, theta_height=th_h, score=found.score)
+    return ScanLandmarks(image=image, camera=camera, uv=found.uv, theta_height=th_h, score=found.score, depth=depth)
 
 
 # --- mapping landmark chains to the generic contours ---------------------------------------------------
@@ -465,7 +466,8 @@ def auto_mark_scan(scan, generic, landmarker, *, markers=None, refine: bool = Tr
     generic : facevis.fit.generic.GenericMesh
     landmarker : facevis.landmarks.model.FaceLandmarker
     markers : sequence of str, optional
-        The markers to place (default: every marker of the generic layout).
+        The markers to place (default: every marker of the generic layout;
+        a session places its face markers, none when it has no recording).
     refine : bool
         Refine on the texture (:mod:`facevis.fit.autorefine`).
     """
@@ -672,7 +674,7 @@ def auto_mark_session(session, out, *, scans=None, figures: bool = True, show_pr
     report = {"model": MODEL_NAME, "scans": {}}
     for name in progress(names, desc="auto marks", enable=show_progress, unit="scan"):
         scan = session.read_scan(name)
-        am = auto_mark_scan(scan, generic, landmarker, markers=session.face_markers or None)
+        am = auto_mark_scan(scan, generic, landmarker, markers=session.face_markers)
         marks = dataclasses.replace(am.marks, scan=name)
         write_marks(marks, out / f"{name}.json")
         reference, what = reference_marks(session, name)

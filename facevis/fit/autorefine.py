@@ -33,7 +33,7 @@ __all__ = ["REFINED", "REFINED_FEATURES", "SKIN_SIGMA", "TexturePlane", "refine_
 REFINED_FEATURES = ("eye_right", "eye_left", "brow_right", "brow_left", "lips_outer", "nose_bridge", "hairline")
 
 #: Mahalanobis distance from the skin colour beyond which a colour is "not skin".
-SKIN_SIGMA = 6.0
+SKIN_SIGMA = 6
 
 #: Confidence of a point that a clear edge, stripe, ridge or dot placed.
 REFINED = 0.9
@@ -219,6 +219,12 @@ def _refine_closed(plane: TexturePlane, rough: np.ndarray, generic: np.ndarray, 
         fr = np.interp(_arc_fractions(g_arc), _arc_fractions(pts[cand]), found[cand].astype(float))
         conf[arc] = np.where(fr > 0.5, REFINED, UNREFINED * REFINED)
     return out, conf
+
+
+def _ascending(pts):
+    """``(x, y)`` of a polyline ordered by x, for ``np.interp``."""
+    o = np.argsort(pts[:, 0])
+    return pts[o, 0], pts[o, 1]
 
 
 def _normals(pts: np.ndarray) -> np.ndarray:
@@ -583,9 +589,29 @@ def refine_marks(scan, generic, contours: dict, confidence: dict, *, place, mark
         if name in out:
             put(name, *_refine_stripe(plane, c_mm[name], g_mm[name]))
     if "hairline" in out:
-        put("hairline", *_refine_hairline(plane, c_mm["hairline"]))
+        # along the hairline its points are where a warp of the refined features nearer the centre of the face
+        # puts them (the model's forehead outline says nothing of where the generic hairline ends), then each
+        # moves up or down to the hair's edge
+        start = c_mm["hairline"]
+        inner = [k for k in ("eye_right", "eye_left", "brow_right", "brow_left") if k in out]
+        if len(inner) >= 2:
+            from facevis.fit.morph import tps_warp
+
+            start = tps_warp(g_mm["hairline"], np.concatenate([g_mm[k] for k in inner]),
+                             np.concatenate([out[k] for k in inner]))
+            start[:, 1] = np.interp(start[:, 0], *_ascending(c_mm["hairline"]))
+        put("hairline", *_refine_hairline(plane, start))
     if "nose_bridge" in out:
-        put("nose_bridge", *_refine_ridge(plane, c_mm["nose_bridge"]))
+        # its ends where a warp of the eyes and brows puts them (the model's chain runs from the nasion
+        # to below the tip, and where the generic contour ends on it is the generic's choice), then onto the ridge
+        start = c_mm["nose_bridge"]
+        around = [k for k in ("eye_right", "eye_left", "brow_right", "brow_left") if k in out]
+        if len(around) >= 3:
+            from facevis.fit.morph import tps_warp
+
+            start = tps_warp(g_mm["nose_bridge"], np.concatenate([g_mm[k] for k in around]),
+                             np.concatenate([out[k] for k in around]))
+        put("nose_bridge", *_refine_ridge(plane, start))
     if "lips_outer" in out:
         for name in ("lips_inner_upper", "lips_inner_lower"):
             if name in out:
