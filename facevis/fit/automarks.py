@@ -413,15 +413,40 @@ class AutoMarks:
     raw_contours: dict        # the contours before refinement, (theta, height)
 
 
-def place_markers(generic, contours: dict) -> dict:
-    """The generic layout's markers carried onto the scan, each in the frame of its nearest contour segment.
+#: A marker within this distance (mm, generic plane) of a contour is placed in that contour's frame.
+NEAR_CONTOUR_MM = 6.0
 
-    A marker sits, in the generic plane, at some fraction along its nearest
-    contour segment and some millimetres across it; on the scan it goes to
-    the same fraction along the same segment and as far across it.  A mouth
-    that opens moves a lip marker with its lip (a global warp of the plane
-    would not: it folds between the lips).
+
+def contour_anchors(generic, contours: dict, names=None) -> tuple[np.ndarray, np.ndarray]:
+    """Generic contour nodes and their points on the scan, each node once: ``(src, dst)`` in mm.
+
+    Only the contours ``names`` (default: all) that the generic mesh has.
     """
+    gpts = np.asarray(generic.mesh.points, dtype=np.float64)[:, :2]
+    gc = generic.contours.contours
+    nodes, pts = [], []
+    for name, (ids, _) in gc.items():
+        if names is not None and name not in names:
+            continue
+        nodes += list(ids)
+        pts.append(np.asarray(contours[name], float))
+    nodes, first = np.unique(np.array(nodes), return_index=True)
+    return _mm(gpts[nodes]), _mm(np.concatenate(pts)[first])
+
+
+def place_markers(generic, contours: dict) -> dict:
+    """The generic layout's markers carried onto the scan, from the contours.
+
+    A marker near a contour (within :data:`NEAR_CONTOUR_MM` in the generic
+    plane) sits at some fraction along its nearest contour segment and some
+    millimetres across it; on the scan it goes to the same fraction along the
+    same segment and as far across it, so that a lip marker moves with its
+    lip when the mouth opens (a warp of the whole plane folds between the
+    lips).  A marker away from the contours is carried by a smooth
+    thin-plate warp through all of them, which scales with the face.
+    """
+    from facevis.fit.morph import tps_warp
+
     gpts = np.asarray(generic.mesh.points, dtype=np.float64)[:, :2]
     gc = generic.contours
     segs_g, segs_s = [], []
@@ -439,12 +464,18 @@ def place_markers(generic, contours: dict) -> dict:
     As = np.array([a for a, _ in segs_s])
     Bs = np.array([b for _, b in segs_s])
     out = {}
-    for name in [k for k in gc.markers if k not in gc.dropped]:
+    names = [k for k in gc.markers if k not in gc.dropped]
+    src, dst = contour_anchors(generic, contours)
+    far = tps_warp(_mm(gpts[[gc.markers[k] for k in names]]), src, dst, smoothing=float(len(src)) * 0.1)
+    for n_i, name in enumerate(names):
         p = _mm(gpts[gc.markers[name]])
         d = B - A
         t = np.clip(np.einsum("ij,ij->i", p - A, d) / np.einsum("ij,ij->i", d, d), 0.0, 1.0)
         q = A + t[:, None] * d
         k = int(np.argmin(np.linalg.norm(q - p, axis=1)))
+        if np.linalg.norm(q[k] - p) > NEAR_CONTOUR_MM:
+            out[name] = _th_h(far[n_i])
+            continue
         u = d[k] / np.linalg.norm(d[k])
         across = float(np.cross(u, p - q[k]))
         along = float((p - q[k]) @ u)              # beyond the segment's end (t clipped)
@@ -563,8 +594,9 @@ def _unfolded(marks: Marks, generic, raw: dict) -> Marks:
     gc = generic.contours.contours
     keep = [k for k in marks.contours if k not in names and k not in again]
     if len(keep) >= 3:
-        src = _mm(np.concatenate([gpts[list(gc[k][0])] for k in keep]))
-        dst = _mm(np.concatenate([marks.contours[k] for k in keep]))
+        nodes, first = np.unique(np.concatenate([list(gc[k][0]) for k in keep]), return_index=True)
+        src = _mm(gpts[nodes])
+        dst = _mm(np.concatenate([marks.contours[k] for k in keep])[first])
         carried = {k: _th_h(tps_warp(_mm(gpts[list(gc[k][0])]), src, dst)) for k in set(names) | set(again)}
         trial2 = _with_contours(marks, _shared_corners({**marks.contours, **carried}, generic),
                                 {k: 0.3 for k in carried})

@@ -396,29 +396,47 @@ def _dots(plane: TexturePlane, lo, hi, *, step: float = 0.5, window: float = 9.0
     X, Y = np.meshgrid(xs, ys, indexing="ij")
     pts = np.stack([X, Y], axis=-1)
     col = plane.colour(pts)
-    size = int(round(window / step)) | 1
-    med = np.stack([ndimage.median_filter(col[:, :, c], size=size, mode="nearest") for c in range(3)], axis=-1)
+    # the surroundings' median on a grid of 1.5 mm (a dot of 5 mm is still a minority of the window), then
+    # interpolated back onto the fine grid
+    coarse = col[::3, ::3]
+    size = int(round(window / (3 * step))) | 1
+    med_c = np.stack([ndimage.median_filter(coarse[:, :, c], size=size, mode="nearest") for c in range(3)], axis=-1)
+    gi = np.arange(col.shape[0]) / 3.0
+    gj = np.arange(col.shape[1]) / 3.0
+    GI, GJ = np.meshgrid(gi, gj, indexing="ij")
+    med = np.stack([ndimage.map_coordinates(med_c[:, :, c], [GI, GJ], order=1, mode="nearest") for c in range(3)],
+                   axis=-1)
     diff = col - med
     d = np.sqrt(np.einsum("...i,ij,...j->...", diff, plane.skin_icov, diff))
+    surface = np.isfinite(plane.radius_at(pts))      # the colour of a void is no dot (nor joins one to it)
+    d = np.where(surface, d, 0.0)
     found = _blobs(d > SKIN_SIGMA, d, X, Y, step)
     if len(found) >= 3:
-        # second pass: the colour of the dots found on skin finds the dots on other colours (the lips)
-        cols = plane.colour(found)
+        # second pass: the colour of the dots found on skin finds the dots on other colours (the lips) and
+        # where the light falls off (the sides of the face): compared by chromaticity, brightness aside
+        def chroma(c):
+            c = np.asarray(c, dtype=np.float64) + 1.0
+            return c / c.sum(axis=-1, keepdims=True)
+
+        cols = chroma(plane.colour(found))
         m = np.median(cols, axis=0)           # the markers' colour: most dots found are markers
-        same = cols[np.linalg.norm(cols - m, axis=1) < 40.0]
-        m = same.mean(axis=0)
-        icov = np.linalg.inv((np.cov(same.T) if len(same) > 3 else 0.0) + np.eye(3) * 100.0)
-        dm = col - m
-        near = np.sqrt(np.einsum("...i,ij,...j->...", dm, icov, dm))
-        more = _blobs(near < 3.0, np.clip(3.0 - near, 0, None), X, Y, step)
-        if len(more):
-            dist = np.linalg.norm(more[:, None] - found[None], axis=2).min(axis=1)
-            found = np.concatenate([found, more[dist > 2.0]])
+        alike = np.linalg.norm(cols - m, axis=1) < 0.06
+        found = found[alike]                  # not the pupils, nostrils or other round features
+        if alike.sum() >= 3:
+            same = cols[alike]
+            m = same.mean(axis=0)
+            spread = max(float(np.sqrt(np.mean(np.sum((same - m) ** 2, axis=1)))), 0.01)
+            near = np.where(surface, np.linalg.norm(chroma(col) - m, axis=-1) / spread, np.inf)
+            more = _blobs(near < 3.0, np.clip(3.0 - near, 0, None), X, Y, step)
+            if len(more):
+                dist = np.linalg.norm(more[:, None] - found[None], axis=2).min(axis=1) if len(found) else \
+                    np.full(len(more), np.inf)
+                found = np.concatenate([found, more[dist > 2.0]])
     return found
 
 
 def _blobs(mask, weight, X, Y, step):
-    """Weighted centroids of the round components of ``mask`` of 2 to 60 mm^2."""
+    """Weighted centroids of the dot-shaped (elliptic) components of ``mask`` of 2 to 60 mm^2."""
     from scipy import ndimage
 
     lab, n = ndimage.label(mask)
@@ -431,10 +449,20 @@ def _blobs(mask, weight, X, Y, step):
     wsum = ndimage.sum(w, lab, idx)
     cx = ndimage.sum(w * X, lab, idx) / wsum
     cy = ndimage.sum(w * Y, lab, idx) / wsum
-    # round: the blob fills at least half the disc of its largest extent (a dot, not a piece of an edge)
-    extent = np.array([max(np.ptp(X[sl][lab[sl] == k]), np.ptp(Y[sl][lab[sl] == k])) + step
-                       for k, sl in zip(idx, ndimage.find_objects(lab))])
-    keep = (area >= 2.0) & (area <= 60.0) & (area >= 0.5 * np.pi / 4 * extent ** 2)
+    # a filled ellipse (a dot, seen obliquely on the sides of the face), not a piece of an edge: the blob
+    # fills most of the ellipse of its second moments, which is at most 3 times as long as wide
+    keep = (area >= 2.0) & (area <= 60.0)
+    for i, (k, sl) in enumerate(zip(idx, ndimage.find_objects(lab))):
+        if not keep[i]:
+            continue
+        m = lab[sl] == k
+        if m.sum() < 3:
+            keep[i] = False
+            continue
+        cov = np.cov(np.stack([X[sl][m], Y[sl][m]])) + np.eye(2) * step * step / 12
+        ev = np.linalg.eigvalsh(cov)
+        ellipse = 4.0 * np.pi * np.sqrt(max(ev[0] * ev[1], 1e-12))
+        keep[i] = area[i] >= 0.7 * ellipse and ev[1] <= 9.0 * ev[0]
     return np.stack([cx[keep], cy[keep]], axis=1)
 
 
@@ -444,13 +472,17 @@ DOT_RADIUS = 3.5
 #: A marker snaps to a dot within this distance (mm) of where the generic layout puts it.
 SNAP_MM = 10.0
 
+#: A marker left without a dot that near takes a free dot up to this far (at low confidence).
+SNAP_FAR_MM = 25.0
 
-def _assign_dots(predicted: dict, dots: np.ndarray, layout: dict | None = None):
+
+def _assign_dots(predicted: dict, dots: np.ndarray, layout: dict | None = None, anchors=None):
     """Each predicted marker (mm) moved to a dot of its own.
 
     Rounds of: the markers and dots that are each other's nearest within
     4 mm are paired; a thin-plate warp of the generic ``layout`` (marker ->
-    generic position, mm) through the pairs predicts the others again.  The
+    generic position, mm) through the pairs (and the contours' ``anchors``,
+    ``(src, dst)``) predicts the others again.  The
     rest are then assigned with least total distance within 10 mm.  A marker
     without a dot that near keeps its place at confidence 0.2; one whose dot
     is much nearer than any other gets :data:`REFINED`, one with another dot
@@ -463,10 +495,17 @@ def _assign_dots(predicted: dict, dots: np.ndarray, layout: dict | None = None):
     conf = {k: 0.2 for k in names}
     if not names or len(dots) == 0:
         return out, conf
-    P = np.array([predicted[k] for k in names], dtype=np.float64)
+    P0 = np.array([predicted[k] for k in names], dtype=np.float64)
+    P = P0.copy()
+
+    def distances():
+        # from the first prediction or the latest, whichever is nearer: a warp through few pairs can stray
+        return np.minimum(np.linalg.norm(P0[:, None, :] - dots[None, :, :], axis=2),
+                          np.linalg.norm(P[:, None, :] - dots[None, :, :], axis=2))
+
     paired: dict[int, int] = {}
     for _ in range(4):
-        D = np.linalg.norm(P[:, None, :] - dots[None, :, :], axis=2)
+        D = distances()
         for i in range(len(names)):
             if i in paired:
                 continue
@@ -479,23 +518,28 @@ def _assign_dots(predicted: dict, dots: np.ndarray, layout: dict | None = None):
 
         src = np.array([layout[names[i]] for i in paired])
         dst = np.array([dots[j] for j in paired.values()])
+        if anchors is not None:
+            src, dst = np.concatenate([src, anchors[0]]), np.concatenate([dst, anchors[1]])
         rest = [i for i in range(len(names)) if i not in paired]
-        P[rest] = tps_warp(np.array([layout[names[i]] for i in rest]), src, dst, smoothing=1.0)
-    D = np.linalg.norm(P[:, None, :] - dots[None, :, :], axis=2)
+        P[rest] = tps_warp(np.array([layout[names[i]] for i in rest]), src, dst, smoothing=0.1 * len(src))
+    D = distances()
     for i, j in paired.items():
         D[i, :] = 1e6
         D[i, j] = 0.0
         D[[k for k in range(len(names)) if k != i], j] = 1e6
-    rows, cols = linear_sum_assignment(np.where(D <= SNAP_MM, D, 1e6))
-    Dtrue = np.linalg.norm(P[:, None, :] - dots[None, :, :], axis=2)
+    rows, cols = linear_sum_assignment(np.where(D <= SNAP_FAR_MM, D, 1e6))
+    Dtrue = distances()
     for i, j in zip(rows, cols):
-        if D[i, j] <= SNAP_MM:
+        if D[i, j] <= SNAP_FAR_MM:
             out[names[i]] = dots[j].copy()
             others = np.delete(Dtrue[i], j)
             margin = (others.min() - Dtrue[i, j]) if len(others) else SNAP_MM
-            conf[names[i]] = REFINED if (i in paired or margin > 3.0) else 0.6
-        else:
-            out[names[i]] = P[i].copy()
+            if i in paired or (D[i, j] <= SNAP_MM and margin > 3.0):
+                conf[names[i]] = REFINED
+            elif D[i, j] <= SNAP_MM:
+                conf[names[i]] = 0.6
+            else:
+                conf[names[i]] = 0.45          # a dot far from where the layout says: a person checks it
     return out, conf
 
 
@@ -503,8 +547,9 @@ def _keep_marker_sides(pts, generic_pts, markers: dict, generic, gpts, clearance
     """An open contour's interior points moved in height so that every marker keeps its generic side of it.
 
     Where a marker (mm) lies within the contour's span, the contour's height
-    under it must be on the side it is in the generic layout, ``clearance``
-    mm away at least; the points of the segment below the marker move.
+    under it must be on the side it is in the generic layout, at least
+    ``clearance`` mm or half the generic layout's distance away; the two
+    points about the marker move.
     """
     out = np.array(pts, dtype=np.float64, copy=True)
     gm = generic.contours.markers
@@ -515,18 +560,20 @@ def _keep_marker_sides(pts, generic_pts, markers: dict, generic, gpts, clearance
         if not (min(generic_pts[0, 0], generic_pts[-1, 0]) < g[0] < max(generic_pts[0, 0], generic_pts[-1, 0])):
             continue
         order = np.argsort(generic_pts[:, 0])
-        side = np.sign(g[1] - np.interp(g[0], generic_pts[order, 0], generic_pts[order, 1]))
+        offset = g[1] - np.interp(g[0], generic_pts[order, 0], generic_pts[order, 1])
+        side = np.sign(offset)
+        room = max(clearance, 0.5 * abs(offset))
         o = np.argsort(out[:, 0])
         if not (out[o[0], 0] < p[0] < out[o[-1], 0]) or side == 0:
             continue
         here = np.interp(p[0], out[o, 0], out[o, 1])
-        if side * (p[1] - here) >= clearance:
+        if side * (p[1] - here) >= room:
             continue
         # the two points around the marker's x move by the shortfall
         k = int(np.searchsorted(out[o, 0], p[0]))
         for j in (o[max(k - 1, 1)], o[min(k, len(o) - 2)]):
             if 0 < j < len(out) - 1:
-                out[j, 1] = min(out[j, 1], p[1] - clearance) if side > 0 else max(out[j, 1], p[1] + clearance)
+                out[j, 1] = min(out[j, 1], p[1] - room) if side > 0 else max(out[j, 1], p[1] + room)
     return out
 
 
@@ -633,7 +680,10 @@ def refine_marks(scan, generic, contours: dict, confidence: dict, *, place, mark
     predicted = {k: np.asarray(v, float) * mm for k, v in place({k: v / mm for k, v in out.items()}).items()
                  if markers is None or k in markers}
     gm = generic.contours.markers
-    new_markers, new_mconf = _assign_dots(predicted, dots, {k: gpts[gm[k]] for k in predicted if k in gm})
+    from facevis.fit.automarks import contour_anchors
+
+    new_markers, new_mconf = _assign_dots(predicted, dots, {k: gpts[gm[k]] for k in predicted if k in gm},
+                                          anchors=contour_anchors(generic, {k: v / mm for k, v in out.items()}))
     if "lips_inner_upper" in out and "lips_inner_lower" in out:
         up, lo = out["lips_inner_upper"], out["lips_inner_lower"]
         if len(up) == len(lo):
@@ -643,6 +693,8 @@ def refine_marks(scan, generic, contours: dict, confidence: dict, *, place, mark
             up[1:-1, 1][crossed], lo[1:-1, 1][crossed] = mid + SLIT_GAP / 2, mid - SLIT_GAP / 2
         for name in ("lips_inner_upper", "lips_inner_lower"):
             out[name] = _keep_marker_sides(out[name], g_mm[name], new_markers, generic, gpts)
+    if "jaw" in out:          # the model's jaw is the weakest contour: the chin and jaw markers say where it is not
+        out["jaw"] = _keep_marker_sides(out["jaw"], g_mm["jaw"], new_markers, generic, gpts)
     _share_corners(out, generic)
     return ({k: v / mm for k, v in out.items()}, {k: np.clip(v, 0, 1) for k, v in conf.items()},
             {k: v / mm for k, v in new_markers.items()}, new_mconf)
