@@ -21,8 +21,8 @@ from facevis import FacevisError, __version__
 
 #: Verb modules, in the order ``facevis --help`` lists them.
 VERB_MODULES: tuple[str, ...] = (
-    "cmd_run", "cmd_session", "cmd_marks", "cmd_fit", "cmd_solve", "cmd_figures", "cmd_scan", "cmd_markers", "cmd_video",
-    "cmd_camera", "cmd_compress", "cmd_generic", "cmd_sample", "cmd_view",
+    "cmd_run", "cmd_session", "cmd_marks", "cmd_fit", "cmd_solve", "cmd_figures", "cmd_scan", "cmd_markers",
+    "cmd_video", "cmd_camera", "cmd_compress", "cmd_generic", "cmd_sample", "cmd_view",
 )
 
 log = logging.getLogger("facevis")

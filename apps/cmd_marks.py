@@ -1,4 +1,4 @@
-"""``facevis marks``: feature marks of the basis scans; ``facevis marks auto`` places them with a face-landmark model."""
+"""``facevis marks``: the basis scans' feature marks; ``facevis marks auto`` places them with a landmark model."""
 
 from __future__ import annotations
 
@@ -48,9 +48,9 @@ def _names(text: str) -> tuple[str, ...]:
 
 def _auto(args) -> int:
     from facevis.files import check_output_folder, staged_folder
-    from facevis.fit.automarks import auto_mark_session
     from facevis.io.session import load_session
     from facevis.landmarks.model import FaceLandmarker
+    from facevis.pipeline.automarks import auto_mark_session
 
     t0 = time.perf_counter()
     session = load_session(args.session)

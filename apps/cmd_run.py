@@ -7,8 +7,16 @@ import logging
 import time
 from pathlib import Path
 
-from ._common import (add_frame_times, add_marks_option, add_verb, default_out, fold_pictures, number, run_inputs,
-                      session_with_marks)
+from ._common import (
+    add_frame_times,
+    add_marks_option,
+    add_verb,
+    default_out,
+    fold_pictures,
+    number,
+    run_inputs,
+    session_with_marks,
+)
 from .cmd_compress import components, tolerance_mm
 from .cmd_session import format_text
 from .cmd_solve import add_solve_options, solve_options

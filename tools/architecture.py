@@ -20,7 +20,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 #: The layers of facevis, lowest first; a module may import its own layer and the layers below.
-LAYERS = ("core", "io", "fit", "kinematics", "evaluation", "render", "figures", "pipeline", "speaker")
+LAYERS = ("core", "io", "landmarks", "fit", "kinematics", "evaluation", "render", "figures", "pipeline", "speaker")
 #: The core modules: what every layer may use.
 CORE = ("facevis", "facevis._version", "facevis.errors", "facevis.conventions", "facevis.files",
         "facevis.progress", "facevis.vtkfilter")

@@ -2,6 +2,10 @@
 
 For each scan:
 
+The picture and the landmarks on the surface (steps 1 and 2) are
+:mod:`facevis.render.landmarks`; the session's stage is
+:mod:`facevis.pipeline.automarks`.
+
 1. **A frontal picture.**  The textured scan is rendered off screen through a
    pinhole camera in front of the face (the scan frame's +z, up +y), framing
    the front half of the head: the picture the model was trained on, not the
@@ -43,20 +47,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from facevis.conventions import cartesian_to_cylindrical
 from facevis.errors import InputError
+from facevis.fit.autorefine import contour_anchors, share_corners
 from facevis.fit.marks import Marks
 from facevis.fit.sampler import ARC_RADIUS
 
-__all__ = ["CHAINS", "AutoMarks", "auto_mark_scan", "front_camera_for", "landmarks_on_scan"]
+__all__ = ["CHAINS", "AutoMarks", "auto_mark_scan", "map_landmarks", "marks_errors", "place_markers"]
 
 log = logging.getLogger(__name__)
-
-#: Rendered picture's side in pixels.
-IMAGE_SIZE = 512
-
-#: Focal length of the picture's camera in pixels (a 28 degree view: a portrait lens).
-FOCAL_PX = 1000.0
 
 # MediaPipe face-mesh landmark chains, on the speaker's right first ("right" is the speaker's own).
 _EYE_R_UP = (33, 246, 161, 160, 159, 158, 157, 173, 133)
@@ -107,111 +105,6 @@ CHAINS: dict[str, dict] = {
 
 #: Confidence of a point whose landmark ray missed the scan (it fell on a void), or of a carried contour.
 WEAK = 0.2
-
-
-def front_camera_for(mesh, *, size: int = IMAGE_SIZE, focal: float = FOCAL_PX, margin: float = 1.1):
-    """A pinhole camera (:class:`facevis.evaluation.camera.Camera`, scan frame) in front of the face.
-
-    It looks along -z at the front half of the scan (the points within 60
-    degrees of the +z axis), image right = scan +x (the speaker's left), image
-    down = scan -y, so that the picture is the face as a person facing it
-    sees it, framed with ``margin`` around.
-    """
-    from facevis.evaluation.camera import Camera
-
-    pts = np.asarray(mesh.points, dtype=np.float64)
-    front = pts[pts[:, 2] > 0.5 * np.hypot(pts[:, 0], pts[:, 2])]
-    if len(front) < 100:
-        raise InputError("the scan has almost no surface in front of its axis (the face looks along +z in the "
-                         "scan frame: docs/conventions)")
-    lo, hi = front.min(axis=0), front.max(axis=0)
-    c = (lo + hi) / 2
-    half = margin * max(hi[0] - lo[0], hi[1] - lo[1]) / 2
-    distance = focal * half / (size / 2) + hi[2]
-    centre = np.array([c[0], c[1], distance])
-    R = np.diag([1.0, -1.0, -1.0])
-    return Camera(width=size, height=size, fx=focal, fy=focal, cx=size / 2, cy=size / 2, R=R, t=-R @ centre)
-
-
-def render_for_landmarks(mesh, texture, camera) -> tuple[np.ndarray, np.ndarray]:
-    """The textured scan seen through ``camera`` on black (voids read as shadow, as nostrils do).
-
-    Returns the picture (h, w, 3) uint8 and its depth (h, w): every pixel's
-    distance from the camera along its axis in mm, NaN where no surface is.
-    """
-    from facevis.render.scans import add_scan_mesh
-    from facevis.render.scene import plotter, screenshot
-
-    p = plotter((camera.width, camera.height), multi_samples=0)
-    try:
-        p.set_background("black")
-        add_scan_mesh(p, mesh, texture)
-        distance = float(np.linalg.norm(camera.center - np.asarray(mesh.center)))
-        radius = float(np.linalg.norm(np.ptp(np.asarray(mesh.points), axis=0))) / 2
-        camera.apply_to_plotter(p, clipping_range=(max(distance - 2 * radius, 1.0), distance + 2 * radius))
-        image = screenshot(p)
-        depth = -np.asarray(p.get_image_depth(fill_value=np.nan, reset_camera_clipping_range=False),
-                            dtype=np.float64)
-        return image, depth
-    finally:
-        p.close()
-
-
-def cast_to_surface(depth: np.ndarray, camera, uv) -> np.ndarray:
-    """The surface points ``(n, 3)`` seen at pixels ``uv`` of a picture with this ``depth`` (NaN off the surface).
-
-    The depth is interpolated bilinearly between pixel centres; a landmark
-    next to a pixel without surface takes the nearest surface pixel's depth
-    of its four, and one with none is NaN.
-    """
-    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-    h, w = depth.shape
-    x = np.clip(uv[:, 0] - 0.5, 0, w - 1.000001)
-    y = np.clip(uv[:, 1] - 0.5, 0, h - 1.000001)
-    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
-    fx, fy = x - x0, y - y0
-    corners = np.stack([depth[y0, x0], depth[y0, x0 + 1], depth[y0 + 1, x0], depth[y0 + 1, x0 + 1]], axis=1)
-    wts = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], axis=1)
-    ok = np.isfinite(corners)
-    wts = np.where(ok, wts, 0.0)
-    z = np.where(wts.sum(axis=1) > 0, np.nansum(corners * wts, axis=1) / np.maximum(wts.sum(axis=1), 1e-12), np.nan)
-    z = np.where(ok.all(axis=1) | ~ok.any(axis=1), z, np.nanmin(np.where(ok, corners, np.inf), axis=1))
-    z[~ok.any(axis=1)] = np.nan
-    cam = np.stack([(uv[:, 0] - camera.cx) / camera.fx * z, (uv[:, 1] - camera.cy) / camera.fy * z, z], axis=1)
-    return (cam - np.asarray(camera.t)) @ np.asarray(camera.R)
-
-
-@dataclass(frozen=True)
-class ScanLandmarks:
-    """The model's landmarks of one scan: in its frontal picture and on its surface."""
-
-    image: np.ndarray
-    camera: object
-    uv: np.ndarray            # (468, 2) pixels
-    theta_height: np.ndarray  # (468, 2), NaN where the ray missed
-    score: float
-    depth: np.ndarray = None  # (h, w) mm along the camera axis, NaN off the surface
-
-
-def landmarks_on_scan(scan, mesh, landmarker, *, size: int = IMAGE_SIZE) -> ScanLandmarks:
-    """Render ``scan`` from the front, find the face's landmarks, cast them onto the surface.
-
-    Raises
-    ------
-    InputError
-        The model finds no face in the picture (the scan's name says which).
-    """
-    if scan.texture is None:
-        raise InputError(f"scan {scan.name!r}: automatic marks need the scan's colour map (texture)")
-    camera = front_camera_for(mesh, size=size)
-    image, depth = render_for_landmarks(mesh, scan.texture, camera)
-    found = landmarker(image)
-    if found is None:
-        raise InputError(f"scan {scan.name!r}: the landmark model finds no face in the frontal render of the scan")
-    xyz = cast_to_surface(depth, camera, found.uv)
-    th, h, _ = cartesian_to_cylindrical(xyz)
-    th_h = np.stack([th, h], axis=1)
-    return ScanLandmarks(image=image, camera=camera, uv=found.uv, theta_height=th_h, score=found.score, depth=depth)
 
 
 # --- mapping landmark chains to the generic contours ---------------------------------------------------
@@ -409,29 +302,12 @@ class AutoMarks:
     """Automatic marks of one scan and what made them."""
 
     marks: Marks
-    landmarks: ScanLandmarks
+    landmarks: object         # the model's landmarks on the scan (facevis.render.landmarks.ScanLandmarks)
     raw_contours: dict        # the contours before refinement, (theta, height)
 
 
 #: A marker within this distance (mm, generic plane) of a contour is placed in that contour's frame.
 NEAR_CONTOUR_MM = 6.0
-
-
-def contour_anchors(generic, contours: dict, names=None) -> tuple[np.ndarray, np.ndarray]:
-    """Generic contour nodes and their points on the scan, each node once: ``(src, dst)`` in mm.
-
-    Only the contours ``names`` (default: all) that the generic mesh has.
-    """
-    gpts = np.asarray(generic.mesh.points, dtype=np.float64)[:, :2]
-    gc = generic.contours.contours
-    nodes, pts = [], []
-    for name, (ids, _) in gc.items():
-        if names is not None and name not in names:
-            continue
-        nodes += list(ids)
-        pts.append(np.asarray(contours[name], float))
-    nodes, first = np.unique(np.array(nodes), return_index=True)
-    return _mm(gpts[nodes]), _mm(np.concatenate(pts)[first])
 
 
 def place_markers(generic, contours: dict) -> dict:
@@ -477,7 +353,7 @@ def place_markers(generic, contours: dict) -> dict:
             out[name] = _th_h(far[n_i])
             continue
         u = d[k] / np.linalg.norm(d[k])
-        across = float(np.cross(u, p - q[k]))
+        across = float(u[0] * (p - q[k])[1] - u[1] * (p - q[k])[0])
         along = float((p - q[k]) @ u)              # beyond the segment's end (t clipped)
         ds = Bs[k] - As[k]
         us = ds / max(np.linalg.norm(ds), 1e-12)
@@ -487,26 +363,25 @@ def place_markers(generic, contours: dict) -> dict:
     return out
 
 
-def auto_mark_scan(scan, generic, landmarker, *, markers=None, refine: bool = True) -> AutoMarks:
-    """Automatic marks of one scan (see the module docstring).
+def auto_mark_scan(scan, generic, found, *, markers=None, refine: bool = True) -> AutoMarks:
+    """Automatic marks of one scan from its landmarks (see the module docstring).
 
     Parameters
     ----------
     scan : facevis.io.scan.CylindricalScan
         With its texture.
     generic : facevis.fit.generic.GenericMesh
-    landmarker : facevis.landmarks.model.FaceLandmarker
+    found : facevis.render.landmarks.ScanLandmarks
+        The model's landmarks on the scan (``theta_height`` (468, 2), NaN
+        where missed, and ``score``).
     markers : sequence of str, optional
         The markers to place (default: every marker of the generic layout;
         a session places its face markers, none when it has no recording).
     refine : bool
         Refine on the texture (:mod:`facevis.fit.autorefine`).
     """
-    from facevis.io.scans import scan_to_mesh
     from facevis.landmarks.model import MODEL_NAME
 
-    mesh = scan_to_mesh(scan)
-    found = landmarks_on_scan(scan, mesh, landmarker)
     contours, conf = map_landmarks(found.theta_height, generic)
     raw = {k: v.copy() for k, v in contours.items()}
     keep = None if markers is None else set(markers)
@@ -552,21 +427,10 @@ def _with_contours(marks: Marks, contours: dict, lowered: dict) -> Marks:
                  marker_confidence=marks.marker_confidence, marked_by=marks.marked_by)
 
 
-def _shared_corners(contours: dict, generic) -> dict:
-    """The inner lip chains' ends put on the outer lips' corners (the nodes they share)."""
-    gc = generic.contours.contours
-    if "lips_outer" not in contours:
-        return contours
-    outer = list(gc["lips_outer"][0])
-    out = dict(contours)
-    for name in ("lips_inner_upper", "lips_inner_lower"):
-        if name in out:
-            nodes = list(gc[name][0])
-            pts = np.array(out[name], float)
-            for end in (0, -1):
-                if nodes[end] in outer:
-                    pts[end] = out["lips_outer"][outer.index(nodes[end])]
-            out[name] = pts
+def _with_shared_corners(contours: dict, generic) -> dict:
+    """The inner lip chains' ends put on the outer lips' corners (a new dict)."""
+    out = {k: np.array(v, dtype=np.float64, copy=True) for k, v in contours.items()}
+    share_corners(out, generic)
     return out
 
 
@@ -583,7 +447,7 @@ def _unfolded(marks: Marks, generic, raw: dict) -> Marks:
         return marks
     log.info("scan %s: the refined marks fold the generic mesh around %s; trying the model's", marks.scan, named)
     names = list(marks.contours) if named == ["*"] else named
-    trial = _with_contours(marks, _shared_corners({**marks.contours, **{k: raw[k] for k in names}}, generic),
+    trial = _with_contours(marks, _with_shared_corners({**marks.contours, **{k: raw[k] for k in names}}, generic),
                            {k: 0.45 for k in names})
     again = _fold_of(trial, generic)
     if again is None:
@@ -598,7 +462,7 @@ def _unfolded(marks: Marks, generic, raw: dict) -> Marks:
         src = _mm(gpts[nodes])
         dst = _mm(np.concatenate([marks.contours[k] for k in keep])[first])
         carried = {k: _th_h(tps_warp(_mm(gpts[list(gc[k][0])]), src, dst)) for k in set(names) | set(again)}
-        trial2 = _with_contours(marks, _shared_corners({**marks.contours, **carried}, generic),
+        trial2 = _with_contours(marks, _with_shared_corners({**marks.contours, **carried}, generic),
                                 {k: 0.3 for k in carried})
         if _fold_of(trial2, generic) is None:
             return trial2
@@ -634,99 +498,3 @@ def marks_errors(scan, marks: Marks, reference: dict) -> dict:
     return out
 
 
-#: Contour groups of the accuracy targets: eyes, lips and nose (1 mm), the rest (2 mm).
-FINE_FEATURES = ("eye_", "lips_", "nose_")
-
-
-def reference_marks(session, name: str) -> tuple[dict | None, str]:
-    """The marks automatic marks of scan ``name`` are measured against, and what they are.
-
-    The session's truth (``[truth] scan_markers`` with ``marks``) first, else
-    the manifest's marks when a person made them (every confidence 1).
-    """
-    from facevis.fit.marks import read_marks
-    from facevis.io.reference import read_scan_marks
-
-    if session.truth_scan_markers is not None:
-        truth = read_scan_marks(session.truth_scan_markers, [name])
-        if name in truth:
-            return truth[name], "truth"
-    entry = session.scans[name]
-    if entry.marks is not None:
-        hand = read_marks(entry.marks)
-        if hand.all_confident and hand.marked_by in ("", "hand"):
-            return {"contours": hand.contours, "markers": hand.markers}, "hand marks"
-    return None, ""
-
-
-def auto_mark_session(session, out, *, scans=None, figures: bool = True, show_progress: bool = False) -> dict:
-    """Automatic marks of a session's scans, written into the folder ``out``.
-
-    Writes ``out/<scan>.json`` (feature-marks format, version 2 with the
-    confidences), ``out/<scan>.png`` (the marks over the colour map, with the
-    reference marks when the session has them) and ``out/report.json``: per
-    scan the model's face score, the low-confidence points, and the median
-    error per contour against the reference (the truth or hand marks).
-
-    Parameters
-    ----------
-    session : facevis.io.session.Session
-    out : path-like
-        The folder (a staging folder: the caller commits it).
-    scans : sequence of str, optional
-        The scans to mark (default: all).
-
-    Raises
-    ------
-    InputError
-        An unknown scan, a scan without a colour map, no generic mesh, the
-        model's runtime missing, or a scan where the model finds no face.
-    """
-    import dataclasses
-    from pathlib import Path
-
-    from facevis.files import write_json
-    from facevis.fit.generic import read_generic
-    from facevis.fit.marks import write_marks
-    from facevis.landmarks.model import MODEL_NAME, FaceLandmarker
-    from facevis.progress import progress
-
-    names = list(session.shapes if scans is None else scans)
-    unknown = [n for n in names if n not in session.scans]
-    if unknown:
-        raise InputError(f"{session.manifest}: no scans {unknown} (the session's are {list(session.shapes)})")
-    missing = [n for n in names if session.scans[n].texture is None]
-    if missing:
-        raise InputError(f"{session.manifest}: scans {missing} have no texture (colour map); automatic marks need it")
-    if session.generic_mesh is None or session.generic_contours is None:
-        raise InputError(f"{session.manifest}: no [generic] mesh and contours to mark the features of")
-    generic = read_generic(session.generic_mesh, session.generic_contours)
-    landmarker = FaceLandmarker()
-    out = Path(out)
-    report = {"model": MODEL_NAME, "scans": {}}
-    for name in progress(names, desc="auto marks", enable=show_progress, unit="scan"):
-        scan = session.read_scan(name)
-        am = auto_mark_scan(scan, generic, landmarker, markers=session.face_markers)
-        marks = dataclasses.replace(am.marks, scan=name)
-        write_marks(marks, out / f"{name}.json")
-        reference, what = reference_marks(session, name)
-        errors = marks_errors(scan, marks, reference) if reference is not None else None
-        entry = {"face_score": am.landmarks.score, "marks": f"{name}.json",
-                 "low_confidence": marks.low_confidence(), "n_low_confidence": len(marks.low_confidence())}
-        if errors is not None:
-            fine = [v for k, v in errors.items() if k.startswith(FINE_FEATURES)]
-            rest = [v for k, v in errors.items() if not k.startswith(FINE_FEATURES) and k != "markers"]
-            entry["against"] = what
-            entry["median_error_mm"] = errors
-            entry["median_error_fine_mm"] = float(np.median(fine)) if fine else None
-            entry["median_error_rest_mm"] = float(np.median(rest)) if rest else None
-        if figures:
-            from facevis.figures.marks import plot_marks
-
-            plot_marks(scan, marks, out / f"{name}.png", reference=reference, errors=errors,
-                       title=f"scan {name}: automatic marks"
-                             + (f" (median error against the {what} in the legend)" if what else ""))
-            entry["figure"] = f"{name}.png"
-        report["scans"][name] = entry
-    write_json(out / "report.json", report)
-    return report

@@ -27,7 +27,8 @@ import numpy as np
 
 from facevis.fit.sampler import ARC_RADIUS
 
-__all__ = ["REFINED", "REFINED_FEATURES", "SKIN_SIGMA", "TexturePlane", "refine_marks"]
+__all__ = ["REFINED", "REFINED_FEATURES", "SKIN_SIGMA", "TexturePlane", "contour_anchors", "refine_marks",
+           "share_corners"]
 
 #: The contours refined on edges of colour or surface, which carry the others.
 REFINED_FEATURES = ("eye_right", "eye_left", "brow_right", "brow_left", "lips_outer", "nose_bridge", "hairline")
@@ -43,6 +44,9 @@ UNREFINED = 0.6
 
 #: Closed lips: the inner lip chains run this far apart (mm) about the slit (as a careful person marks them).
 SLIT_GAP = 0.4
+
+#: (theta, height) -> the mm plane.
+_MM = np.array([ARC_RADIUS, 1.0])
 
 #: Step of every profile, mm.
 STEP = 0.2
@@ -337,12 +341,9 @@ def _refine_inner_lip(plane: TexturePlane, rough: np.ndarray, outer: np.ndarray,
     # the outer contour's upper and lower borders as functions of x
     i_lo, i_hi = int(np.argmin(outer[:, 0])), int(np.argmax(outer[:, 0]))
     n = len(outer)
-    arcs = [[(i_lo + k) % n for k in range((i_hi - i_lo) % n + 1)], [(i_hi + k) % n for k in range((i_lo - i_hi) % n + 1)]]
-    borders = []
-    for arc in arcs:
-        a = outer[arc]
-        a = a[np.argsort(a[:, 0])]
-        borders.append(a)
+    arcs = [[(i_lo + k) % n for k in range((i_hi - i_lo) % n + 1)],
+            [(i_hi + k) % n for k in range((i_lo - i_hi) % n + 1)]]
+    borders = [outer[arc][np.argsort(outer[arc][:, 0])] for arc in arcs]
     top, bottom = sorted(borders, key=lambda a: -a[:, 1].mean())
     for i, p in enumerate(rough[1:-1], start=1):
         ht = float(np.interp(p[0], top[:, 0], top[:, 1]))
@@ -664,7 +665,7 @@ def refine_marks(scan, generic, contours: dict, confidence: dict, *, place, mark
             if name in out:
                 put(name, *_refine_inner_lip(plane, out[name], out["lips_outer"], upper=name.endswith("upper"),
                                              dots=dots))
-    _share_corners(out, generic)
+    share_corners(out, generic)
     # contours without an edge to refine on (the nasolabial folds, the nose's base) are carried by a warp of the
     # refined ones: the model's nose base crosses the carried folds where it errs (3 mm on the digital speaker)
     refined = [k for k in REFINED_FEATURES if k in out]
@@ -680,8 +681,6 @@ def refine_marks(scan, generic, contours: dict, confidence: dict, *, place, mark
     predicted = {k: np.asarray(v, float) * mm for k, v in place({k: v / mm for k, v in out.items()}).items()
                  if markers is None or k in markers}
     gm = generic.contours.markers
-    from facevis.fit.automarks import contour_anchors
-
     new_markers, new_mconf = _assign_dots(predicted, dots, {k: gpts[gm[k]] for k in predicted if k in gm},
                                           anchors=contour_anchors(generic, {k: v / mm for k, v in out.items()}))
     if "lips_inner_upper" in out and "lips_inner_lower" in out:
@@ -695,12 +694,29 @@ def refine_marks(scan, generic, contours: dict, confidence: dict, *, place, mark
             out[name] = _keep_marker_sides(out[name], g_mm[name], new_markers, generic, gpts)
     if "jaw" in out:          # the model's jaw is the weakest contour: the chin and jaw markers say where it is not
         out["jaw"] = _keep_marker_sides(out["jaw"], g_mm["jaw"], new_markers, generic, gpts)
-    _share_corners(out, generic)
+    share_corners(out, generic)
     return ({k: v / mm for k, v in out.items()}, {k: np.clip(v, 0, 1) for k, v in conf.items()},
             {k: v / mm for k, v in new_markers.items()}, new_mconf)
 
 
-def _share_corners(out: dict, generic) -> None:
+def contour_anchors(generic, contours: dict, names=None) -> tuple[np.ndarray, np.ndarray]:
+    """Generic contour nodes and their points on the scan, each node once: ``(src, dst)`` in mm.
+
+    Only the contours ``names`` (default: all) that the generic mesh has.
+    """
+    gpts = np.asarray(generic.mesh.points, dtype=np.float64)[:, :2]
+    gc = generic.contours.contours
+    nodes, pts = [], []
+    for name, (ids, _) in gc.items():
+        if names is not None and name not in names:
+            continue
+        nodes += list(ids)
+        pts.append(np.asarray(contours[name], float))
+    nodes, first = np.unique(np.array(nodes), return_index=True)
+    return gpts[nodes] * _MM, np.concatenate(pts)[first] * _MM
+
+
+def share_corners(out: dict, generic) -> None:
     """The inner lip chains' ends put on the outer lips' corners (the nodes they share), in place."""
     gc = generic.contours.contours
     if "lips_outer" not in out or "lips_outer" not in gc:

@@ -129,7 +129,7 @@ class Session:
         return paths + [p for p in self.truth_recordings if p not in paths]
 
     def with_marks(self, folder: str | os.PathLike) -> Session:
-        """This session with the marks of ``folder/<scan>.json`` for every scan that has such a file.
+        """The session with the marks of ``folder/<scan>.json`` for every scan that has such a file.
 
         The marks the manifest names are replaced for those scans (``facevis
         fit --marks DIR``, ``facevis run --marks DIR``: the folder of

@@ -2,6 +2,6 @@
 
 Rigid fits, head motion, registration of the basis, the weight solvers, synthesis (BlendShapes), the
 solve stage, via points.
-May import: the core modules, facevis.io and facevis.fit. Importing the package loads nothing;
+May import: the core modules, facevis.io, facevis.landmarks and facevis.fit. Importing the package loads nothing;
 import the module you need.
 """

@@ -165,7 +165,7 @@ class FaceLandmarks:
 
 
 def _crop(image: np.ndarray, centre, side: float, angle: float, size: int, *, fill: str) -> np.ndarray:
-    """A ``size`` x ``size`` float32 crop of ``image``: the square of ``side`` pixels about ``centre`` turned by ``angle``.
+    """A ``size`` x ``size`` float32 crop of ``image``: a square of ``side`` pixels about ``centre``, turned.
 
     Output pixel (row i, column j) shows the image at
     ``centre + side * R(angle) ((j + 0.5) / size - 0.5, (i + 0.5) / size - 0.5)``
