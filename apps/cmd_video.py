@@ -10,11 +10,11 @@ from pathlib import Path
 
 from facevis.errors import FacevisError, FileFormatError
 
-from ._common import add_subverbs
+from ._common import add_progress, add_subverbs
 
 
 def register(subparsers) -> None:
-    """Add the ``video`` verb and its sub-verb ``info``."""
+    """Add the ``video`` verb and its sub-verbs ``info`` and ``landmarks``."""
     sub = add_subverbs(subparsers,
         "video", help="inspect video files (frame rate, frames, size, codec, audio)",
         description="Inspect video files read through PyAV (FFmpeg): any codec, frame rate and resolution.")
@@ -27,6 +27,50 @@ def register(subparsers) -> None:
     info.add_argument("file", type=Path, metavar="FILE", help="video file (.mp4, .mov, .avi, .mkv, ...)")
     info.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     info.set_defaults(func=run_info)
+    lm = sub.add_parser(
+        "landmarks", help="2-D face landmarks of every frame (a points-2D CSV for 'facevis camera calibrate')",
+        description="Find the face's 468 landmarks (MediaPipe's face mesh, run by LiteRT) in every frame: the "
+                    "detector places the face in the first frame, then each frame's landmarks place the next's. "
+                    "Writes FILE.csv in the points-2D format (frame,marker,u,v,confidence; the landmarks named "
+                    "lm000 to lm467, MediaPipe's mesh indices); a frame without a face has a comment line with "
+                    "the reason. Prints how many frames have landmarks.",
+        epilog="Needs the marks extra: pip install \"facevis[marks]\". docs: video_landmarks.")
+    lm.add_argument("file", type=Path, metavar="VIDEO", help="video file (.mp4, .mov, .avi, .mkv, .mpg, ...)")
+    lm.add_argument("--out", type=Path, required=True, metavar="FILE.csv", help="the landmarks CSV to write")
+    lm.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    add_progress(lm)
+    lm.set_defaults(func=run_landmarks)
+
+
+def run_landmarks(args: argparse.Namespace) -> int:
+    """``facevis video landmarks``."""
+    import logging
+    import time
+
+    from facevis.files import check_not_input, check_output_file
+    from facevis.landmarks.model import FaceLandmarker
+    from facevis.landmarks.video import video_landmarks, write_landmarks_csv
+
+    t0 = time.perf_counter()
+    checked_video_info(args.file)
+    check_output_file(args.out, "--out")
+    check_not_input(args.out, [args.file])
+    landmarker = FaceLandmarker()
+    result = video_landmarks(args.file, landmarker=landmarker, show_progress=args.progress)
+    write_landmarks_csv(result, args.out, source=args.file.name)
+    dt = time.perf_counter() - t0
+    summary = {"file": str(args.file), "out": str(args.out), "n_frames": result.n_frames,
+               "n_with_landmarks": int(result.found.sum()), "n_detected": int(result.detected.sum()),
+               "without": {str(k): v for k, v in sorted(result.reasons.items())}, "seconds": round(dt, 2)}
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"{summary['n_with_landmarks']} of {result.n_frames} frames have landmarks "
+              f"(the detector ran on {summary['n_detected']}); "
+              f"{len(result.reasons)} without" + (": " + "; ".join(f"frame {k}: {v}" for k, v in
+                                                  list(sorted(result.reasons.items()))[:5]) if result.reasons else ""))
+    logging.getLogger("facevis").info("wrote %s (%.1f s, %.0f frames/s)", args.out, dt, result.n_frames / max(dt, 1e-9))
+    return 0
 
 
 def _positive(v, integral: bool) -> bool:
