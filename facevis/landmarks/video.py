@@ -59,6 +59,7 @@ class VideoLandmarks:
 
     @property
     def n_frames(self) -> int:
+        """Frames of the video."""
         return len(self.score)
 
     @property
