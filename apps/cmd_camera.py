@@ -41,9 +41,15 @@ def register(subparsers) -> None:
     cal.add_argument("source", type=Path, metavar="SESSION_OR_MARKERS",
                      help="a session folder or its session.toml (markers, video and offset from the manifest), "
                           "or a marker file (C3D, TRC, CSV; then --video is needed)")
-    cal.add_argument("--points2d", type=Path, required=True, metavar="CSV",
-                     help="2D marker positions: a CSV with the columns frame, marker, u, v (pixels, (0,0) the "
-                          "top-left corner of the image)")
+    given = cal.add_mutually_exclusive_group(required=True)
+    given.add_argument("--points2d", type=Path, metavar="CSV",
+                       help="2D marker positions: a CSV with the columns frame, marker, u, v (pixels, (0,0) the "
+                            "top-left corner of the image)")
+    given.add_argument("--landmarks", type=Path, metavar="CSV",
+                       help="instead, the face landmarks of 'facevis video landmarks', paired with the synthesized "
+                            "face of --run at each frame's time (no hand-clicked point; SESSION must be a session)")
+    cal.add_argument("--run", type=Path, metavar="DIR",
+                     help="with --landmarks: the run folder of the session (facevis run: its fit/ and solve/)")
     cal.add_argument("--out", type=Path, required=True, metavar="JSON", help="camera JSON to write")
     cal.add_argument("--frames", type=_frame, nargs="+", metavar="K",
                      help="use only these video frames of the CSV (default: all)")
@@ -65,7 +71,7 @@ def register(subparsers) -> None:
 def _inputs(args):
     """Markers file, video file, video start time and the files the output must not replace."""
     src = args.source
-    protected = [src, args.points2d]
+    protected = [src, args.points2d or args.landmarks]
     if src.is_dir() or src.suffix.lower() == ".toml":
         from facevis.io.session import load_session
 
@@ -88,6 +94,39 @@ def _inputs(args):
     return Path(markers), Path(video), float(start), protected
 
 
+def _calibrate_from_landmarks(args, info, start) -> int:
+    from facevis.evaluation.camera import read_points2d, write_camera
+    from facevis.io.session import load_session
+    from facevis.pipeline.landmark_camera import calibrate_from_landmarks
+
+    if not (args.source.is_dir() or args.source.suffix.lower() == ".toml"):
+        raise InputError(f"{args.source}: --landmarks needs a session (its scans, fit and video), not a marker file")
+    session = load_session(args.source)
+    for needed in ("fit", "solve"):
+        if not (args.run / needed).is_dir():
+            raise InputError(f"{args.run}: no {needed}/ here: --run must be a run folder of the session (facevis run)")
+    camera, report = calibrate_from_landmarks(
+        session, args.run, read_points2d(args.landmarks), width=info["width"], height=info["height"], fps=info["fps"],
+        video_start_s=start, frames=args.frames, refine=not args.no_refine, square_pixels=args.square_pixels,
+        centre_principal_point=args.centre_principal_point)
+    write_camera(camera, args.out)
+    report = {"camera": str(args.out), "landmarks_csv": str(args.landmarks), "run": str(args.run), **report,
+              "fx": camera.fx, "fy": camera.fy, "cx": camera.cx, "cy": camera.cy, "center_mm": camera.center.tolist()}
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    first, final = report["landmarks"], report["final"]
+    print(f"{args.out}: camera from {first['n_points']} landmark pairs in {first['n_frames']} video frames "
+          f"(RMS {first['rms_px']:.2f} px), then the marker dots")
+    for r in report["rounds"]:
+        print(f"  dots within {r['reach_px']:g} px: {r['n_pairs']} marker pairs, {r['n_kept']} kept, "
+              f"RMS {r['rms_px']:.3f} px")
+    print(f"  final reprojection error RMS {final['rms_px']:.3f} px, max {final['max_px']:.3f} px")
+    print(f"  fx {camera.fx:.2f}  fy {camera.fy:.2f}  cx {camera.cx:.2f}  cy {camera.cy:.2f} px; "
+          f"centre {', '.join(f'{c:.1f}' for c in camera.center)} mm")
+    return 0
+
+
 def run_calibrate(args: argparse.Namespace) -> int:
     from facevis.evaluation.camera import calibrate_dlt, marker_correspondences, read_points2d, write_camera
     from facevis.io.markers import read_markers
@@ -95,6 +134,10 @@ def run_calibrate(args: argparse.Namespace) -> int:
     from .cmd_video import checked_video_info
 
     check_output_file(args.out, "--out")
+    if args.landmarks is not None and args.run is None:
+        raise InputError("--landmarks needs --run DIR: the run whose synthesized face the landmarks pair with")
+    if args.run is not None and args.landmarks is None:
+        raise InputError("--run goes with --landmarks (the 2D points of --points2d pair with the markers)")
     markers_path, video_path, start, protected = _inputs(args)
     check_not_input(args.out, protected)
     info = checked_video_info(video_path)
@@ -103,6 +146,8 @@ def run_calibrate(args: argparse.Namespace) -> int:
         if beyond:
             raise InputError(f"--frames {' '.join(map(str, beyond[:10]))}: beyond the {info['n_frames']} frames "
                              f"of {video_path} (0..{info['n_frames'] - 1})")
+    if args.landmarks is not None:
+        return _calibrate_from_landmarks(args, info, start)
     markers = read_markers(markers_path)
     points = read_points2d(args.points2d)
     X, uv, pairs = marker_correspondences(markers, points, fps=info["fps"], video_start_s=start, frames=args.frames,

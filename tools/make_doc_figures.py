@@ -315,6 +315,8 @@ def main():
         return via_points(load_session(SESSION))
     if sys.argv[1:] == ["own"]:  # only the figures of "a speaker of your own" (builds three variants)
         return own_speaker()
+    if sys.argv[1:] == ["marks"]:  # only the automatic marks' figures
+        return auto_marks(ROOT)
     if sys.argv[1:] == ["joint"]:  # only the joint solve's figure
         return joint_solve(load_session(SESSION))
     if sys.argv[1:] == ["heatmaps"]:  # only the figures with a colour bar
@@ -333,7 +335,53 @@ def main():
     lip_closures(session)
     joint_solve(session)
     via_points(session)
+    auto_marks(ROOT)
     own_speaker()
+
+
+def auto_marks(root):
+    """docs/marking.rst: automatic marks of two digital-speaker scans and Fran, the frontal render, the video's landmarks."""
+    import tempfile
+
+    from facevis.landmarks.video import video_landmarks
+    from facevis.pipeline.automarks import auto_mark_session
+    from facevis.render.landmarks import front_camera_for, render_for_landmarks
+
+    numbers = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        s = load_session(root / "sample_data" / "digital_speaker")
+        report = auto_mark_session(s, Path(tmp) / "ds")
+        for name in ("neutral", "open"):
+            (STATIC / f"automarks_{name}.png").write_bytes((Path(tmp) / "ds" / f"{name}.png").read_bytes())
+        numbers["digital_speaker"] = {k: e["median_error_mm"] for k, e in report["scans"].items()}
+        fran_report = auto_mark_session(load_session(root / "sample_data" / "fran"), Path(tmp) / "fran")
+        (STATIC / "automarks_fran.png").write_bytes((Path(tmp) / "fran" / "fran.png").read_bytes())
+        numbers["fran"] = fran_report["scans"]["fran"]["median_error_mm"]
+    (STATIC / "automarks_numbers.json").write_text(json.dumps(numbers, indent=1) + "\n")
+    # the picture the model sees, with its landmarks, beside a frame of the video with the tracked landmarks
+    from facevis.landmarks.model import FaceLandmarker
+
+    fl = FaceLandmarker()
+    scan = s.read_scan("neutral")
+    mesh = scan_to_mesh(scan)
+    camera = front_camera_for(mesh)
+    image, _ = render_for_landmarks(mesh, scan.texture, camera)
+    found = fl(image)
+    tracked = video_landmarks(s.video, landmarker=fl)
+    k = 90
+    frame = dict(read_video_frames(s.video, [k]))[k]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), dpi=110)
+    axes[0].imshow(image[40:470, 60:450])
+    axes[0].plot(found.uv[:, 0] - 60, found.uv[:, 1] - 40, ".", ms=1.6, color="#00d060")
+    axes[0].set_title("scan neutral rendered from the front: the 468 landmarks", fontsize=9)
+    axes[1].imshow(frame[40:440, 120:520])
+    axes[1].plot(tracked.uv[k, :, 0] - 120, tracked.uv[k, :, 1] - 40, ".", ms=1.6, color="#00d060")
+    axes[1].set_title(f"video frame {k}: the landmarks tracked from frame 0", fontsize=9)
+    for ax in axes:
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(STATIC / "automarks_landmarks.png")
+    plt.close(fig)
 
 
 def own_speaker():

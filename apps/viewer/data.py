@@ -49,10 +49,11 @@ def resolve_run(path, *, out=None, show_progress=None):
     path = Path(path)
     if (path / "session.json").is_file():
         try:
-            root = json.loads((path / "session.json").read_text())["root"]
+            summary = json.loads((path / "session.json").read_text())
+            root = summary["root"]
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise InputError(f"{path / 'session.json'}: not the session summary of a run ({exc})") from None
-        session = load_session(root)
+        session = _with_run_marks(load_session(root), summary)
         run = path
     else:
         session = load_session(path)
@@ -61,6 +62,20 @@ def resolve_run(path, *, out=None, show_progress=None):
     if missing:
         _make_run(session, run, missing, show_progress=show_progress)
     return session, run
+
+
+def _with_run_marks(session, summary: dict):
+    """The session with the marks its run used (``facevis run --marks DIR`` records them in session.json)."""
+    import dataclasses
+
+    scans = dict(session.scans)
+    for name, entry in (summary.get("scans") or {}).items():
+        marks = entry.get("marks") if isinstance(entry, dict) else None
+        if name in scans and isinstance(marks, str):
+            p = (session.root / marks).resolve()
+            if p.is_file() and p != scans[name].marks:
+                scans[name] = dataclasses.replace(scans[name], marks=p)
+    return dataclasses.replace(session, scans=scans)
 
 
 def missing_run_files(session, run) -> list[str]:

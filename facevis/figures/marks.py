@@ -62,8 +62,9 @@ def plot_marks(scan, marks, path: str | os.PathLike, *, reference=None, errors: 
     with figure_style():
         w = (hi[0] - lo[0]) * ARC_RADIUS
         h = hi[1] - lo[1]
-        fig = new_figure((7.0, max(4.0, 7.0 * h / w * 0.82 + 1.2)))
-        ax = fig.subplots()
+        fig = new_figure((8.0, 5.0 * h / w + 1.0))     # the map takes 5 in of the width, the legend the rest
+        ax, lax = fig.subplots(1, 2, gridspec_kw={"width_ratios": [5.0, 2.3]})
+        lax.axis("off")
         if scan.texture is not None:
             img = np.transpose(np.asarray(scan.texture), (1, 0, 2))
         else:
@@ -109,7 +110,9 @@ def plot_marks(scan, marks, path: str | os.PathLike, *, reference=None, errors: 
         ax.set_ylim(lo[1], hi[1])
         ax.set_xlabel("theta (rad), decreasing to the right: the speaker's right on the left")
         ax.set_ylabel("height (mm)")
-        ax.legend(fontsize=6, ncol=2, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+        handles, labels = ax.get_legend_handles_labels()
+        lax.legend(handles, labels, fontsize=7, loc="upper left", frameon=False,
+                   title="median error against the reference" if errors else None, title_fontsize=7)
         who_marked = f" ({marks.marked_by})" if marks.marked_by else ""
         ax.set_title(title or f"scan {marks.scan}: feature marks{who_marked}", fontsize=9)
         save_figure(fig, path, dpi, who=who)

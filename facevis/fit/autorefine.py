@@ -650,16 +650,9 @@ def refine_marks(scan, generic, contours: dict, confidence: dict, *, place, mark
             start[:, 1] = np.interp(start[:, 0], *_ascending(c_mm["hairline"]))
         put("hairline", *_refine_hairline(plane, start))
     if "nose_bridge" in out:
-        # its ends where a warp of the eyes and brows puts them (the model's chain runs from the nasion
-        # to below the tip, and where the generic contour ends on it is the generic's choice), then onto the ridge
-        start = c_mm["nose_bridge"]
-        around = [k for k in ("eye_right", "eye_left", "brow_right", "brow_left") if k in out]
-        if len(around) >= 3:
-            from facevis.fit.morph import tps_warp
-
-            start = tps_warp(g_mm["nose_bridge"], np.concatenate([g_mm[k] for k in around]),
-                             np.concatenate([out[k] for k in around]))
-        put("nose_bridge", *_refine_ridge(plane, start))
+        # the model's chain, cut where the generic contour's ends fall, moved onto the ridge (a warp of the eyes
+        # and brows, as for the hairline, misplaces it on Fran by 8 mm: noses differ more than foreheads)
+        put("nose_bridge", *_refine_ridge(plane, c_mm["nose_bridge"]))
     if "lips_outer" in out:
         for name in ("lips_inner_upper", "lips_inner_lower"):
             if name in out:

@@ -107,8 +107,7 @@ def auto_mark_session(session, out, *, scans=None, figures: bool = True, show_pr
             from facevis.figures.marks import plot_marks
 
             plot_marks(scan, marks, out / f"{name}.png", reference=reference, errors=errors,
-                       title=f"scan {name}: automatic marks"
-                             + (f" (median error against the {what} in the legend)" if what else ""))
+                       title=f"scan {name}: automatic marks" + (f" (black: the {what})" if what else ""))
             entry["figure"] = f"{name}.png"
         report["scans"][name] = entry
     write_json(out / "report.json", report)

@@ -165,6 +165,26 @@ def test_a_session_without_marks_runs_end_to_end_with_auto_marks(speaker_dir, tm
     report = json.loads((tmp_path / "run" / "report.json").read_text())
     assert report["solve"]["held_out"]["rms"] <= 0.6
     assert report["fit"]["summary"]["n_flipped_total"] == 0
+    # the viewer's mark editor opens the marks the run used: the automatic ones, with their confidences
+    from facevis_apps.viewer.data import resolve_run
+
+    viewed, _ = resolve_run(tmp_path / "run")
+    assert viewed.scans["a"].marks == (tmp_path / "marks" / "a.json").resolve()
+    # and the camera from the video's landmarks alone (then its marker dots), against the session's camera
+    from facevis.evaluation.camera import read_camera
+
+    video = session / "recording" / "video.mp4"
+    assert main(["video", "landmarks", str(video), "--out", str(tmp_path / "landmarks.csv")]) == 0
+    assert main(["camera", "calibrate", str(session), "--landmarks", str(tmp_path / "landmarks.csv"), "--run",
+                 str(tmp_path / "run"), "--out", str(tmp_path / "camera.json"), "--centre-principal-point"]) == 0
+    got, true = read_camera(tmp_path / "camera.json"), read_camera(session / "recording" / "camera.json")
+    R = got.R @ true.R.T
+    angle = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+    assert angle < 0.3, angle
+    # the target is 5 mm; the dots leave the focal length ~2.5 % long, the distance ~28 mm (docs/marking)
+    assert np.linalg.norm(got.center - true.center) < 45.0
+    assert main(["camera", "calibrate", str(session), "--landmarks", str(tmp_path / "landmarks.csv"),
+                 "--out", str(tmp_path / "c2.json")]) == 2                    # --landmarks needs --run
 
 
 def test_marks_auto_refuses_bad_input_before_any_work(speaker_dir, tmp_path, capsys):
