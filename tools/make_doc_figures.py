@@ -340,7 +340,7 @@ def main():
 
 
 def auto_marks(root):
-    """docs/marking.rst: automatic marks of two digital-speaker scans and Fran, the frontal render, the video's landmarks."""
+    """docs/marking.rst: automatic marks of two digital-speaker scans and Fran; the model's picture and the video's."""
     import tempfile
 
     from facevis.landmarks.video import video_landmarks
