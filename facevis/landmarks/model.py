@@ -27,7 +27,7 @@ marks refine the lips and eyes on the texture instead
 
 Image coordinates are pixels, ``(u, v)`` = (column, row) from the top-left
 corner of the top-left pixel (a pixel's centre is at ``+0.5``), the
-convention of the points-2D CSV (:doc:`formats/points2d`).
+convention of the points-2D CSV (docs: video_camera).
 """
 
 from __future__ import annotations
