@@ -69,6 +69,11 @@ def _auto(args) -> int:
             if "markers" in entry["median_error_mm"]:
                 line += f", markers {entry['median_error_mm']['markers']:.2f} mm"
         print(line, flush=True)
+    if report["markers_not_placed"]:
+        names = report["markers_not_placed"]
+        print(f"not placed: {len(names)} markers of the session that the generic layout does not have "
+              f"({', '.join(names[:8])}{', ...' if len(names) > 8 else ''}); mark them by hand before fitting",
+              flush=True)
     log.info("wrote %s: %d scans marked (%.1f s); fit with: facevis run %s --marks %s", out, len(report["scans"]),
              time.perf_counter() - t0, args.session, out)
     return 0

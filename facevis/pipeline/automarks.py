@@ -55,6 +55,10 @@ def auto_mark_session(session, out, *, scans=None, figures: bool = True, show_pr
     scans : sequence of str, optional
         The scans to mark (default: all).
 
+    Markers of the session that the generic layout does not have (a session
+    of its own marker set) cannot be placed: ``markers_not_placed`` lists
+    them, and they are to be marked by hand.
+
     Raises
     ------
     InputError
@@ -85,7 +89,9 @@ def auto_mark_session(session, out, *, scans=None, figures: bool = True, show_pr
     generic = read_generic(session.generic_mesh, session.generic_contours)
     landmarker = FaceLandmarker()
     out = Path(out)
-    report = {"model": MODEL_NAME, "scans": {}}
+    layout = set(generic.contours.markers) - set(generic.contours.dropped)
+    unplaced = [m for m in session.face_markers if m not in layout]
+    report = {"model": MODEL_NAME, "scans": {}, "markers_not_placed": unplaced}
     for name in progress(names, desc="auto marks", enable=show_progress, unit="scan"):
         scan = session.read_scan(name)
         found = landmarks_on_scan(scan, scan_to_mesh(scan), landmarker)

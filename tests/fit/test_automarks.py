@@ -215,3 +215,15 @@ def test_marks_from_a_folder_replace_the_manifests(speaker_dir, tmp_path):
     t = s.with_marks(tmp_path)
     assert t.scans["a"].marks == (tmp_path / "a.json").resolve()
     assert t.scans["i"].marks == s.scans["i"].marks and s.scans["a"].marks != t.scans["a"].marks
+
+
+def test_markers_the_generic_layout_does_not_have_are_reported_not_placed(speaker_variant, tmp_path, capsys):
+    """A session of its own marker set (24 markers of other names): the contours are marked, the markers listed."""
+    root = speaker_variant("markers24")
+    out = tmp_path / "marks"
+    assert main(["marks", "auto", str(root), "--scans", "neutral", "--out", str(out), "--no-figures"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert len(report["markers_not_placed"]) == 24 and "UPLIP" in report["markers_not_placed"]
+    assert "not placed: 24 markers" in capsys.readouterr().out
+    d = json.loads((out / "neutral.json").read_text())
+    assert d["markers"] == {} and len(d["contours"]) == 13
