@@ -94,8 +94,9 @@ def _inputs(args):
     return Path(markers), Path(video), float(start), protected
 
 
-def _calibrate_from_landmarks(args, info, start) -> int:
+def _calibrate_from_landmarks(args, info, start, markers_path, video_path) -> int:
     from facevis.evaluation.camera import read_points2d, write_camera
+    from facevis.io.markers import read_markers
     from facevis.io.session import load_session
     from facevis.pipeline.landmark_camera import calibrate_from_landmarks
 
@@ -105,9 +106,18 @@ def _calibrate_from_landmarks(args, info, start) -> int:
     for needed in ("fit", "solve"):
         if not (args.run / needed).is_dir():
             raise InputError(f"{args.run}: no {needed}/ here: --run must be a run folder of the session (facevis run)")
+    try:
+        root = json.loads((args.run / "session.json").read_text())["root"]
+    except (OSError, ValueError, KeyError, TypeError):
+        root = None
+    if root is not None and Path(root).resolve() != session.root.resolve():
+        raise InputError(f"{args.run}: a run of the session in {root}, not of {session.root}")
+    # the run's files are inputs too: the camera may not replace one
+    check_not_input(args.out, [p for d in ("fit", "solve") for p in (args.run / d).rglob("*") if p.is_file()])
     camera, report = calibrate_from_landmarks(
         session, args.run, read_points2d(args.landmarks), width=info["width"], height=info["height"], fps=info["fps"],
-        video_start_s=start, frames=args.frames, refine=not args.no_refine, square_pixels=args.square_pixels,
+        video_start_s=start, markers=read_markers(markers_path), video=video_path, n_video_frames=info["n_frames"],
+        frames=args.frames, source=str(args.landmarks), refine=not args.no_refine, square_pixels=args.square_pixels,
         centre_principal_point=args.centre_principal_point)
     write_camera(camera, args.out)
     report = {"camera": str(args.out), "landmarks_csv": str(args.landmarks), "run": str(args.run), **report,
@@ -147,7 +157,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
             raise InputError(f"--frames {' '.join(map(str, beyond[:10]))}: beyond the {info['n_frames']} frames "
                              f"of {video_path} (0..{info['n_frames'] - 1})")
     if args.landmarks is not None:
-        return _calibrate_from_landmarks(args, info, start)
+        return _calibrate_from_landmarks(args, info, start, markers_path, video_path)
     markers = read_markers(markers_path)
     points = read_points2d(args.points2d)
     X, uv, pairs = marker_correspondences(markers, points, fps=info["fps"], video_start_s=start, frames=args.frames,

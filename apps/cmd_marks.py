@@ -65,7 +65,9 @@ def _auto(args) -> int:
         line = f"{name:<12} face score {entry['face_score']:.2f}, {entry['n_low_confidence']} points to check"
         if entry.get("median_error_mm"):
             fine, rest = entry["median_error_fine_mm"], entry["median_error_rest_mm"]
-            line += f"; against the {entry['against']}: eyes/lips/nose {fine:.2f} mm, rest {rest:.2f} mm (medians)"
+            parts = [f"{what} {v:.2f} mm" for what, v in (("eyes/lips/nose", fine), ("rest", rest)) if v is not None]
+            if parts:
+                line += f"; against the {entry['against']}: {', '.join(parts)} (medians)"
             if "markers" in entry["median_error_mm"]:
                 line += f", markers {entry['median_error_mm']['markers']:.2f} mm"
         print(line, flush=True)

@@ -52,11 +52,15 @@ def run_landmarks(args: argparse.Namespace) -> int:
     from facevis.landmarks.video import video_landmarks, write_landmarks_csv
 
     t0 = time.perf_counter()
-    checked_video_info(args.file)
+    if checked_video_info(args.file)["n_frames"] == 0:
+        raise FileFormatError(args.file, "the video has no frames")
     check_output_file(args.out, "--out")
     check_not_input(args.out, [args.file])
     landmarker = FaceLandmarker()
     result = video_landmarks(args.file, landmarker=landmarker, show_progress=args.progress)
+    if not result.found.any():
+        first = result.reasons.get(0, "no face found")
+        raise FileFormatError(args.file, f"no frame of the {result.n_frames} has a face ({first}); nothing written")
     write_landmarks_csv(result, args.out, source=args.file.name)
     dt = time.perf_counter() - t0
     summary = {"file": str(args.file), "out": str(args.out), "n_frames": result.n_frames,

@@ -24,7 +24,7 @@ LOW_COLOUR = "#e69f00"
 
 
 def plot_marks(scan, marks, path: str | os.PathLike, *, reference=None, errors: dict | None = None,
-               title: str | None = None, dpi: int = 130) -> Path:
+               closed: dict | None = None, title: str | None = None, dpi: int = 130) -> Path:
     """Draw ``marks`` (:class:`facevis.fit.marks.Marks`) over the colour map of ``scan``.
 
     Parameters
@@ -39,6 +39,8 @@ def plot_marks(scan, marks, path: str | os.PathLike, *, reference=None, errors: 
         and black beneath (the marks measured against).
     errors : dict of str to float, optional
         Median error (mm) per contour (and ``"markers"``), shown in the legend.
+    closed : dict of str to bool, optional
+        Which contours are closed (the generic contours' flags); default none.
     title : str, optional
     dpi : int
     """
@@ -85,8 +87,7 @@ def plot_marks(scan, marks, path: str | os.PathLike, *, reference=None, errors: 
         n_low = 0
         for k, (name, p) in enumerate(marks.contours.items()):
             p = np.asarray(p, float)
-            closed = name.startswith(("eye", "lips_outer"))
-            q = np.vstack([p, p[:1]]) if closed else p
+            q = np.vstack([p, p[:1]]) if (closed or {}).get(name, False) else p
             label = name if errors is None or name not in errors else f"{name} ({errors[name]:.2f} mm)"
             ax.plot(q[:, 0], q[:, 1], "-", color=colours[k % len(colours)], lw=1.1, label=label)
             c = marks.contour_confidence[name]

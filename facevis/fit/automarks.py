@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from facevis.errors import InputError
-from facevis.fit.autorefine import contour_anchors, share_corners
+from facevis.fit.autorefine import arc_fractions, at_fractions, contour_anchors, share_corners
 from facevis.fit.marks import Marks
 from facevis.fit.sampler import ARC_RADIUS
 
@@ -118,17 +118,6 @@ def _th_h(mm) -> np.ndarray:
     return np.asarray(mm, dtype=np.float64) / np.array([ARC_RADIUS, 1.0])
 
 
-def _arc_fractions(pts) -> np.ndarray:
-    d = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]
-    return d / d[-1] if d[-1] > 0 else np.linspace(0.0, 1.0, len(pts))
-
-
-def _at_fractions(chain, fractions) -> np.ndarray:
-    """Points along the polyline ``chain`` at arc-length ``fractions`` in [0, 1]."""
-    s = _arc_fractions(chain)
-    return np.stack([np.interp(fractions, s, chain[:, k]) for k in range(chain.shape[1])], axis=1)
-
-
 def _project_on_chain(chain, p) -> float:
     """The arc-length fraction of the point of polyline ``chain`` nearest ``p``."""
     a, b = chain[:-1], chain[1:]
@@ -142,7 +131,7 @@ def _project_on_chain(chain, p) -> float:
 
 
 def _sub_chain(chain, f0: float, f1: float, n: int = 64) -> np.ndarray:
-    return _at_fractions(chain, np.linspace(f0, f1, n))
+    return at_fractions(chain, np.linspace(f0, f1, n))
 
 
 @dataclass
@@ -193,10 +182,10 @@ def _closed_contour(m: _Mapping, name: str, spec: dict) -> tuple[np.ndarray, np.
         ga = g[arc]
         upper = ga[1:-1, 1].mean() > (g[a, 1] + g[b, 1]) / 2 if len(arc) > 2 else True
         chain = up if upper else lo
-        fr = _arc_fractions(ga)
+        fr = arc_fractions(ga)
         if ga[0, 0] > ga[-1, 0]:
             fr = 1.0 - fr
-        out[arc] = _at_fractions(chain, fr)
+        out[arc] = at_fractions(chain, fr)
     for chain_ok in (ok_up, ok_lo):
         if not chain_ok.all():
             conf[:] = np.minimum(conf, 0.5)
@@ -220,7 +209,7 @@ def _open_contour(m: _Mapping, name: str, pts: np.ndarray, conf_value: float, *,
         if f1 - f0 < 0.05:
             raise InputError(f"contour {name!r}: the generic contour's ends fall on one point of the model's chain")
         pts = _sub_chain(pts, f0, f1)
-    out = _at_fractions(pts, _arc_fractions(g))
+    out = at_fractions(pts, arc_fractions(g))
     return out, np.full(len(g), float(conf_value))
 
 
@@ -277,7 +266,7 @@ def map_landmarks(theta_height, generic) -> tuple[dict, dict]:
         if nodes[0] in outer and nodes[-1] in outer:    # the corners the inner chains share with the outer lips
             ends = m.placed["lips_outer"][[outer.index(nodes[0]), outer.index(nodes[-1])]]
             chain = np.concatenate([ends[:1], chain[1:-1], ends[1:]])
-        pts = _at_fractions(chain, _arc_fractions(g))
+        pts = at_fractions(chain, arc_fractions(g))
         m.placed[name], m.confidence[name] = pts, np.full(len(g), float(spec["confidence"]))
     for name in ("nose_bridge", "nose_base", "jaw", "hairline"):
         if name not in gc.contours:
@@ -452,6 +441,8 @@ def _unfolded(marks: Marks, generic, raw: dict) -> Marks:
     again = _fold_of(trial, generic)
     if again is None:
         return trial
+    if again == ["*"]:
+        again = list(marks.contours)
     from facevis.fit.morph import tps_warp
 
     gpts = np.asarray(generic.mesh.points, dtype=np.float64)[:, :2]

@@ -27,8 +27,8 @@ import numpy as np
 
 from facevis.fit.sampler import ARC_RADIUS
 
-__all__ = ["REFINED", "REFINED_FEATURES", "SKIN_SIGMA", "TexturePlane", "contour_anchors", "refine_marks",
-           "share_corners"]
+__all__ = ["REFINED", "REFINED_FEATURES", "SKIN_SIGMA", "TexturePlane", "arc_fractions", "at_fractions",
+           "contour_anchors", "refine_marks", "share_corners"]
 
 #: The contours refined on edges of colour or surface, which carry the others.
 REFINED_FEATURES = ("eye_right", "eye_left", "brow_right", "brow_left", "lips_outer", "nose_bridge", "hairline")
@@ -160,13 +160,15 @@ def _halfway(plane: TexturePlane, a, b, dots=None) -> float | None:
     return float((t[lo + j] + f * STEP) / length)
 
 
-def _arc_fractions(pts) -> np.ndarray:
+def arc_fractions(pts) -> np.ndarray:
+    """The cumulative arc-length fractions (0 to 1) of a polyline's points."""
     d = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]
     return d / d[-1] if d[-1] > 0 else np.linspace(0.0, 1.0, len(pts))
 
 
-def _at_fractions(chain, fractions) -> np.ndarray:
-    s = _arc_fractions(chain)
+def at_fractions(chain, fractions) -> np.ndarray:
+    """Points along the polyline ``chain`` at arc-length ``fractions`` in [0, 1]."""
+    s = arc_fractions(chain)
     return np.stack([np.interp(fractions, s, chain[:, k]) for k in range(chain.shape[1])], axis=1)
 
 
@@ -219,8 +221,8 @@ def _refine_closed(plane: TexturePlane, rough: np.ndarray, generic: np.ndarray, 
         fwd = [(ba + k) % m for k in range((bb - ba) % m + 1)]
         bwd = [(ba - k) % m for k in range((ba - bb) % m + 1)]
         cand = fwd if (pts[fwd[1:-1], 1].mean() > (pts[ba, 1] + pts[bb, 1]) / 2) == upper else bwd
-        out[arc] = _at_fractions(pts[cand], _arc_fractions(g_arc))
-        fr = np.interp(_arc_fractions(g_arc), _arc_fractions(pts[cand]), found[cand].astype(float))
+        out[arc] = at_fractions(pts[cand], arc_fractions(g_arc))
+        fr = np.interp(arc_fractions(g_arc), arc_fractions(pts[cand]), found[cand].astype(float))
         conf[arc] = np.where(fr > 0.5, REFINED, UNREFINED * REFINED)
     return out, conf
 
@@ -241,7 +243,7 @@ def _refine_stripe(plane: TexturePlane, rough: np.ndarray, generic: np.ndarray, 
     """A stripe feature (a brow): its middle line between its ends, spaced as the generic contour's."""
     ext = 0.6
     f = np.linspace(-ext, 1 + ext, 120)
-    base = _at_fractions(rough, np.clip(f, 0, 1))
+    base = at_fractions(rough, np.clip(f, 0, 1))
     tang = rough[-1] - rough[0]
     tang /= max(np.linalg.norm(tang), 1e-12)
     base[f < 0] = rough[0] + np.outer(f[f < 0] * np.linalg.norm(rough[-1] - rough[0]), tang)
@@ -273,7 +275,7 @@ def _refine_stripe(plane: TexturePlane, rough: np.ndarray, generic: np.ndarray, 
     from scipy.ndimage import uniform_filter1d
 
     line = np.stack([uniform_filter1d(line[:, k], 5, mode="nearest") for k in range(2)], axis=1)
-    out = _at_fractions(line, _arc_fractions(generic))
+    out = at_fractions(line, arc_fractions(generic))
     return out, np.full(len(generic), REFINED)
 
 

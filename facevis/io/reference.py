@@ -76,6 +76,18 @@ def read_scan_markers(path: str | os.PathLike, shapes) -> dict[str, dict[str, np
                                         f"xyz ({type(exc).__name__}: {exc})") from None
 
 
+def _shapes_json(path: Path) -> dict:
+    """The JSON object of a ``[truth] scan_markers`` file (shape -> entry), or a FileFormatError."""
+    with open_regular_file(path, "the reference markers of the scans (JSON)") as fh:
+        try:
+            d = json.loads(fh.read().decode("utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+            raise FileFormatError(path, f"not valid JSON ({type(exc).__name__}: {exc})") from None
+    if not isinstance(d, dict):
+        raise FileFormatError(path, "not the reference markers of the scans: a JSON object of shapes expected")
+    return d
+
+
 def read_scan_poses(path: str | os.PathLike, shapes) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """The true pose of the head in each scan, where the file gives it: shape -> ``(R, t)``, ``p_scan = R p_head + t``.
 
@@ -97,13 +109,7 @@ def read_scan_poses(path: str | os.PathLike, shapes) -> dict[str, tuple[np.ndarr
     ((3, 3), (3,))
     """
     path = Path(path)
-    with open_regular_file(path, "the reference markers of the scans (JSON)") as fh:
-        try:
-            d = json.loads(fh.read().decode("utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-            raise FileFormatError(path, f"not valid JSON ({type(exc).__name__}: {exc})") from None
-    if not isinstance(d, dict):
-        raise FileFormatError(path, "not the reference markers of the scans: a JSON object of shapes expected")
+    d = _shapes_json(path)
     out = {}
     for name in shapes:
         pose = d.get(name, {}).get("pose") if isinstance(d.get(name), dict) else None
@@ -146,13 +152,7 @@ def read_scan_marks(path: str | os.PathLike, shapes) -> dict[str, dict]:
     (2, (2,))
     """
     path = Path(path)
-    with open_regular_file(path, "the reference markers of the scans (JSON)") as fh:
-        try:
-            d = json.loads(fh.read().decode("utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-            raise FileFormatError(path, f"not valid JSON ({type(exc).__name__}: {exc})") from None
-    if not isinstance(d, dict):
-        raise FileFormatError(path, "not the reference markers of the scans: a JSON object of shapes expected")
+    d = _shapes_json(path)
     out = {}
     for name in shapes:
         entry = d.get(name)

@@ -41,7 +41,7 @@ import numpy as np
 from facevis.errors import InputError
 
 __all__ = ["MODEL_NAME", "N_LANDMARKS", "Detection", "FaceLandmarker", "FaceLandmarks", "MissingExtraError",
-           "landmarker_available"]
+           "crop_square", "from_crop", "landmarker_available", "ssd_anchors"]
 
 log = logging.getLogger(__name__)
 
@@ -100,7 +100,7 @@ def _interpreter(path: Path, threads: int):
     return it
 
 
-def _anchors() -> np.ndarray:
+def ssd_anchors() -> np.ndarray:
     """The short-range detector's 896 anchor centres (normalized), in its output order.
 
     MediaPipe's SSD anchors of this model: 4 layers at strides 8, 16, 16, 16,
@@ -164,7 +164,7 @@ class FaceLandmarks:
         return self.points[:, :2]
 
 
-def _crop(image: np.ndarray, centre, side: float, angle: float, size: int, *, fill: str) -> np.ndarray:
+def crop_square(image: np.ndarray, centre, side: float, angle: float, size: int, *, fill: str) -> np.ndarray:
     """A ``size`` x ``size`` float32 crop of ``image``: a square of ``side`` pixels about ``centre``, turned.
 
     Output pixel (row i, column j) shows the image at
@@ -188,8 +188,8 @@ def _crop(image: np.ndarray, centre, side: float, angle: float, size: int, *, fi
     return out
 
 
-def _from_crop(points: np.ndarray, centre, side: float, angle: float, size: int) -> np.ndarray:
-    """Crop pixels (x, y[, z]) of :func:`_crop` back to image pixels (z scaled as x)."""
+def from_crop(points: np.ndarray, centre, side: float, angle: float, size: int) -> np.ndarray:
+    """Crop pixels (x, y[, z]) of :func:`crop_square` back to image pixels (z scaled as x)."""
     c, s = np.cos(angle), np.sin(angle)
     k = side / size
     x = points[:, 0] - size / 2
@@ -255,7 +255,9 @@ class FaceLandmarker:
         self._lmk_in = self._lmk.get_input_details()[0]["index"]
         outs = sorted(self._lmk.get_output_details(), key=lambda d: -int(np.prod(d["shape"])))
         self._lmk_points, self._lmk_score = outs[0]["index"], outs[1]["index"]
-        self._anchors = _anchors()
+        self._anchors = ssd_anchors()
+        #: Why the last call found no face.
+        self.last_reason = ""
 
     @staticmethod
     def _rgb(image) -> np.ndarray:
@@ -270,7 +272,7 @@ class FaceLandmarker:
         h, w = img.shape[:2]
         side = float(max(w, h))
         centre = (w / 2, h / 2)
-        x = _crop(img, centre, side, 0.0, DETECTOR_SIZE, fill="zero") * (2.0 / 255.0) - 1.0
+        x = crop_square(img, centre, side, 0.0, DETECTOR_SIZE, fill="zero") * (2.0 / 255.0) - 1.0
         self._det.set_tensor(self._det_in, x[None])
         self._det.invoke()
         raw = self._det.get_tensor(self._det_boxes)[0].astype(np.float64)
@@ -317,12 +319,12 @@ class FaceLandmarker:
         """The 468 landmarks of the face in the square ``roi`` of ``image`` (any score)."""
         img = self._rgb(image)
         centre, side, angle = roi
-        x = _crop(img, centre, side, angle, LANDMARK_SIZE, fill="edge") * (1.0 / 255.0)
+        x = crop_square(img, centre, side, angle, LANDMARK_SIZE, fill="edge") * (1.0 / 255.0)
         self._lmk.set_tensor(self._lmk_in, x[None])
         self._lmk.invoke()
         pts = self._lmk.get_tensor(self._lmk_points).reshape(N_LANDMARKS, 3).astype(np.float64)
         score = float(_sigmoid(float(self._lmk.get_tensor(self._lmk_score).reshape(-1)[0])))
-        return FaceLandmarks(points=_from_crop(pts, centre, side, angle, LANDMARK_SIZE), score=score,
+        return FaceLandmarks(points=from_crop(pts, centre, side, angle, LANDMARK_SIZE), score=score,
                              roi=(np.asarray(centre, float), float(side), float(angle)), detected=detected)
 
     def __call__(self, image, previous: FaceLandmarks | None = None, *, refine: int = 1) -> FaceLandmarks | None:
@@ -345,6 +347,7 @@ class FaceLandmarker:
                 return out
         det = self.detect(image)
         if det is None:
+            self.last_reason = "no face found (the detector's score stayed below 0.5)"
             return None
         out = self.landmarks_in(image, self.roi_from_detection(det))
         for _ in range(int(refine)):
@@ -354,4 +357,8 @@ class FaceLandmarker:
             if again.score < out.score - 0.1:
                 break
             out = again
-        return out if out.score >= MIN_SCORE else None
+        if out.score < MIN_SCORE:
+            self.last_reason = (f"the detector found a face but the landmark network's face score was "
+                                f"{out.score:.2f} (< 0.5)")
+            return None
+        return out

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from facevis.errors import FileFormatError
 from facevis.landmarks.model import MODEL_NAME, N_LANDMARKS, FaceLandmarker
 
 __all__ = ["VideoLandmarks", "landmark_name", "video_landmarks", "write_landmarks_csv"]
@@ -91,17 +92,20 @@ def video_landmarks(path: str | os.PathLike, *, landmarker: FaceLandmarker | Non
         reasons = {}
         previous = None
         seen = 0
-        for k, rgb in progress(src.frames(), total=n, desc="video landmarks", enable=show_progress, unit="frame"):
-            seen += 1
-            found = fl(rgb, previous)
-            if found is None:
-                reasons[k] = "no face found (the detector's score stayed below 0.5)"
-                previous = None
-                continue
-            uv[k], score[k], detected[k] = found.uv, found.score, found.detected
-            previous = found
-    for k in range(seen, n):
-        reasons[k] = "the frame could not be decoded"
+        frames = progress(src.frames(), total=n, desc="video landmarks", enable=show_progress, unit="frame")
+        try:
+            for k, rgb in frames:
+                seen = k + 1
+                found = fl(rgb, previous)
+                if found is None:
+                    reasons[k] = fl.last_reason
+                    previous = None
+                    continue
+                uv[k], score[k], detected[k] = found.uv, found.score, found.detected
+                previous = found
+        except FileFormatError as exc:          # a damaged stretch: the frames from there on say so
+            for k in range(seen, n):
+                reasons[k] = f"not decoded: {exc}"
     return VideoLandmarks(uv=uv, score=score, detected=detected, reasons=reasons, width=w, height=h, fps=fps)
 
 

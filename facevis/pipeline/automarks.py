@@ -87,6 +87,15 @@ def auto_mark_session(session, out, *, scans=None, figures: bool = True, show_pr
     if session.generic_mesh is None or session.generic_contours is None:
         raise InputError(f"{session.manifest}: no [generic] mesh and contours to mark the features of")
     generic = read_generic(session.generic_mesh, session.generic_contours)
+    from facevis.fit.automarks import CHAINS
+
+    needed = ("eye_right", "eye_left", "lips_outer")
+    lacking = [k for k in needed if k not in generic.contours.contours]
+    if lacking:
+        known = ", ".join(sorted(CHAINS))
+        raise InputError(f"{session.generic_contours}: automatic marks need the contours {list(needed)}, and this "
+                         f"generic mesh lacks {lacking} (the landmark rules know {known}; the other contours are "
+                         f"carried by them)")
     landmarker = FaceLandmarker()
     out = Path(out)
     layout = set(generic.contours.markers) - set(generic.contours.dropped)
@@ -94,8 +103,11 @@ def auto_mark_session(session, out, *, scans=None, figures: bool = True, show_pr
     report = {"model": MODEL_NAME, "scans": {}, "markers_not_placed": unplaced}
     for name in progress(names, desc="auto marks", enable=show_progress, unit="scan"):
         scan = session.read_scan(name)
-        found = landmarks_on_scan(scan, scan_to_mesh(scan), landmarker)
-        am = auto_mark_scan(scan, generic, found, markers=session.face_markers)
+        try:
+            found = landmarks_on_scan(scan, scan_to_mesh(scan), landmarker)
+            am = auto_mark_scan(scan, generic, found, markers=session.face_markers)
+        except InputError as exc:
+            raise InputError(f"{session.scans[name].file}: scan {name!r}: {exc}") from exc
         marks = dataclasses.replace(am.marks, scan=name)
         write_marks(marks, out / f"{name}.json")
         reference, what = reference_marks(session, name)
@@ -113,6 +125,7 @@ def auto_mark_session(session, out, *, scans=None, figures: bool = True, show_pr
             from facevis.figures.marks import plot_marks
 
             plot_marks(scan, marks, out / f"{name}.png", reference=reference, errors=errors,
+                       closed={k: c for k, (_, c) in generic.contours.contours.items()},
                        title=f"scan {name}: automatic marks" + (f" (black: the {what})" if what else ""))
             entry["figure"] = f"{name}.png"
         report["scans"][name] = entry

@@ -122,6 +122,8 @@ def landmark_correspondences(session, run_dir, points2d: dict, *, fps: float, vi
     ids, tris, wts = landmark_anchors(session, run_dir / "fit", fl, ids=STABLE if ids is None else ids)
     names = [landmark_name(i) for i in ids]
     data = load_animation(session, run_dir / "solve")
+    if len(data.times) < 2:
+        raise InputError(f"{run_dir / 'solve'}: a solve of {len(data.times)} frame; the pairs need two or more")
     t0, t1 = float(data.times[0]), float(data.times[-1])
     X, uv, used, outside, missing = [], [], [], [], 0
     for f in sorted(points2d):
@@ -226,7 +228,9 @@ def marker_dots(markers, camera, video, *, video_start_s: float, frames, reach_p
 
 
 def calibrate_from_landmarks(session, run_dir, points2d: dict, *, width: int, height: int, fps: float,
-                             video_start_s: float, frames=None, every: int = 3, rounds=(10.0, 5.0, 3.0), **options):
+                             video_start_s: float, markers=None, video=None, n_video_frames: int | None = None,
+                             frames=None, every: int = 3, rounds=(10.0, 5.0, 3.0), source: str = "landmarks",
+                             **options):
     """The video camera from the video's landmarks alone, refined on the marker dots the video shows.
 
     1. The landmarks paired with the synthesized face (:func:`landmark_correspondences`) give a first camera.
@@ -237,6 +241,8 @@ def calibrate_from_landmarks(session, run_dir, points2d: dict, *, width: int, he
        marker-dot pairs beyond 3 times the median reprojection error are left out, and the camera is
        calibrated from them as from hand-clicked points.
 
+    ``markers`` (a :class:`facevis.io.markers.MarkerData`) and ``video`` (a path) default to the
+    session's; ``n_video_frames`` checks the frames of ``points2d`` and ``source`` names it in errors.
     ``options`` go to :func:`facevis.evaluation.camera.calibrate_dlt` (``square_pixels``,
     ``centre_principal_point``, ``refine``).  Returns ``(camera, report)``; the report has the first
     camera's reprojection error (``landmarks``), and per round the pairs found and kept.
@@ -249,24 +255,35 @@ def calibrate_from_landmarks(session, run_dir, points2d: dict, *, width: int, he
     from facevis.evaluation.camera import calibrate_dlt, marker_correspondences
     from facevis.io.markers import read_markers
 
+    beyond = [f for f in points2d if n_video_frames is not None and f >= n_video_frames]
+    if beyond:
+        raise InputError(f"{source}: frame {min(beyond)} is beyond the video's {n_video_frames} frames")
+    outside = [(f, m, p) for f, row in points2d.items() for m, p in row.items()
+               if not (0 <= p[0] <= width and 0 <= p[1] <= height)]
+    if outside:
+        f, m, p = outside[0]
+        raise InputError(f"{source}: frame {f}, {m} at ({p[0]:g}, {p[1]:g}) px lies outside the {width} x {height} "
+                         f"image")
     X, uv, pairs = landmark_correspondences(session, run_dir, points2d, fps=fps, video_start_s=video_start_s,
                                             frames=frames)
     if pairs["n_points"] < 6:
-        raise InputError(f"{pairs['n_points']} landmark correspondences (frames within the marker recording); "
-                         f"the calibration needs at least 6")
+        raise InputError(f"{source}: {pairs['n_points']} landmark correspondences (frames within the marker "
+                         f"recording); the calibration needs at least 6")
     camera, first = calibrate_dlt(X, uv, width=width, height=height, **options)
     report = {"landmarks": {"n_points": pairs["n_points"], "n_frames": len(pairs["frames_used"]),
                             "rms_px": first["rms_px"], "max_px": first["max_px"], "fx": camera.fx},
               "rounds": []}
-    if session.markers is None:
-        report["final"] = first
-        return camera, report
-    markers = read_markers(session.markers)
+    if markers is None:
+        if session.markers is None:
+            report["final"] = first
+            return camera, report
+        markers = read_markers(session.markers)
+    video = session.video if video is None else video
     video_frames = sorted(points2d)[::max(int(every), 1)] if frames is None else sorted(frames)
     n_video = int(max(points2d) + 1) if points2d else 0
     rep = first
     for reach in rounds:
-        dots = marker_dots(markers, camera, session.video, video_start_s=video_start_s, frames=video_frames,
+        dots = marker_dots(markers, camera, video, video_start_s=video_start_s, frames=video_frames,
                            reach_px=reach)
         Xm, uvm, _ = marker_correspondences(markers, dots, fps=fps, video_start_s=video_start_s,
                                             n_video_frames=max(n_video, max(dots, default=0) + 1),

@@ -14,7 +14,7 @@ from facevis.landmarks import model as M
 
 
 def test_the_detector_has_896_anchors_on_its_two_grids():
-    a = M._anchors()
+    a = M.ssd_anchors()
     assert a.shape == (896, 2)
     assert np.all((a > 0) & (a < 1))
     # 16 x 16 cells of 2 anchors, then 8 x 8 cells of 6, in row order
@@ -29,13 +29,13 @@ def test_a_point_seen_in_the_crop_maps_back_to_where_it_is_in_the_image(angle):
     v, u = 131, 187
     img[v - 1:v + 2, u - 1:u + 2] = 255
     centre, side = (170.0, 120.0), 150.0
-    crop = M._crop(img, centre, side, angle, 192, fill="zero")
+    crop = M.crop_square(img, centre, side, angle, 192, fill="zero")
     w = crop[:, :, 0]
     rows, cols = np.nonzero(w > 0.5 * w.max())
     wt = w[rows, cols]
     # the centroid of the crop's pixel centres
     found = np.array([[(cols + 0.5) @ wt / wt.sum(), (rows + 0.5) @ wt / wt.sum()]])
-    back = M._from_crop(found, centre, side, angle, 192)[0]
+    back = M.from_crop(found, centre, side, angle, 192)[0]
     assert np.hypot(back[0] - (u + 0.5), back[1] - (v + 0.5)) < 0.5
 
 

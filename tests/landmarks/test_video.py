@@ -90,3 +90,12 @@ def test_video_landmarks_refuses_bad_input_in_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "bad.mp4" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_a_video_without_any_face_is_refused_and_nothing_written(speaker_dir, tmp_path, capsys):
+    clip = tmp_path / "black.mpg"
+    _reencode(speaker_dir / "recording" / "video.mp4", clip, blank=range(10_000))
+    out = tmp_path / "landmarks.csv"
+    assert main(["video", "landmarks", str(clip), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "no frame" in err and "no face found" in err and not out.exists()
