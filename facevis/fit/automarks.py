@@ -140,7 +140,6 @@ class _Mapping:
 
     lm: np.ndarray            # (468, 2) mm, NaN where missed
     generic: dict             # name -> (k, 2) generic node positions, mm
-    closed: dict              # name -> bool
     placed: dict = field(default_factory=dict)
     confidence: dict = field(default_factory=dict)
 
@@ -236,8 +235,7 @@ def map_landmarks(theta_height, generic) -> tuple[dict, dict]:
     gpts = np.asarray(generic.mesh.points, dtype=np.float64)[:, :2]
     gc = generic.contours
     unknown = [k for k in gc.contours if k not in CHAINS and not k.startswith("cheek")]
-    m = _Mapping(lm=_mm(theta_height), generic={k: _mm(gpts[list(nodes)]) for k, (nodes, _) in gc.contours.items()},
-                 closed={k: closed for k, (_, closed) in gc.contours.items()})
+    m = _Mapping(lm=_mm(theta_height), generic={k: _mm(gpts[list(nodes)]) for k, (nodes, _) in gc.contours.items()})
     if unknown:
         log.info("contours without a landmark rule, carried by the warp of the others: %s", unknown)
     order = [k for k in ("eye_right", "eye_left", "lips_outer", "brow_right", "brow_left") if k in gc.contours]

@@ -28,7 +28,7 @@ import numpy as np
 from facevis.fit.sampler import ARC_RADIUS
 
 __all__ = ["REFINED", "REFINED_FEATURES", "SKIN_SIGMA", "TexturePlane", "arc_fractions", "at_fractions",
-           "contour_anchors", "refine_marks", "share_corners"]
+           "contour_anchors", "dot_centroids", "refine_marks", "share_corners"]
 
 #: The contours refined on edges of colour or surface, which carry the others.
 REFINED_FEATURES = ("eye_right", "eye_left", "brow_right", "brow_left", "lips_outer", "nose_bridge", "hairline")
@@ -413,7 +413,7 @@ def _dots(plane: TexturePlane, lo, hi, *, step: float = 0.5, window: float = 9.0
     d = np.sqrt(np.einsum("...i,ij,...j->...", diff, plane.skin_icov, diff))
     surface = np.isfinite(plane.radius_at(pts))      # the colour of a void is no dot (nor joins one to it)
     d = np.where(surface, d, 0.0)
-    found = _blobs(d > SKIN_SIGMA, d, X, Y, step)
+    found = dot_centroids(d > SKIN_SIGMA, d, X, Y, step)
     if len(found) >= 3:
         # second pass: the colour of the dots found on skin finds the dots on other colours (the lips) and
         # where the light falls off (the sides of the face): compared by chromaticity, brightness aside
@@ -430,7 +430,7 @@ def _dots(plane: TexturePlane, lo, hi, *, step: float = 0.5, window: float = 9.0
             m = same.mean(axis=0)
             spread = max(float(np.sqrt(np.mean(np.sum((same - m) ** 2, axis=1)))), 0.01)
             near = np.where(surface, np.linalg.norm(chroma(col) - m, axis=-1) / spread, np.inf)
-            more = _blobs(near < 3.0, np.clip(3.0 - near, 0, None), X, Y, step)
+            more = dot_centroids(near < 3.0, np.clip(3.0 - near, 0, None), X, Y, step)
             if len(more):
                 dist = np.linalg.norm(more[:, None] - found[None], axis=2).min(axis=1) if len(found) else \
                     np.full(len(more), np.inf)
@@ -438,8 +438,14 @@ def _dots(plane: TexturePlane, lo, hi, *, step: float = 0.5, window: float = 9.0
     return found
 
 
-def _blobs(mask, weight, X, Y, step):
-    """Weighted centroids of the dot-shaped (elliptic) components of ``mask`` of 2 to 60 mm^2."""
+def dot_centroids(mask, weight, X, Y, step, *, min_area: float = 2.0, max_area: float = 60.0):
+    """Weighted centroids of the dot-shaped (filled elliptic) components of ``mask``.
+
+    ``X``, ``Y`` are the coordinates of the grid's samples, ``step`` their
+    spacing; a component counts when its area (in the units of X and Y,
+    squared) is within ``min_area`` to ``max_area`` (default 2 to 60
+    mm^2: a marker dot in the mm plane).
+    """
     from scipy import ndimage
 
     lab, n = ndimage.label(mask)
@@ -454,7 +460,7 @@ def _blobs(mask, weight, X, Y, step):
     cy = ndimage.sum(w * Y, lab, idx) / wsum
     # a filled ellipse (a dot, seen obliquely on the sides of the face), not a piece of an edge: the blob
     # fills most of the ellipse of its second moments, which is at most 3 times as long as wide
-    keep = (area >= 2.0) & (area <= 60.0)
+    keep = (area >= min_area) & (area <= max_area)
     for i, (k, sl) in enumerate(zip(idx, ndimage.find_objects(lab))):
         if not keep[i]:
             continue

@@ -160,30 +160,16 @@ def _image_dots(rgb: np.ndarray, *, window: int = 15, min_area: float = 6.0, max
     """Centroids (pixels, (u, v)) of the small filled blobs of a picture that differ from their surroundings."""
     from scipy import ndimage
 
+    from facevis.fit.autorefine import dot_centroids
+
     img = np.asarray(rgb, dtype=np.float64)
     med = np.stack([ndimage.median_filter(img[::2, ::2, c], size=window // 2 | 1, mode="nearest")
                     for c in range(3)], axis=-1)
     med = np.repeat(np.repeat(med, 2, axis=0), 2, axis=1)[: img.shape[0], : img.shape[1]]
     diff = np.linalg.norm(img - med, axis=2)
     thresh = max(30.0, 6.0 * float(np.median(diff)) + 1e-9)
-    lab, n = ndimage.label(diff > thresh)
-    if n == 0:
-        return np.zeros((0, 2))
-    out = []
     vv, uu = np.mgrid[0:img.shape[0], 0:img.shape[1]]
-    for k, sl in enumerate(ndimage.find_objects(lab), start=1):
-        m = lab[sl] == k
-        area = float(m.sum())
-        if not min_area <= area <= max_area:
-            continue
-        u, v = uu[sl][m] + 0.5, vv[sl][m] + 0.5
-        cov = np.cov(np.stack([u, v])) + np.eye(2) / 12
-        ev = np.linalg.eigvalsh(cov)
-        if area < 0.7 * 4.0 * np.pi * np.sqrt(max(ev[0] * ev[1], 1e-12)) or ev[1] > 9.0 * ev[0]:
-            continue
-        w = diff[sl][m]
-        out.append([float(u @ w / w.sum()), float(v @ w / w.sum())])
-    return np.array(out).reshape(-1, 2)
+    return dot_centroids(diff > thresh, diff, uu + 0.5, vv + 0.5, 1.0, min_area=min_area, max_area=max_area)
 
 
 def marker_dots(markers, camera, video, *, video_start_s: float, frames, reach_px: float = 10.0) -> dict:
